@@ -1,0 +1,57 @@
+"""``exo-rt`` command line: one entry point, subcommands implemented next to their subsystem.
+
+Each subcommand lives in the package it drives and exposes ``configure(parser)`` and
+``run(args) -> int``; this file only routes, so the subsystems stay independent.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import sys
+
+# name -> (module, one-line help). Modules are imported only when their command runs, so a
+# failing optional dependency of one subsystem never breaks the others' commands.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "sim": ("exo_rt.sim.cli_sim", "run one offline scenario and write metrics.json and figures"),
+    "paper": ("exo_rt.sim.cli_paper", "run every paper scenario and write summary.md"),
+    "busload": ("exo_rt.can.cli_busload", "compute each bus's load from the DBC and rates"),
+    "check": ("exo_rt.loop.cli_check", "validate a daemon config without touching a bus"),
+    "run": ("exo_rt.loop.cli_run", "run the control daemon"),
+    "ctl": ("exo_rt.loop.cli_ctl", "operator commands over the CAN panel frames"),
+    "replay": ("exo_rt.loop.cli_replay", "replay a recorded CAN log through the controller"),
+    "bench": ("exo_rt.loop.cli_bench", "emulator + daemon + telemetry on the bench bus"),
+}
+
+
+def _available() -> dict[str, tuple[str, str]]:
+    found = {}
+    for name, (mod, help_) in COMMANDS.items():
+        if importlib.util.find_spec(mod) is not None:
+            found[name] = (mod, help_)
+    return found
+
+
+def build_parser() -> tuple[argparse.ArgumentParser, dict[str, object]]:
+
+    parser = argparse.ArgumentParser(prog="exo-rt", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    modules: dict[str, object] = {}
+    for name, (mod_name, help_) in _available().items():
+        module = importlib.import_module(mod_name)
+        p = sub.add_parser(name, help=help_, description=help_)
+        module.configure(p)
+        modules[name] = module
+    return parser, modules
+
+
+def main(argv: list[str] | None = None) -> int:
+
+    parser, modules = build_parser()
+    args = parser.parse_args(argv)
+    return int(modules[args.command].run(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
