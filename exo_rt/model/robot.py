@@ -1,0 +1,356 @@
+"""Robot model terms for the controllers and the plant: M(q, p), h(q, q̇, p), B(q), W, Y0.
+
+The paper's plant (eqs. 6, 11) is  M(q) q̈ + h(q, q̇) = τ + B(q) f,  and with the load parameters
+p entering linearly (section 3)  M q̈ + h = Y0(q, q̇, q̈) + W(q, q̇, q̈) p.  Y0 is the RNEA of the
+KNOWN robot (no load) and W is taken from Pinocchio's joint-torque regressor: the ten columns of
+the load body mapped onto p = [m_l, j_l, h_g m_l, h_g² m_l] by a fixed 10x4 matrix (LoadSpec).
+Passive joint springs/dampers (the 1-DOF mass-spring-damper of section 2.2) are part of h and Y0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from .actuators import Actuator
+
+_CUFF_COMPONENTS = {"tx": 0, "ty": 1, "tz": 2, "rx": 3, "ry": 4, "rz": 5}
+
+
+@dataclass(frozen=True)
+class LoadSpec:
+    """A rigid load fixed on one body of the known robot.
+
+    ``body``: the URDF link carrying the load. ``axis``: unit direction, in that link's frame, from
+    the link frame origin to the load's COM (the COM sits at h_g·axis). The load's inertia about its
+    own COM is j_l about every axis. p = [m_l, j_l, h_g m_l, h_g² m_l] (paper section 3).
+    """
+
+    body: str
+    axis: tuple[float, float, float]
+    # Filled by RobotModel from the link's placement in its joint: the map pi = P p (10x4).
+    P: np.ndarray = field(default=None, repr=False, compare=False)  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        axis = np.asarray(self.axis, dtype=np.float64)
+        if axis.shape != (3,) or not np.all(np.isfinite(axis)):
+            raise ValueError(f"LoadSpec {self.body!r}: axis must be 3 finite numbers, "
+                             f"got {self.axis!r}")
+        norm = float(np.linalg.norm(axis))
+        if abs(norm - 1.0) > 1e-9:
+            raise ValueError(f"LoadSpec {self.body!r}: axis must be a unit vector, |axis| = {norm}")
+        object.__setattr__(self, "axis", tuple(float(x) for x in axis))
+        if self.P is None:
+            object.__setattr__(self, "P", load_param_map(axis, pin.SE3.Identity()))
+        else:
+            P = np.array(self.P, dtype=np.float64)
+            if P.shape != (10, 4):
+                raise ValueError(f"LoadSpec {self.body!r}: P must be (10, 4), got {P.shape}")
+            P.setflags(write=False)
+            object.__setattr__(self, "P", P)
+
+    def pi_from_p(self, p: np.ndarray) -> np.ndarray:
+        """The load's Pinocchio dynamic parameters [m, mc, I_origin] (10,) in its JOINT frame."""
+        p = np.asarray(p, dtype=np.float64)
+        if p.shape != (4,):
+            raise ValueError(f"load parameters p must have shape (4,), got {p.shape}")
+        return self.P @ p
+
+    def placed(self, link_in_joint: pin.SE3) -> "LoadSpec":
+        """The same load with P expressed in the joint frame that carries the link."""
+        return LoadSpec(self.body, self.axis, load_param_map(np.array(self.axis), link_in_joint))
+
+
+def load_param_map(axis: np.ndarray, link_in_joint: pin.SE3) -> np.ndarray:
+    """10x4 matrix P with pi = P p, pi = [m, m c_x, m c_y, m c_z, Ixx, Ixy, Iyy, Ixz, Iyz, Izz].
+
+    With t, R the link frame in its joint frame and w = R·axis, the COM is c = t + h_g w, so
+    m c = m_l t + (h_g m_l) w and the inertia about the joint origin (parallel axis),
+    I = j_l 1 + m_l(|t|² 1 - t tᵀ) + h_g m_l (2 t·w 1 - t wᵀ - w tᵀ) + h_g² m_l (1 - w wᵀ),
+    is linear in p.
+    """
+    t = np.array(link_in_joint.translation, dtype=np.float64)
+    w = np.array(link_in_joint.rotation, dtype=np.float64) @ axis
+    eye = np.eye(3)
+    blocks = {  # coefficient matrices of the rotational inertia, by column of p
+        0: t @ t * eye - np.outer(t, t),
+        1: eye,
+        2: 2.0 * (t @ w) * eye - np.outer(t, w) - np.outer(w, t),
+        3: eye - np.outer(w, w),
+    }
+    P = np.zeros((10, 4))
+    P[0, 0] = 1.0
+    P[1:4, 0] = t
+    P[1:4, 2] = w
+    sym = ((0, 0), (0, 1), (1, 1), (0, 2), (1, 2), (2, 2))  # Pinocchio's order of I entries
+    for row, (i, j) in enumerate(sym, start=4):
+        for col, block in blocks.items():
+            P[row, col] = block[i, j]
+    P.setflags(write=False)
+    return P
+
+
+class ModelData:
+    """Preallocated workspace for one RobotModel. One per thread / per user of the terms."""
+
+    def __init__(self, robot: "RobotModel") -> None:
+        n, k, m = robot.nv, robot.n_load_params, len(robot.link_names)
+        self.data = robot.model.createData()            # known robot: Y0, regressor, B
+        self._model_p = robot.model.copy()               # load inertia set from p here
+        self._data_p = self._model_p.createData()
+        self._p_last = np.full(k, np.nan)                # NaN: nothing set yet
+        self.M = np.zeros((n, n))
+        self.h = np.zeros(n)
+        self.B = np.zeros((n, m))
+        self.W = np.zeros((n, k))
+        self.Y0 = np.zeros(n)
+        self.passive = np.zeros(n)
+
+
+class RobotModel:
+    """Immutable model of the KNOWN robot (no load) plus its load spec, cuffs and actuators."""
+
+    def __init__(self, model: pin.Model, joint_names: Sequence[str], link_names: Sequence[str],
+                 cuff_frame_ids: Sequence[int], cuff_components: Sequence[int],
+                 load: LoadSpec | None, load_joint_id: int, actuators: Sequence[Actuator],
+                 p_true: np.ndarray, passive_stiffness: np.ndarray, passive_damping: np.ndarray,
+                 name: str = "robot") -> None:
+        self._model = model
+        self.name = name
+        self.joint_names: tuple[str, ...] = tuple(joint_names)
+        self.link_names: tuple[str, ...] = tuple(link_names)
+        self.cuff_frame_ids: tuple[int, ...] = tuple(int(i) for i in cuff_frame_ids)
+        self.cuff_components: tuple[int, ...] = tuple(int(i) for i in cuff_components)
+        self.load = load
+        self.load_joint_id = int(load_joint_id)
+        self.actuators: tuple[Actuator, ...] = tuple(actuators)
+        self.p_true = _frozen(p_true)
+        self.passive_stiffness = _frozen(passive_stiffness)
+        self.passive_damping = _frozen(passive_damping)
+        self._has_passive = bool(np.any(self.passive_stiffness) or np.any(self.passive_damping))
+        self.joint_limits = _frozen(np.column_stack(
+            [model.lowerPositionLimit, model.upperPositionLimit]))
+        if load is not None:
+            self._pi_known = _frozen(model.inertias[load_joint_id].toDynamicParameters())
+            self._load_cols = slice(10 * (load_joint_id - 1), 10 * load_joint_id)
+
+    # -- read-only views -------------------------------------------------------------------
+    @property
+    def model(self) -> pin.Model:
+        """The known robot's pin.Model. Treat as read-only (use true_model for a loaded copy)."""
+        return self._model
+
+    @property
+    def nv(self) -> int:
+        return self._model.nv
+
+    @property
+    def n_load_params(self) -> int:
+        return 0 if self.load is None else 4
+
+    def create_data(self) -> ModelData:
+        return ModelData(self)
+
+    # -- per-cycle terms ---------------------------------------------------------------------
+    def mass_matrix(self, data: ModelData, q: np.ndarray, p: np.ndarray | None) -> np.ndarray:
+        """M(q, p) (n, n), symmetric (eq. 6 with the load of section 3). p=None: no load."""
+        self._check_vec(q, "q")
+        model, pdata = self._select(data, p)
+        np.copyto(data.M, pin.crba(model, pdata, q))
+        # crba's contract is the upper triangle; mirror it so M is exactly symmetric.
+        data.M += data.M.T
+        data.M *= 0.5
+        return data.M
+
+    def nonlinear(self, data: ModelData, q: np.ndarray, v: np.ndarray,
+                  p: np.ndarray | None) -> np.ndarray:
+        """h(q, q̇, p) = C q̇ + G + passive (eq. 6), with load parameters p (None: no load)."""
+        self._check_vec(q, "q")
+        self._check_vec(v, "v")
+        model, pdata = self._select(data, p)
+        np.copyto(data.h, pin.nonLinearEffects(model, pdata, q, v))
+        if self._has_passive:
+            data.h += self.passive_torque(q, v, data.passive)
+        return data.h
+
+    def cuff_map(self, data: ModelData, q: np.ndarray) -> np.ndarray:
+        """B(q) (n, m): column i is the cuff i frame Jacobian row of its moment axis (pitch for
+        exo7, LOCAL_WORLD_ALIGNED), so B f is the generalized force of the cuff moments f (eq. 6).
+        """
+        self._check_vec(q, "q")
+        model, d = self._model, data.data
+        pin.computeJointJacobians(model, d, q)
+        for i, (fid, comp) in enumerate(zip(self.cuff_frame_ids, self.cuff_components)):
+            data.B[:, i] = pin.getFrameJacobian(model, d, fid, pin.LOCAL_WORLD_ALIGNED)[comp]
+        return data.B
+
+    def load_regressor(self, data: ModelData, q: np.ndarray, v: np.ndarray,
+                       a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(W (n, 4), Y0 (n,)) with M(q,p) a + h(q,v,p) = Y0 + W p (section 3, eq. 13 onward).
+
+        W: columns of pin.computeJointTorqueRegressor for the load body times LoadSpec.P.
+        """
+        self._check_vec(q, "q")
+        self._check_vec(v, "v")
+        self._check_vec(a, "a")
+        model, d = self._model, data.data
+        if self.load is not None:
+            reg = pin.computeJointTorqueRegressor(model, d, q, v, a)
+            np.dot(reg[:, self._load_cols], self.load.P, out=data.W)
+        np.copyto(data.Y0, pin.rnea(model, d, q, v, a))
+        if self._has_passive:
+            data.Y0 += self.passive_torque(q, v, data.passive)
+        return data.W, data.Y0
+
+    def passive_torque(self, q: np.ndarray, v: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """Passive joint spring/damper torque K q + C q̇ (part of h). true_model does NOT hold it:
+        a plant built on true_model must add this term itself."""
+        np.multiply(self.passive_stiffness, q, out=out)
+        out += self.passive_damping * v
+        return out
+
+    def true_model(self, p: np.ndarray | None) -> pin.Model:
+        """A copy of the known model with the load inertia set from p (the plant's truth)."""
+        model = self._model.copy()
+        if p is not None and self.load is not None:
+            model.inertias[self.load_joint_id] = self._load_inertia(p, "true_model")
+        return model
+
+    # -- helpers -------------------------------------------------------------------------------
+    def _select(self, data: ModelData, p: np.ndarray | None) -> tuple[pin.Model, pin.Data]:
+        if p is None or self.load is None:
+            if p is not None and np.size(p) != 0:
+                raise ValueError(f"{self.name}: has no load, p must be None or empty, "
+                                 f"got shape {np.shape(p)}")
+            return self._model, data.data
+        if np.shape(p) != (4,):
+            raise ValueError(f"{self.name}: load parameters p must have shape (4,), "
+                             f"got {np.shape(p)}")
+        # Resetting the inertia costs an allocation: only do it when p changed.
+        if not np.array_equal(p, data._p_last):
+            data._model_p.inertias[self.load_joint_id] = self._load_inertia(p, "p")
+            np.copyto(data._p_last, p)
+        return data._model_p, data._data_p
+
+    def _load_inertia(self, p: np.ndarray, where: str) -> pin.Inertia:
+        assert self.load is not None
+        pi = self._pi_known + self.load.P @ np.asarray(p, dtype=np.float64)
+        if not np.all(np.isfinite(pi)) or abs(pi[0]) < 1e-12:
+            raise ValueError(f"{self.name}: load parameters {where}={np.asarray(p)!r} give body "
+                             f"{self.load.body!r} a total mass {pi[0]!r}: must be finite, non-zero")
+        return pin.Inertia.FromDynamicParameters(pi)
+
+    def _check_vec(self, x: np.ndarray, name: str) -> None:
+        if np.shape(x) != (self._model.nv,):
+            raise ValueError(f"{self.name}: {name} must have shape ({self._model.nv},), "
+                             f"got {np.shape(x)}")
+
+
+def _frozen(x: np.ndarray) -> np.ndarray:
+    arr = np.array(x, dtype=np.float64)
+    arr.setflags(write=False)
+    return arr
+
+
+def from_urdf(path: str | Path, joint_names: Sequence[str], cuff_links: Sequence[str],
+              load: LoadSpec | None, actuators: Sequence[Actuator], *,
+              p_true: Sequence[float] | None = None,
+              cuff_placements: Sequence[pin.SE3] | None = None,
+              cuff_components: Sequence[str] | None = None,
+              passive_stiffness: Sequence[float] | None = None,
+              passive_damping: Sequence[float] | None = None,
+              name: str | None = None) -> RobotModel:
+    """Build a RobotModel from a URDF of the known robot (no load).
+
+    ``joint_names`` must list every moving joint of the URDF in Pinocchio's order (it becomes q's
+    order). ``cuff_links``: one link per cuff (order of f); ``cuff_components``: which Jacobian row
+    the cuff acts along ("ry" pitch moment by default, "tx" for a linear force, ...).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"URDF not found: {path}")
+    try:
+        model = pin.buildModelFromUrdf(str(path))
+    except (RuntimeError, ValueError) as exc:
+        raise ValueError(f"{path}: cannot parse URDF: {exc}") from exc
+    where = name or path.stem
+    _check_joints(model, list(joint_names), where)
+    n = model.nv
+
+    m = len(cuff_links)
+    placements = list(cuff_placements) if cuff_placements is not None else [pin.SE3.Identity()] * m
+    comps = list(cuff_components) if cuff_components is not None else ["ry"] * m
+    if len(placements) != m or len(comps) != m:
+        raise ValueError(f"{where}: cuff_placements/cuff_components need {m} entries "
+                         f"(one per cuff link), got {len(placements)}/{len(comps)}")
+    frame_ids, comp_ids = [], []
+    for link, placement, comp in zip(cuff_links, placements, comps):
+        if comp not in _CUFF_COMPONENTS:
+            raise ValueError(f"{where}: cuff on {link!r}: component must be one of "
+                             f"{sorted(_CUFF_COMPONENTS)}, got {comp!r}")
+        lid = _link_frame(model, link, where, "cuff link")
+        lf = model.frames[lid]
+        frame = pin.Frame(f"cuff_{link}", lf.parentJoint, lid, lf.placement * placement,
+                          pin.FrameType.OP_FRAME)
+        frame_ids.append(model.addFrame(frame))
+        comp_ids.append(_CUFF_COMPONENTS[comp])
+
+    load_jid = 0
+    if load is not None:
+        lid = _link_frame(model, load.body, where, "load body")
+        load_jid = model.frames[lid].parentJoint
+        if load_jid == 0:
+            raise ValueError(f"{where}: load body {load.body!r} is fixed to the world; "
+                             "its load cannot enter the dynamics")
+        load = load.placed(model.frames[lid].placement)
+        pt = np.zeros(4) if p_true is None else np.asarray(p_true, dtype=np.float64)
+        if pt.shape != (4,):
+            raise ValueError(f"{where}: p_true must have shape (4,), got {pt.shape}")
+    else:
+        if p_true is not None and len(p_true) != 0:
+            raise ValueError(f"{where}: p_true given but there is no load")
+        pt = np.zeros(0)
+
+    acts = tuple(actuators)
+    if [a.joint for a in acts] != list(joint_names):
+        raise ValueError(f"{where}: actuators must be one per joint in joint order "
+                         f"{list(joint_names)}, got joints {[a.joint for a in acts]}")
+    stiff = _vec_or_zeros(passive_stiffness, n, "passive_stiffness", where)
+    damp = _vec_or_zeros(passive_damping, n, "passive_damping", where)
+    return RobotModel(model, joint_names, cuff_links, frame_ids, comp_ids, load, load_jid, acts,
+                      pt, stiff, damp, name=where)
+
+
+def _check_joints(model: pin.Model, joint_names: list[str], where: str) -> None:
+    moving = [model.names[j] for j in range(1, model.njoints)]
+    unknown = [j for j in joint_names if j not in moving]
+    if unknown:
+        raise ValueError(f"{where}: unknown joint name(s) {unknown}; the URDF's moving joints "
+                         f"are {moving}")
+    if joint_names != moving:
+        raise ValueError(f"{where}: joint_names must list every moving joint in the model's order "
+                         f"{moving}, got {joint_names}")
+    if model.nq != model.nv:
+        raise ValueError(f"{where}: only 1-DOF revolute/prismatic joints are supported "
+                         f"(nq={model.nq} != nv={model.nv}; continuous or free joints present)")
+
+
+def _link_frame(model: pin.Model, link: str, where: str, what: str) -> int:
+    for fid, frame in enumerate(model.frames):
+        if frame.name == link and frame.type == pin.FrameType.BODY:
+            return fid
+    bodies = [f.name for f in model.frames if f.type == pin.FrameType.BODY]
+    raise ValueError(f"{where}: unknown {what} {link!r}; links are {bodies}")
+
+
+def _vec_or_zeros(x: Sequence[float] | None, n: int, name: str, where: str) -> np.ndarray:
+    if x is None:
+        return np.zeros(n)
+    arr = np.asarray(x, dtype=np.float64)
+    if arr.shape != (n,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{where}: {name} must be {n} finite numbers, got shape {arr.shape}")
+    return arr
