@@ -1,0 +1,314 @@
+"""Least-squares adaptation of the load parameters (eq. 27) with the filter of eqs. 34, 35,
+in the paper's form or with the project's safeguards, plus an excitation monitor.
+
+Discretisation (both modes) in information form, P = H⁻¹:
+
+    P_{k+1} = P_k + dt W_fᵀ W_f  [− β dt (P_k − P0) when safeguarded]
+    H_{k+1} = P_{k+1}⁻¹ (symmetrised)
+    p̂_{k+1} = p̂_k − dt H_{k+1} W_fᵀ ε_f
+
+With ε = W p̃ this gives P_{k+1} p̃_{k+1} = P_k p̃_k (recursive least squares), hence
+V = p̃ᵀ H⁻¹ p̃ (eq. 28) is non-increasing step by step, mirroring V̇ = −εᵀε (eqs. 29-31), and H
+stays symmetric positive definite because P only gains positive semidefinite terms.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import math
+from typing import Literal, Sequence
+
+import numpy as np
+
+from exo_rt.control.filters import FilterParams, RegressorFilter
+from exo_rt.control.types import FloatArray
+
+LOAD_PARAM_NAMES: tuple[str, ...] = ("m_l", "j_l", "h_g m_l", "h_g^2 m_l")
+
+
+@dataclass(frozen=True)
+class AdaptationSettings:
+    """Settings of eq. 27 (defaults: the paper's eq. 37 and section 4 values).
+
+    mode "paper": eq. 27 unchanged. mode "safeguarded" adds
+      - bounded forgetting toward the initial information, dP/dt = WᵀW − β (P − P0), P0 = H0⁻¹.
+        Chosen over resetting because it is continuous, keeps H ≤ H0 (no wind-up in directions
+        the motion never excites, e.g. m_l with a fixed hip axis) and keeps
+        H ≥ (P0 + sup|W|²/β)⁻¹ (learning never stops, so a load picked up later is tracked with
+        a memory of about 1/β seconds). With P ≥ P0 it still gives V̇ = −εᵀε − β p̃ᵀ(P−P0)p̃ ≤ 0.
+      - projection of p̂ onto physically consistent loads (see `project_physical`),
+      - freeze-and-revert on non-finite ε, W, p̂ or H (counted in `frozen_count`).
+    k_c: correction gain of F_c = −K_c e (NOTES.md sign), used by the law, not here.
+    """
+
+    mode: Literal["paper", "safeguarded"] = "paper"
+    H0: float | Sequence[float] = 200.0
+    p_hat0: tuple[float, ...] = (60.0, 0.6, 10.0, 5.1)
+    k_c: float = 50.0
+    filter: FilterParams | None = field(default_factory=FilterParams)
+    forgetting: float = 0.5
+    project: bool = True
+    excitation_forgetting: float = 0.0
+    rank_rtol: float = 1e-6
+    p_bound: float = 1e4
+    eps_bound: float = 1e6
+    param_names: tuple[str, ...] = LOAD_PARAM_NAMES
+
+    def __post_init__(self) -> None:
+        w = "AdaptationSettings"
+        if self.mode not in ("paper", "safeguarded"):
+            raise ValueError(f"{w}.mode: must be 'paper' or 'safeguarded', got {self.mode!r}")
+        for name in ("k_c", "forgetting", "excitation_forgetting"):
+            val = getattr(self, name)
+            if not (math.isfinite(val) and val >= 0):
+                raise ValueError(f"{w}.{name}: must be finite and >= 0, got {val!r}")
+        for name in ("rank_rtol", "p_bound", "eps_bound"):
+            val = getattr(self, name)
+            if not (math.isfinite(val) and val > 0):
+                raise ValueError(f"{w}.{name}: must be finite and > 0, got {val!r}")
+        if not np.all(np.isfinite(self.p_hat0)):
+            raise ValueError(f"{w}.p_hat0: must be finite, got {self.p_hat0}")
+        if len(self.param_names) != len(self.p_hat0):
+            raise ValueError(f"{w}.param_names: {len(self.param_names)} names for "
+                             f"{len(self.p_hat0)} parameters in p_hat0")
+
+    def h0_matrix(self) -> FloatArray:
+        n_p = len(self.p_hat0)
+        h0 = np.asarray(self.H0, dtype=np.float64)
+        if h0.ndim == 0:
+            h0 = np.eye(n_p) * float(h0)
+        elif h0.shape == (n_p,):
+            h0 = np.diag(h0)
+        elif h0.shape != (n_p, n_p):
+            raise ValueError(f"AdaptationSettings.H0: must be a scalar, ({n_p},) or ({n_p},{n_p}), "
+                             f"got shape {h0.shape}")
+        if not np.allclose(h0, h0.T) or np.any(np.linalg.eigvalsh(0.5 * (h0 + h0.T)) <= 0):
+            raise ValueError("AdaptationSettings.H0: must be symmetric positive definite")
+        return h0.copy()
+
+
+def project_physical(p: FloatArray) -> bool:
+    """Project p = [m_l, j_l, h_g m_l, h_g² m_l] in place onto physically consistent loads.
+
+    The set is {j_l ≥ 0} × {m_l ≥ 0, s ≥ 0, m_l·s ≥ c²} (c = h_g m_l, s = h_g² m_l). The second
+    factor is a second-order cone in the coordinates T = (m+s)/√2, X = (m−s)/√2, y = √2 c
+    (m s − c² = (T² − X² − y²)/2), so the projection is the closed-form cone projection in the
+    metric dm² + 2 dc² + ds²; j_l is clipped at 0. Returns True if p was changed.
+    """
+    changed = False
+    if p[1] < 0.0:
+        p[1] = 0.0
+        changed = True
+    m, c, s = p[0], p[2], p[3]
+    t = (m + s) * 0.7071067811865476
+    x = (m - s) * 0.7071067811865476
+    y = c * 1.4142135623730951
+    r = math.hypot(x, y)
+    # Points the projection itself put on the boundary differ from it by rounding only.
+    if r <= t + 1e-12 * max(1.0, abs(t)):
+        return changed
+    if r <= -t:
+        p[0] = p[2] = p[3] = 0.0
+        return True
+    alpha = 0.5 * (t + r)
+    x *= alpha / r
+    y *= alpha / r
+    p[0] = (alpha + x) * 0.7071067811865476
+    p[3] = (alpha - x) * 0.7071067811865476
+    p[2] = y * 0.7071067811865476
+    return True
+
+
+def is_physical(p: FloatArray, tol: float = 1e-9) -> bool:
+    """m_l ≥ 0, j_l ≥ 0, h_g² m_l ≥ 0, m_l·(h_g² m_l) ≥ (h_g m_l)² (to a relative tolerance)."""
+    m, j, c, s = (float(v) for v in p)
+    scale = max(1.0, abs(m * s), c * c)
+    return m >= -tol and j >= -tol and s >= -tol and m * s - c * c >= -tol * scale
+
+
+def _rref(a: FloatArray, tol: float) -> FloatArray:
+    """Reduced row echelon form (partial pivoting); rows below the rank are dropped."""
+    r = a.astype(np.float64, copy=True)
+    rows, cols = r.shape
+    lead = 0
+    for col in range(cols):
+        if lead >= rows:
+            break
+        piv = lead + int(np.argmax(np.abs(r[lead:, col])))
+        if abs(r[piv, col]) <= tol:
+            continue
+        r[[lead, piv]] = r[[piv, lead]]
+        r[lead] /= r[lead, col]
+        for i in range(rows):
+            if i != lead:
+                r[i] -= r[i, col] * r[lead]
+        lead += 1
+    return r[:lead]
+
+
+def format_combination(row: FloatArray, names: Sequence[str], tol: float = 1e-6) -> str:
+    """'j_l + h_g^2 m_l' style text for a coefficient row."""
+    parts: list[str] = []
+    for coef, name in zip(row, names):
+        if abs(coef) <= tol:
+            continue
+        mag = abs(coef)
+        txt = name if abs(mag - 1.0) <= tol else f"{mag:.4g} {name}"
+        sign = "-" if coef < 0 else "+"
+        parts.append(("-" + txt if sign == "-" else txt) if not parts else f" {sign} {txt}")
+    return "".join(parts) if parts else "0"
+
+
+class LSAdaptation:
+    """Eq. 27 on the filtered pair (eq. 34): dp̂/dt = −H W_fᵀ ε_f, dH/dt = −H W_fᵀ W_f H.
+
+    `step(eps, W)` filters then updates; `update(eps_f, W_f)` is the bare update (ideal tests).
+    State: p_hat, H (and P = H⁻¹), frozen flag/count, excitation information matrix.
+    """
+
+    def __init__(self, settings: AdaptationSettings, dt: float, n: int):
+        if not (dt > 0 and math.isfinite(dt)):
+            raise ValueError(f"LSAdaptation: dt must be finite and > 0, got {dt!r}")
+        self.settings = settings
+        self.dt = dt
+        self.n = n
+        self.n_p = n_p = len(settings.p_hat0)
+        if settings.mode == "safeguarded" and settings.project and n_p != 4 and n_p != 0:
+            raise ValueError("AdaptationSettings.project: the physical projection is defined for "
+                             f"p = [m_l, j_l, h_g m_l, h_g^2 m_l] (4 parameters), got {n_p}")
+        if settings.mode == "safeguarded" and settings.forgetting * dt >= 1.0:
+            raise ValueError(f"AdaptationSettings.forgetting: β·dt must be < 1, got "
+                             f"{settings.forgetting}·{dt}")
+        self._H0 = settings.h0_matrix()
+        self._P0 = np.linalg.inv(self._H0)
+        self.filter = (RegressorFilter(settings.filter, dt, n, n_p)
+                       if settings.filter is not None else None)
+        self.p_hat = np.zeros(n_p)
+        self.H = np.zeros((n_p, n_p))
+        self.P = np.zeros((n_p, n_p))
+        self.info = np.zeros((n_p, n_p))
+        self._good_p = np.zeros(n_p)
+        self._good_H = np.zeros((n_p, n_p))
+        self._good_P = np.zeros((n_p, n_p))
+        self._wtw = np.zeros((n_p, n_p))
+        self._wte = np.zeros(n_p)
+        self._dp = np.zeros(n_p)
+        self.frozen = False
+        self.frozen_count = 0
+        self.projected = False
+        self.diverged = False
+        self.reset()
+
+    def reset(self, p_hat0: FloatArray | None = None) -> None:
+        """Back to p̂(0), H(0) = H0, empty filter and excitation memory."""
+        p0 = np.asarray(self.settings.p_hat0 if p_hat0 is None else p_hat0, dtype=np.float64)
+        if p0.shape != (self.n_p,) or not np.all(np.isfinite(p0)):
+            raise ValueError(f"LSAdaptation.reset: p_hat0 must be finite with shape ({self.n_p},)")
+        self.p_hat[:] = p0
+        self.H[:] = self._H0
+        self.P[:] = self._P0
+        self.info.fill(0.0)
+        self._save_good()
+        self.frozen = False
+        self.frozen_count = 0
+        self.projected = False
+        self.diverged = False
+        if self.filter is not None:
+            self.filter.reset()
+
+    def _save_good(self) -> None:
+        self._good_p[:] = self.p_hat
+        self._good_H[:] = self.H
+        self._good_P[:] = self.P
+
+    def _revert(self) -> None:
+        self.p_hat[:] = self._good_p
+        self.H[:] = self._good_H
+        self.P[:] = self._good_P
+        self.frozen = True
+        self.frozen_count += 1
+
+    def step(self, eps: FloatArray, W: FloatArray) -> FloatArray:
+        """Filter (ε, W) with a/Λ(D) (eq. 34) and apply one update; returns p̂ (a view)."""
+        safeguarded = self.settings.mode == "safeguarded"
+        if safeguarded and not (np.all(np.isfinite(eps)) and np.all(np.isfinite(W))):
+            # Keep NaN out of the filter state too, or it would poison every later sample.
+            self._revert()
+            return self.p_hat
+        if self.filter is not None:
+            eps, W = self.filter.step(eps, W)
+        return self.update(eps, W)
+
+    def update(self, eps_f: FloatArray, W_f: FloatArray) -> FloatArray:
+        """One information-form step of eq. 27 on an already filtered pair; returns p̂."""
+        s = self.settings
+        dt = self.dt
+        safeguarded = s.mode == "safeguarded"
+        self.frozen = False
+        self.projected = False
+        if safeguarded and not (np.all(np.isfinite(eps_f)) and np.all(np.isfinite(W_f))):
+            self._revert()
+            return self.p_hat
+        np.dot(W_f.T, W_f, out=self._wtw)
+        self._wtw *= dt
+        if s.excitation_forgetting > 0.0:
+            self.info *= 1.0 - s.excitation_forgetting * dt
+        self.info += self._wtw
+        if safeguarded and s.forgetting > 0.0:
+            # P ← P − β dt (P − P0): a convex blend toward P0, then the new information.
+            self.P *= 1.0 - s.forgetting * dt
+            self.P += (s.forgetting * dt) * self._P0
+        self.P += self._wtw
+        self.P += self.P.T
+        self.P *= 0.5
+        self.H[:] = np.linalg.inv(self.P)
+        self.H += self.H.T
+        self.H *= 0.5
+        np.dot(W_f.T, eps_f, out=self._wte)
+        np.dot(self.H, self._wte, out=self._dp)
+        self._dp *= dt
+        self.p_hat -= self._dp
+        if safeguarded:
+            if s.project and self.n_p == 4:
+                self.projected = project_physical(self.p_hat)
+            if not (np.all(np.isfinite(self.p_hat)) and np.all(np.isfinite(self.H))):
+                self._revert()
+                return self.p_hat
+        self._save_good()
+        self.diverged = bool(np.max(np.abs(self.p_hat), initial=0.0) > s.p_bound
+                             or np.max(np.abs(eps_f), initial=0.0) > s.eps_bound
+                             or not np.all(np.isfinite(self.p_hat)))
+        return self.p_hat
+
+    def lyapunov(self, p_true: FloatArray) -> float:
+        """V = p̃ᵀ H⁻¹ p̃ (eq. 28), p̃ = p̂ − p."""
+        pt = self.p_hat - np.asarray(p_true, dtype=np.float64)
+        return float(pt @ self.P @ pt)
+
+    # --- excitation monitor -------------------------------------------------------------------
+
+    def excitation_rank(self) -> int:
+        """Numerical rank of the accumulated information ∫ W_fᵀ W_f dt."""
+        sv = np.linalg.svd(self.info, compute_uv=False)
+        if sv.size == 0 or sv[0] <= 0.0:
+            return 0
+        return int(np.sum(sv > self.settings.rank_rtol * sv[0]))
+
+    def identified_basis(self) -> FloatArray:
+        """Rows spanning the identified parameter combinations: the RREF basis of the range of
+        the information matrix (combinations c·p that the data pins down)."""
+        rank = self.excitation_rank()
+        if rank == 0:
+            return np.zeros((0, self.n_p))
+        _, _, vt = np.linalg.svd(self.info)
+        return _rref(vt[:rank], tol=1e-9)
+
+    def identified_combinations(self) -> list[str]:
+        """Readable identified combinations, e.g. ['j_l + h_g^2 m_l', 'h_g m_l'] for exo7."""
+        basis = self.identified_basis()
+        # Snap to clean coefficients: the structural dependencies are exact (0/1 entries).
+        return [format_combination(np.round(row, 6), self.settings.param_names) for row in basis]
+
+    def combination_values(self, p: FloatArray) -> FloatArray:
+        """The identified combinations evaluated at p (e.g. for p̂ and for p_true)."""
+        return self.identified_basis() @ np.asarray(p, dtype=np.float64)
