@@ -1,0 +1,319 @@
+"""python-can bus configuration and a loop-safe port around ``can.BusABC``.
+
+``BusConfig.from_dict`` parses one TOML ``[[bus]]`` table (errors name the key and the table);
+``open_bus(cfg)`` opens it through python-can and returns a ``CanPort`` that
+
+* never raises into the control loop on send: failures (``ENOBUFS`` on a full SocketCAN tx queue,
+  a closed bus, an FD frame on a classic bus) are counted and kept as ``BusEvent``s;
+* turns error frames (``msg.is_error_frame``; SocketCAN error class bits in ``arbitration_id``,
+  ``0x40`` bus-off, ``0x04`` controller problems, ``0x100`` restarted) into events and counters
+  instead of handing them out as data;
+* optionally mirrors every sent and received frame into a ``CanRecorder`` (non-blocking).
+
+Interfaces: ``socketcan`` (``can0``, ``vcan0``; bitrates are set on the link with ``ip``, see
+docs/can-setup.md), ``virtual`` (in-process), ``udp_multicast`` (cross-process where the kernel has
+no CAN; refused outside a private network namespace, see ``exo_rt.can.netns``), and any other
+python-can interface by name with its keyword arguments under ``options``.
+"""
+
+from __future__ import annotations
+
+import collections
+import errno
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import can
+
+from exo_rt.can.netns import MULTICAST_GROUP_V4, in_private_netns
+from exo_rt.can.recording import CanRecorder
+
+# SocketCAN error classes (linux/can/error.h), carried in an error frame's arbitration_id.
+CAN_ERR_TX_TIMEOUT = 0x001
+CAN_ERR_LOSTARB = 0x002
+CAN_ERR_CRTL = 0x004
+CAN_ERR_PROT = 0x008
+CAN_ERR_TRX = 0x010
+CAN_ERR_ACK = 0x020
+CAN_ERR_BUSOFF = 0x040
+CAN_ERR_BUSERROR = 0x080
+CAN_ERR_RESTARTED = 0x100
+
+# udp_multicast receive buffer: the default 208 KiB holds about 9 ms of 22 frames/ms, so one
+# scheduling gap of the receiver on 2 busy cores loses frames; 4 MiB holds a few hundred ms.
+UDP_MULTICAST_RCVBUF = 4 * 1024 * 1024
+
+BUS_KEYS = ("name", "interface", "channel", "bitrate", "data_bitrate", "fd", "options")
+
+
+class BusConfigError(ValueError):
+    """A bus table is malformed or asks for something the harness refuses."""
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    name: str
+    interface: str
+    channel: str | int | None = None
+    bitrate: int = 1_000_000
+    data_bitrate: int | None = None
+    fd: bool = False
+    options: Mapping[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], where: str = "[[bus]]",
+                  extra_keys: frozenset[str] = frozenset()) -> "BusConfig":
+        """Parse a ``[[bus]]`` table; ``extra_keys`` are keys another part (busload) consumes."""
+        if not isinstance(d, Mapping):
+            raise BusConfigError(f"{where}: expected a table, got {type(d).__name__}")
+        unknown = sorted(set(d) - set(BUS_KEYS) - extra_keys)
+        if unknown:
+            raise BusConfigError(f"{where}: unknown key(s) {unknown}; known: {list(BUS_KEYS)}")
+        name = _get(d, "name", str, where, required=True)
+        where = f"{where} {name!r}"
+        interface = _get(d, "interface", str, where, required=True)
+        channel = d.get("channel")
+        if channel is not None and not isinstance(channel, (str, int)):
+            raise BusConfigError(f"{where}: key 'channel' must be a string or integer, got {channel!r}")
+        bitrate = _get(d, "bitrate", int, where, default=1_000_000)
+        data_bitrate = _get(d, "data_bitrate", int, where, default=None)
+        fd = _get(d, "fd", bool, where, default=False)
+        options = _get(d, "options", Mapping, where, default={})
+        if bitrate <= 0:
+            raise BusConfigError(f"{where}: key 'bitrate' must be > 0, got {bitrate}")
+        if data_bitrate is not None:
+            if not fd:
+                raise BusConfigError(f"{where}: key 'data_bitrate' needs fd = true")
+            if data_bitrate < bitrate:
+                raise BusConfigError(
+                    f"{where}: key 'data_bitrate' ({data_bitrate}) is below 'bitrate' ({bitrate})")
+        clash = sorted(set(options) & {"interface", "channel", "bitrate", "data_bitrate", "fd"})
+        if clash:
+            raise BusConfigError(f"{where}: options {clash} must be top-level keys of the bus table")
+        return cls(name, interface, channel, bitrate, data_bitrate, fd, dict(options))
+
+
+def _get(d: Mapping[str, Any], key: str, typ: type, where: str, required: bool = False,
+         default: Any = None) -> Any:
+    if key not in d:
+        if required:
+            raise BusConfigError(f"{where}: missing key {key!r}")
+        return default
+    value = d[key]
+    ok = isinstance(value, typ) and not (typ is int and isinstance(value, bool))
+    if not ok:
+        raise BusConfigError(f"{where}: key {key!r} must be {typ.__name__}, got {value!r}")
+    return value
+
+
+def parse_buses(tables: Any, where: str = "bus",
+                extra_keys: frozenset[str] = frozenset()) -> list[BusConfig]:
+    """All ``[[bus]]`` tables of a config; names must be unique."""
+    if not isinstance(tables, list) or not tables:
+        raise BusConfigError(f"{where}: expected one or more [[{where}]] tables")
+    buses = [BusConfig.from_dict(t, f"[[{where}]] #{i + 1}", extra_keys) for i, t in enumerate(tables)]
+    seen: set[str] = set()
+    for b in buses:
+        if b.name in seen:
+            raise BusConfigError(f"[[{where}]]: bus name {b.name!r} used twice")
+        seen.add(b.name)
+    return buses
+
+
+@dataclass(frozen=True)
+class BusEvent:
+    """Something on the bus that is not a data frame: error frame, bus-off, a failed send."""
+
+    kind: str  # "bus_off", "controller", "restarted", "error_frame", "send_failed", "recv_failed"
+    timestamp: float
+    error_class: int = 0
+    data: bytes = b""
+    detail: str = ""
+
+
+@dataclass
+class PortStats:
+    sent: int = 0
+    received: int = 0
+    send_failed: int = 0
+    send_enobufs: int = 0
+    recv_failed: int = 0
+    error_frames: int = 0
+    bus_off: int = 0
+    events_dropped: int = 0
+
+
+def classify_error_frame(msg: can.Message) -> str:
+    cls = msg.arbitration_id
+    if cls & CAN_ERR_BUSOFF:
+        return "bus_off"
+    if cls & CAN_ERR_RESTARTED:
+        return "restarted"
+    if cls & CAN_ERR_CRTL:
+        return "controller"
+    return "error_frame"
+
+
+class CanPort:
+    """A python-can bus that the 1 kHz loop can use without ever being thrown an exception."""
+
+    def __init__(self, bus: can.BusABC, config: BusConfig, recorder: CanRecorder | None = None,
+                 event_capacity: int = 1024, send_timeout: float = 0.0) -> None:
+        self.bus = bus
+        self.config = config
+        self.recorder = recorder
+        self.stats = PortStats()
+        self.bus_off = False  # latched by a bus-off error frame, cleared by "restarted"
+        self._events: collections.deque[BusEvent] = collections.deque(maxlen=event_capacity)
+        self._send_timeout = send_timeout
+        self._closed = False
+
+    # -- events ---------------------------------------------------------------------------
+    def _event(self, ev: BusEvent) -> None:
+        if len(self._events) == self._events.maxlen:
+            self.stats.events_dropped += 1  # oldest goes; the counters still tell the total
+        self._events.append(ev)
+
+    def pop_events(self) -> list[BusEvent]:
+        out = list(self._events)
+        self._events.clear()
+        return out
+
+    def _on_error_frame(self, msg: can.Message) -> None:
+        kind = classify_error_frame(msg)
+        self.stats.error_frames += 1
+        if kind == "bus_off":
+            self.stats.bus_off += 1
+            self.bus_off = True
+        elif kind == "restarted":
+            self.bus_off = False
+        self._event(BusEvent(kind, msg.timestamp, msg.arbitration_id, bytes(msg.data)))
+
+    # -- traffic --------------------------------------------------------------------------
+    def send(self, msg: can.Message) -> bool:
+        """Send without raising; False (counted, with an event) if the bus refused the frame."""
+        try:
+            self.bus.send(msg, timeout=self._send_timeout)
+        except (can.CanError, OSError, ValueError, TypeError) as exc:
+            self.stats.send_failed += 1
+            code = getattr(exc, "errno", None) or getattr(exc, "error_code", None)
+            if code == errno.ENOBUFS or "No buffer space" in str(exc):
+                self.stats.send_enobufs += 1
+            self._event(BusEvent("send_failed", msg.timestamp, 0, bytes(msg.data),
+                                 f"id 0x{msg.arbitration_id:X}: {type(exc).__name__}: {exc}"))
+            return False
+        self.stats.sent += 1
+        if self.recorder is not None:
+            self.recorder.put(msg, is_rx=False)
+        return True
+
+    def recv(self, timeout: float | None = 0.0) -> can.Message | None:
+        """Next data frame within ``timeout`` (error frames become events); None if none."""
+        while True:
+            try:
+                msg = self.bus.recv(timeout)
+            except (can.CanError, OSError, ValueError) as exc:
+                self.stats.recv_failed += 1
+                self._event(BusEvent("recv_failed", 0.0, detail=f"{type(exc).__name__}: {exc}"))
+                return None
+            if msg is None:
+                return None
+            if self.recorder is not None:
+                self.recorder.put(msg, is_rx=True)
+            if msg.is_error_frame:
+                self._on_error_frame(msg)
+                timeout = 0.0  # the error frame used up the wait; only collect what is queued
+                continue
+            self.stats.received += 1
+            return msg
+
+    def drain(self, max_frames: int = 256) -> list[can.Message]:
+        """Every data frame already queued, up to ``max_frames``, without waiting."""
+        out: list[can.Message] = []
+        while len(out) < max_frames:
+            msg = self.recv(0.0)
+            if msg is None:
+                break
+            out.append(msg)
+        return out
+
+    def shutdown(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self.bus.shutdown()
+
+    def __enter__(self) -> "CanPort":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.shutdown()
+
+
+def bus_kwargs(cfg: BusConfig) -> dict[str, Any]:
+    """Keyword arguments for ``can.Bus`` from a config (no checks on the namespace)."""
+    kw: dict[str, Any] = {"interface": cfg.interface}
+    if cfg.interface == "udp_multicast":
+        kw["channel"] = cfg.channel if cfg.channel is not None else MULTICAST_GROUP_V4
+        kw["fd"] = cfg.fd
+    elif cfg.interface == "socketcan":
+        # bitrates belong to the link (`ip link set can0 type can bitrate ...`), not the socket
+        kw["channel"] = cfg.channel if cfg.channel is not None else "can0"
+        kw["fd"] = cfg.fd
+    else:
+        if cfg.channel is not None:
+            kw["channel"] = cfg.channel
+        kw["bitrate"] = cfg.bitrate
+        if cfg.fd:
+            kw["fd"] = True
+            if cfg.data_bitrate is not None:
+                kw["data_bitrate"] = cfg.data_bitrate
+    kw.update(cfg.options)
+    kw.pop("receive_buffer_bytes", None)  # ours, applied after opening (udp_multicast only)
+    return kw
+
+
+def _enlarge_multicast_rcvbuf(bus: can.BusABC, size: int) -> None:
+    import socket
+
+    sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
+    if not isinstance(sock, socket.socket):
+        return
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, 33, size)  # SO_RCVBUFFORCE (root): past rmem_max
+    except OSError:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
+
+
+def check_multicast_allowed(cfg: BusConfig, allow_outside_netns: bool = False) -> None:
+    """Raise unless a udp_multicast bus would stay inside a private namespace."""
+    if cfg.interface != "udp_multicast":
+        return
+    if cfg.options.get("receive_own_messages"):
+        raise BusConfigError(f"bus {cfg.name!r}: udp_multicast does not support receive_own_messages")
+    if not allow_outside_netns and not in_private_netns():
+        raise BusConfigError(
+            f"bus {cfg.name!r}: refusing udp_multicast outside a private network namespace "
+            "(it would put frames on the LAN); run inside exo_rt.can.netns (NetnsSession / "
+            "netns_argv) or pass allow_multicast_outside_netns=True deliberately"
+        )
+
+
+def open_bus(cfg: BusConfig, allow_multicast_outside_netns: bool = False,
+             recorder: CanRecorder | None = None, event_capacity: int = 1024) -> CanPort:
+    """Open ``cfg`` through python-can; errors name the bus and the interface."""
+    check_multicast_allowed(cfg, allow_multicast_outside_netns)
+    kw = bus_kwargs(cfg)
+    try:
+        bus = can.Bus(**kw)
+    except Exception as exc:  # python-can raises many types; the caller needs the bus name
+        raise BusConfigError(
+            f"bus {cfg.name!r}: cannot open interface {cfg.interface!r} channel "
+            f"{kw.get('channel')!r}: {type(exc).__name__}: {exc}") from exc
+    if cfg.interface == "udp_multicast":
+        size = cfg.options.get("receive_buffer_bytes", UDP_MULTICAST_RCVBUF)
+        if not isinstance(size, int) or isinstance(size, bool) or size <= 0:
+            bus.shutdown()
+            raise BusConfigError(f"bus {cfg.name!r}: options.receive_buffer_bytes must be a "
+                                 f"positive integer, got {size!r}")
+        _enlarge_multicast_rcvbuf(bus, size)
+    return CanPort(bus, cfg, recorder=recorder, event_capacity=event_capacity)
