@@ -1,0 +1,267 @@
+"""Impedance control laws: proposed (eq. 7), common (eq. 3), adaptive (eq. 12 + eq. 27),
+fixed wrong load (eq. 7 with a fixed p), no control; and the `make_law` factory.
+
+All laws share: the desired-impedance generator of eq. 5 (q_d = q0 + δ), the model terms of
+`exo_rt.model` (M, h, B, W), a preallocated `ControlOutput` overwritten each `step`.
+
+The paper uses f, the link moments, directly as the forcing of the joint-space impedance (eqs. 5,
+7, 8: "local coordinates q ... are themselves considered as task space", f "of moment type"),
+while −B f cancels the physical coupling of eq. 6. That needs m = n, checked at construction.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from exo_rt.control.adaptation import AdaptationSettings, LSAdaptation
+from exo_rt.control.impedance import DesiredImpedance
+from exo_rt.control.types import (ControlInput, ControlOutput, FloatArray, ImpedanceParams,
+                                  check_input)
+
+
+class _ImpedanceLaw:
+    """Shared state and helpers: generator of eq. 5, model buffers, output."""
+
+    name = "base"
+
+    def __init__(self, robot: Any, dt: float, impedance: ImpedanceParams | None = None,
+                 check_inputs: bool = True, n_p_out: int | None = None, with_eps: bool = False):
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+            raise ValueError(f"{type(self).__name__}: dt must be finite and > 0, got {dt!r}")
+        self.robot = robot
+        self.dt = float(dt)
+        self.n = n = int(robot.nv)
+        self.m = m = len(robot.link_names)
+        if m != n:
+            raise ValueError(f"{type(self).__name__}: eq. 5 drives the joint-space impedance with "
+                             f"the link moments f, so m (links, {m}) must equal n (joints, {n})")
+        self.impedance = impedance if impedance is not None else ImpedanceParams()
+        md, cd, kd = self.impedance.vectors(n)
+        self._inv_md, self._cd, self._kd = 1.0 / md, cd, kd
+        self._cn, self._kn = cd / md, kd / md  # eq. 17
+        self.check_inputs = check_inputs
+        self.data = robot.create_data()
+        self.generator = DesiredImpedance(self.impedance, n, self.dt)
+        self.out = ControlOutput.zeros(n, n_p_out, with_eps)
+        self._M = np.zeros((n, n))
+        self._h = np.zeros(n)
+        self._B = np.zeros((n, m))
+        self._Bf = np.zeros(n)
+        self._r = np.zeros(n)   # the bracket of eq. 7 / 12: commanded joint acceleration
+        self._t1 = np.zeros(n)
+        self._t2 = np.zeros(n)
+        self._ed = np.zeros(n)  # ė
+
+    def reset(self) -> None:
+        """Re-arm the impedance generator from zero deviation (δ = δ̇ = 0)."""
+        self.generator.reset()
+
+    def _begin(self, inp: ControlInput) -> ControlOutput:
+        """Validate, run eq. 5, e = q − q_d, e0 = q − q0, ė = q̇ − q̇_d."""
+        if self.check_inputs:
+            check_input(inp, self.n, self.m, f"{type(self).__name__}.step(t={inp.t})")
+        o = self.out
+        self.generator.step(inp.q0, inp.v0, inp.a0, inp.f, o.q_d, o.v_d, o.a_d)
+        np.subtract(inp.q, o.q_d, out=o.e)
+        np.subtract(inp.q, inp.q0, out=o.e0)
+        np.subtract(inp.v, o.v_d, out=self._ed)
+        return o
+
+    def _model(self, inp: ControlInput, p: FloatArray | None) -> None:
+        """M(q,p), h(q,v,p), B(q), B f copied into this law's buffers (model views are transient)."""
+        r, d = self.robot, self.data
+        np.copyto(self._M, r.mass_matrix(d, inp.q, p))
+        np.copyto(self._h, r.nonlinear(d, inp.q, inp.v, p))
+        np.copyto(self._B, r.cuff_map(d, inp.q))
+        np.dot(self._B, inp.f, out=self._Bf)
+
+    def _eq7_bracket(self, inp: ControlInput) -> None:
+        """r = q̈0 − M_d⁻¹ (C_d ė0 + K_d e0 − f)  (eqs. 7, 12), into self._r."""
+        np.subtract(inp.v, inp.v0, out=self._t1)
+        self._t1 *= self._cd
+        np.multiply(self._kd, self.out.e0, out=self._t2)
+        self._t1 += self._t2
+        self._t1 -= inp.f
+        self._t1 *= self._inv_md
+        np.subtract(inp.a0, self._t1, out=self._r)
+
+    def _tau_from_bracket(self) -> None:
+        """τ = M r − B f + h (eq. 7 form), into out.tau."""
+        tau = self.out.tau
+        np.dot(self._M, self._r, out=tau)
+        tau -= self._Bf
+        tau += self._h
+
+
+def _load_vector(robot: Any, p: Any, where: str) -> FloatArray | None:
+    n_p = int(robot.n_load_params)
+    if n_p == 0:
+        return None
+    arr = np.asarray(robot.p_true if p is None else p, dtype=np.float64)
+    if arr.shape != (n_p,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{where}: load parameters p must be {n_p} finite numbers, got {p!r}")
+    return arr.copy()
+
+
+class ProposedLaw(_ImpedanceLaw):
+    """Eq. 7 with the known model: τ = M (q̈0 − M_d⁻¹(C_d ė0 + K_d e0 − f)) − B f + h.
+
+    Closed loop: M_d ë0 + C_d ė0 + K_d e0 = f (eq. 8) and, with eq. 5, M_d ë + C_d ė + K_d e = 0
+    (eq. 9). `p`: the model's load (default robot.p_true, the known-load case).
+    """
+
+    name = "proposed"
+
+    def __init__(self, robot: Any, dt: float, impedance: ImpedanceParams | None = None,
+                 p: FloatArray | None = None, check_inputs: bool = True):
+        super().__init__(robot, dt, impedance, check_inputs)
+        self.p = _load_vector(robot, p, type(self).__name__)
+
+    def step(self, inp: ControlInput) -> ControlOutput:
+        self._begin(inp)
+        self._model(inp, self.p)
+        self._eq7_bracket(inp)
+        self._tau_from_bracket()
+        return self.out
+
+
+class FixedLoadLaw(ProposedLaw):
+    """Eq. 7 with a fixed, wrong load p (what the adaptive law improves on)."""
+
+    name = "fixed_load"
+
+    def __init__(self, robot: Any, dt: float, p: FloatArray, impedance: ImpedanceParams | None = None,
+                 check_inputs: bool = True):
+        if p is None:
+            raise ValueError("FixedLoadLaw: p (the fixed, assumed load) is required")
+        super().__init__(robot, dt, impedance, p, check_inputs)
+
+
+class CommonLaw(_ImpedanceLaw):
+    """The paper's baseline, eq. 3 with J^T → B:
+    τ = −B f + h + M (q̈_d − M_d⁻¹ (C_d ė + K_d e + B f)),  e = q − q_d,
+    closed loop M_d ë + C_d ė + K_d e = −B f (eq. 4).
+
+    How q_d is produced: the exoskeleton has no predetermined path, so q_d comes from the
+    impedance relation driven by the measured f around the measured motion q0 — the same
+    generator as eq. 5: q_d = q0 + δ, q̇_d = q̇0 + δ̇, q̈_d = q̈0 + δ̈ with M_d δ̈ + C_d δ̇ + K_d δ = f.
+    When the daemon feeds q0 from the robot's own encoders (one sample old, NOTES.md), this is
+    exactly "q_d from eq. 4 computed from measured q and f". Unlike eq. 7, the interface moment
+    then acts as a disturbance on e (eq. 4), which is the paper's point.
+    """
+
+    name = "common"
+
+    def __init__(self, robot: Any, dt: float, impedance: ImpedanceParams | None = None,
+                 p: FloatArray | None = None, check_inputs: bool = True):
+        super().__init__(robot, dt, impedance, check_inputs)
+        self.p = _load_vector(robot, p, type(self).__name__)
+
+    def step(self, inp: ControlInput) -> ControlOutput:
+        o = self._begin(inp)
+        self._model(inp, self.p)
+        np.multiply(self._cd, self._ed, out=self._t1)
+        np.multiply(self._kd, o.e, out=self._t2)
+        self._t1 += self._t2
+        self._t1 += self._Bf
+        self._t1 *= self._inv_md
+        np.subtract(o.a_d, self._t1, out=self._r)
+        self._tau_from_bracket()
+        return o
+
+
+class NoControl(_ImpedanceLaw):
+    """τ = 0 (the robot is passive); q_d, e, e0 are still reported for comparison."""
+
+    name = "no_control"
+
+    def step(self, inp: ControlInput) -> ControlOutput:
+        self._begin(inp)
+        self.out.tau.fill(0.0)
+        return self.out
+
+
+class AdaptiveLaw(_ImpedanceLaw):
+    """Eq. 12 with the LS adaptation of eq. 27 (filter eqs. 34, 35):
+
+        τ = M̂ (q̈0 − M_d⁻¹ (C_d (q̇ − q̇0) + K_d (q − q0) − f)) − B f + ĥ + F_c,   F_c = −K_c e
+
+    M̂ = M(q, p̂), ĥ = h(q, q̇, p̂). F_c = −K_c e is the stabilising sign (NOTES.md); the paper's
+    F_c = K_c e lowers the closed-loop stiffness. Adaptation error (eq. 18 with that sign):
+
+        ε = M̂ (ë + C_n ė + K_n e) + K_c e = W (p̂ − p),   ë = q̈ − q̈_d,   W = W(q, q̇, q̈).
+
+    Order per step: τ_k and ε_k use p̂_k; then p̂_{k+1} is computed (reported in out.p_hat).
+    Diagnostics: frozen (bool), frozen_count, diverged, projected, eps_f_norm.
+    """
+
+    name = "adaptive"
+
+    def __init__(self, robot: Any, dt: float, impedance: ImpedanceParams | None = None,
+                 settings: AdaptationSettings | None = None, check_inputs: bool = True):
+        n_p = int(robot.n_load_params)
+        if n_p == 0:
+            raise ValueError(f"{type(self).__name__}: robot {getattr(robot, 'name', '?')!r} has "
+                             "no load parameters to adapt")
+        super().__init__(robot, dt, impedance, check_inputs, n_p_out=n_p, with_eps=True)
+        self.settings = settings if settings is not None else AdaptationSettings()
+        if len(self.settings.p_hat0) != n_p:
+            raise ValueError(f"{type(self).__name__}: AdaptationSettings.p_hat0 has "
+                             f"{len(self.settings.p_hat0)} entries, the robot has {n_p} load params")
+        self._kc = float(self.settings.k_c)
+        self.adaptation = self._make_adaptation()
+        self._p_used = np.zeros(n_p)
+        self._diag: dict[str, Any] = {}
+        self.out.diagnostics = self._diag
+        self.reset()
+
+    def _make_adaptation(self) -> Any:
+        return LSAdaptation(self.settings, self.dt, self.n)
+
+    def reset(self, p_hat0: FloatArray | None = None) -> None:
+        super().reset()
+        self.adaptation.reset(p_hat0)
+        np.copyto(self.out.p_hat, self.adaptation.p_hat)
+
+    @property
+    def p_hat(self) -> FloatArray:
+        return self.adaptation.p_hat
+
+    def _eps(self, inp: ControlInput) -> None:
+        """ε = M̂ (ë + C_n ė + K_n e) + K_c e (eq. 18, F_c = −K_c e), into out.eps."""
+        o = self.out
+        np.subtract(inp.a, o.a_d, out=self._t1)
+        np.multiply(self._cn, self._ed, out=self._t2)
+        self._t1 += self._t2
+        np.multiply(self._kn, o.e, out=self._t2)
+        self._t1 += self._t2
+        np.dot(self._M, self._t1, out=o.eps)
+        np.multiply(self._kc, o.e, out=self._t2)
+        o.eps += self._t2
+
+    def _control(self, inp: ControlInput) -> None:
+        o = self.out
+        np.copyto(self._p_used, self.adaptation.p_hat)
+        self._model(inp, self._p_used)
+        self._eq7_bracket(inp)
+        self._tau_from_bracket()
+        np.multiply(self._kc, o.e, out=self._t2)
+        o.tau -= self._t2  # F_c = −K_c e
+        self._eps(inp)
+
+    def step(self, inp: ControlInput) -> ControlOutput:
+        self._begin(inp)
+        self._control(inp)
+        W, _ = self.robot.load_regressor(self.data, inp.q, inp.v, inp.a)
+        ad = self.adaptation
+        ad.step(self.out.eps, W)
+        np.copyto(self.out.p_hat, ad.p_hat)
+        d = self._diag
+        d["frozen"] = ad.frozen
+        d["frozen_count"] = ad.frozen_count
+        d["diverged"] = ad.diverged
+        d["projected"] = ad.projected
+        return self.out
