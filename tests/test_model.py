@@ -278,3 +278,20 @@ def test_per_cycle_shape_errors():
     with pytest.raises(ValueError, match="total mass"):
         robot.mass_matrix(data, q, np.array([-6.0, 0, 0, 0]))  # cancels the 6 kg torso frame
 
+
+
+def test_mass_matrix_mirroring_fallback_gives_same_matrix():
+    """The upper-triangle mirroring path (for a crba binding that returns only the upper half)."""
+    robot = load_exo7()
+    data = robot.create_data()
+    q, _, _ = _random_state(robot, RNG)
+    expected = robot.mass_matrix(data, q, robot.p_true).copy()
+    object.__setattr__(robot, "_crba_symmetric", False)
+    np.testing.assert_array_equal(robot.mass_matrix(data, q, robot.p_true), expected)
+
+
+def test_non_finite_p_is_rejected():
+    robot = load_exo7()
+    data = robot.create_data()
+    with pytest.raises(ValueError, match="must be finite"):
+        robot.nonlinear(data, np.zeros(7), np.zeros(7), np.array([50.0, np.nan, 16.0, 5.12]))

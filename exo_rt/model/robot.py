@@ -9,6 +9,7 @@ Passive joint springs/dampers (the 1-DOF mass-spring-damper of section 2.2) are 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
@@ -102,7 +103,7 @@ class ModelData:
         self.data = robot.model.createData()            # known robot: Y0, regressor, B
         self._model_p = robot.model.copy()               # load inertia set from p here
         self._data_p = self._model_p.createData()
-        self._p_last = np.full(k, np.nan)                # NaN: nothing set yet
+        self._p_bytes = b""                              # bytes of the p last set: none yet
         self.M = np.zeros((n, n))
         self.h = np.zeros(n)
         self.B = np.zeros((n, m))
@@ -134,6 +135,12 @@ class RobotModel:
         self._has_passive = bool(np.any(self.passive_stiffness) or np.any(self.passive_damping))
         self.joint_limits = _frozen(np.column_stack(
             [model.lowerPositionLimit, model.upperPositionLimit]))
+        # Whether this Pinocchio's Python crba returns the mirrored matrix (4.x does): probed once
+        # so the per-cycle path skips the mirroring when it is not needed.
+        probe_q = pin.neutral(model) + 0.3
+        probe = pin.crba(model, model.createData(), probe_q)
+        self._crba_symmetric = bool(np.array_equal(probe, probe.T)) and model.nv > 0
+        self._strict_lower = np.tril_indices(model.nv, -1)
         if load is not None:
             self._pi_known = _frozen(model.inertias[load_joint_id].toDynamicParameters())
             self._load_cols = slice(10 * (load_joint_id - 1), 10 * load_joint_id)
@@ -161,9 +168,9 @@ class RobotModel:
         self._check_vec(q, "q")
         model, pdata = self._select(data, p)
         np.copyto(data.M, pin.crba(model, pdata, q))
-        # crba's contract is the upper triangle; mirror it so M is exactly symmetric.
-        data.M += data.M.T
-        data.M *= 0.5
+        if not self._crba_symmetric:
+            # crba's contract is the upper triangle; this binding did not mirror it.
+            data.M[self._strict_lower] = data.M.T[self._strict_lower]
         return data.M
 
     def nonlinear(self, data: ModelData, q: np.ndarray, v: np.ndarray,
@@ -230,16 +237,20 @@ class RobotModel:
         if np.shape(p) != (4,):
             raise ValueError(f"{self.name}: load parameters p must have shape (4,), "
                              f"got {np.shape(p)}")
-        # Resetting the inertia costs an allocation: only do it when p changed.
-        if not np.array_equal(p, data._p_last):
+        # Resetting the inertia allocates: only when p changed (bytes compare is the cheapest).
+        key = p.tobytes() if isinstance(p, np.ndarray) else np.asarray(p, np.float64).tobytes()
+        if key != data._p_bytes:
             data._model_p.inertias[self.load_joint_id] = self._load_inertia(p, "p")
-            np.copyto(data._p_last, p)
+            data._p_bytes = key
         return data._model_p, data._data_p
 
     def _load_inertia(self, p: np.ndarray, where: str) -> pin.Inertia:
         assert self.load is not None
-        pi = self._pi_known + self.load.P @ np.asarray(p, dtype=np.float64)
-        if not np.all(np.isfinite(pi)) or abs(pi[0]) < 1e-12:
+        p = np.asarray(p, dtype=np.float64)
+        pi = self.load.P @ p
+        pi += self._pi_known
+        # sum() of a 4-list is the cheapest finiteness test (NaN/inf propagate through it)
+        if not math.isfinite(sum(p.tolist())) or abs(pi[0]) < 1e-12:
             raise ValueError(f"{self.name}: load parameters {where}={np.asarray(p)!r} give body "
                              f"{self.load.body!r} a total mass {pi[0]!r}: must be finite, non-zero")
         return pin.Inertia.FromDynamicParameters(pi)
