@@ -295,3 +295,11 @@ def test_non_finite_p_is_rejected():
     data = robot.create_data()
     with pytest.raises(ValueError, match="must be finite"):
         robot.nonlinear(data, np.zeros(7), np.zeros(7), np.array([50.0, np.nan, 16.0, 5.12]))
+
+
+def test_robot_model_is_immutable():
+    robot = load_exo7()
+    with pytest.raises(AttributeError, match="immutable"):
+        robot.p_true = np.zeros(4)
+    with pytest.raises(ValueError):
+        robot.p_true[0] = 1.0  # read-only array

@@ -144,6 +144,13 @@ class RobotModel:
         if load is not None:
             self._pi_known = _frozen(model.inertias[load_joint_id].toDynamicParameters())
             self._load_cols = slice(10 * (load_joint_id - 1), 10 * load_joint_id)
+        self._sealed = True
+
+    def __setattr__(self, name: str, value: object) -> None:
+        # Shared by controllers and plant: a silent change would desynchronise them.
+        if getattr(self, "_sealed", False):
+            raise AttributeError(f"RobotModel is immutable: cannot set {name!r}")
+        object.__setattr__(self, name, value)
 
     # -- read-only views -------------------------------------------------------------------
     @property
