@@ -3,11 +3,16 @@ regressor filter (eqs. 34, 35) and the Lu-Meng baseline. No I/O, no clocks."""
 
 from exo_rt.control.adaptation import (AdaptationSettings, LSAdaptation, is_physical,
                                        project_physical)
+from exo_rt.control.baselines import LuMengLaw
 from exo_rt.control.filters import FilterParams, RegressorFilter
 from exo_rt.control.impedance import DesiredImpedance
+from exo_rt.control.laws import (AdaptiveLaw, CommonLaw, FixedLoadLaw, NoControl, ProposedLaw,
+                                 make_law)
 from exo_rt.control.types import ControlInput, ControlOutput, ImpedanceParams
 
 __all__ = [
-    "AdaptationSettings", "ControlInput", "ControlOutput", "DesiredImpedance", "FilterParams",
-    "ImpedanceParams", "LSAdaptation", "RegressorFilter", "is_physical", "project_physical",
+    "AdaptationSettings", "AdaptiveLaw", "CommonLaw", "ControlInput", "ControlOutput",
+    "DesiredImpedance", "FilterParams", "FixedLoadLaw", "ImpedanceParams", "LSAdaptation",
+    "LuMengLaw", "NoControl", "ProposedLaw", "RegressorFilter", "is_physical", "make_law",
+    "project_physical",
 ]

@@ -214,6 +214,7 @@ class AdaptiveLaw(_ImpedanceLaw):
         self._kc = float(self.settings.k_c)
         self.adaptation = self._make_adaptation()
         self._p_used = np.zeros(n_p)
+        self._s = np.zeros(self.n)
         self._diag: dict[str, Any] = {}
         self.out.diagnostics = self._diag
         self.reset()
@@ -233,12 +234,13 @@ class AdaptiveLaw(_ImpedanceLaw):
     def _eps(self, inp: ControlInput) -> None:
         """ε = M̂ (ë + C_n ė + K_n e) + K_c e (eq. 18, F_c = −K_c e), into out.eps."""
         o = self.out
-        np.subtract(inp.a, o.a_d, out=self._t1)
+        s = self._s
+        np.subtract(inp.a, o.a_d, out=s)
         np.multiply(self._cn, self._ed, out=self._t2)
-        self._t1 += self._t2
+        s += self._t2
         np.multiply(self._kn, o.e, out=self._t2)
-        self._t1 += self._t2
-        np.dot(self._M, self._t1, out=o.eps)
+        s += self._t2  # s = ë + C_n ė + K_n e, kept for the Lu-Meng baseline
+        np.dot(self._M, s, out=o.eps)
         np.multiply(self._kc, o.e, out=self._t2)
         o.eps += self._t2
 
@@ -252,8 +254,21 @@ class AdaptiveLaw(_ImpedanceLaw):
         o.tau -= self._t2  # F_c = −K_c e
         self._eps(inp)
 
+    def _estimate_unusable(self) -> bool:
+        """A non-finite p̂ (possible in the unguarded paper mode or Lu-Meng) cannot build M̂:
+        report NaN torques and `diverged` instead of raising, so the daemon's safety decides."""
+        if np.all(np.isfinite(self.adaptation.p_hat)):
+            return False
+        self.out.tau.fill(np.nan)
+        self.out.eps.fill(np.nan)
+        np.copyto(self.out.p_hat, self.adaptation.p_hat)
+        self._diag["diverged"] = True
+        return True
+
     def step(self, inp: ControlInput) -> ControlOutput:
         self._begin(inp)
+        if self._estimate_unusable():
+            return self.out
         self._control(inp)
         W, _ = self.robot.load_regressor(self.data, inp.q, inp.v, inp.a)
         ad = self.adaptation
@@ -265,3 +280,58 @@ class AdaptiveLaw(_ImpedanceLaw):
         d["diverged"] = ad.diverged
         d["projected"] = ad.projected
         return self.out
+
+
+_LAW_NAMES = ("proposed", "common", "ls_paper", "ls_safeguarded", "lu_meng", "fixed_load",
+              "no_control")
+
+
+def _coerce(value: Any, cls: type, key: str) -> Any:
+    if value is None or isinstance(value, cls):
+        return value
+    if isinstance(value, dict):
+        try:
+            return cls(**value)
+        except TypeError as exc:
+            raise ValueError(f"make_law: settings[{key!r}]: {exc}") from None
+    raise ValueError(f"make_law: settings[{key!r}] must be a {cls.__name__} or a dict, "
+                     f"got {type(value).__name__}")
+
+
+def make_law(name: str, robot: Any, dt: float, **settings: Any) -> Any:
+    """Build a law by name: proposed, common, ls_paper, ls_safeguarded, lu_meng, fixed_load,
+    no_control.
+
+    settings: impedance (ImpedanceParams or dict), adaptation (AdaptationSettings or dict; its
+    mode is set by the name for ls_*), p (model load for proposed/common, the fixed wrong load for
+    fixed_load, default the paper's p̂(0)), gamma (Lu-Meng gain), check_inputs (bool).
+    """
+    from exo_rt.control.baselines import LuMengLaw  # baselines build on this module
+
+    allowed = {"impedance", "adaptation", "p", "gamma", "check_inputs"}
+    unknown = sorted(set(settings) - allowed)
+    if unknown:
+        raise ValueError(f"make_law({name!r}): unknown settings {unknown}; allowed {sorted(allowed)}")
+    if name not in _LAW_NAMES:
+        raise ValueError(f"make_law: unknown law {name!r}; choose one of {list(_LAW_NAMES)}")
+    imp = _coerce(settings.get("impedance"), ImpedanceParams, "impedance")
+    adapt = _coerce(settings.get("adaptation"), AdaptationSettings, "adaptation")
+    check = bool(settings.get("check_inputs", True))
+    p = settings.get("p")
+    if name == "proposed":
+        return ProposedLaw(robot, dt, imp, p, check)
+    if name == "common":
+        return CommonLaw(robot, dt, imp, p, check)
+    if name == "no_control":
+        return NoControl(robot, dt, imp, check)
+    if name == "fixed_load":
+        wrong = p if p is not None else (adapt or AdaptationSettings()).p_hat0
+        return FixedLoadLaw(robot, dt, np.asarray(wrong, dtype=np.float64), imp, check)
+    if name in ("ls_paper", "ls_safeguarded"):
+        mode = "paper" if name == "ls_paper" else "safeguarded"
+        base = adapt or AdaptationSettings()
+        fields = {k: getattr(base, k) for k in base.__dataclass_fields__}
+        fields["mode"] = mode
+        return AdaptiveLaw(robot, dt, imp, AdaptationSettings(**fields), check)
+    kwargs = {} if settings.get("gamma") is None else {"gamma": settings["gamma"]}
+    return LuMengLaw(robot, dt, imp, adapt, check_inputs=check, **kwargs)

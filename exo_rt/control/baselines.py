@@ -1,0 +1,117 @@
+"""The inverse-inertia adaptive impedance baseline of Lu & Meng 1991 (the paper's ref. [9]).
+
+Same control law as eq. 12 (with F_c = −K_c e), different adaptation. From eq. 18,
+ε = M̂ s + K_c e = W p̃ with s = ë + C_n ė + K_n e, so the impedance error the law observes,
+
+    z = M_d (s + M̂⁻¹ K_c e) = M_d M̂⁻¹ W p̃ = Φ p̃,    Φ = M_d M̂⁻¹ W,
+
+is linear in p̃ through a regressor that needs the inverse of the estimated inertia matrix, and
+the gradient law p̂̇ = −Γ Φᵀ z makes ½ p̃ᵀ Γ⁻¹ p̃ non-increasing (−|z|²) — while M̂ is invertible.
+No projection and no guard: p̂ may leave the physical set, M̂ = M(q, p̂) may become singular
+(e.g. when j_l + h_g² m_l cancels the torso's own inertia) and then M̂⁻¹ W blows up (paper fig. 14).
+Each step really solves with M̂ and reports cond(M̂) in diagnostics["cond_M_hat"].
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from exo_rt.control.adaptation import AdaptationSettings
+from exo_rt.control.filters import RegressorFilter
+from exo_rt.control.laws import AdaptiveLaw
+from exo_rt.control.types import ControlInput, ControlOutput, FloatArray, ImpedanceParams
+
+
+class LuMengAdaptation:
+    """p̂̇ = −Γ Φ_fᵀ z_f with Γ = γ I, explicit Euler at dt, on the a/Λ(D)-filtered pair."""
+
+    def __init__(self, settings: AdaptationSettings, dt: float, n: int, gamma: float):
+        if not (np.isfinite(gamma) and gamma > 0):
+            raise ValueError(f"LuMengLaw: gamma must be finite and > 0, got {gamma!r}")
+        self.settings = settings
+        self.dt = dt
+        self.gamma = float(gamma)
+        self.n_p = len(settings.p_hat0)
+        self.filter = (RegressorFilter(settings.filter, dt, n, self.n_p)
+                       if settings.filter is not None else None)
+        self.p_hat = np.zeros(self.n_p)
+        self._g = np.zeros(self.n_p)
+        self.frozen, self.frozen_count, self.projected, self.diverged = False, 0, False, False
+        self.reset()
+
+    def reset(self, p_hat0: FloatArray | None = None) -> None:
+        self.p_hat[:] = self.settings.p_hat0 if p_hat0 is None else p_hat0
+        self.diverged = False
+        if self.filter is not None:
+            self.filter.reset()
+
+    def step(self, z: FloatArray, phi: FloatArray) -> FloatArray:
+        if self.filter is not None:
+            z, phi = self.filter.step(z, phi)
+        np.dot(phi.T, z, out=self._g)
+        self._g *= self.gamma * self.dt
+        self.p_hat -= self._g
+        self.diverged = bool(not np.all(np.isfinite(self.p_hat))
+                             or np.max(np.abs(self.p_hat)) > self.settings.p_bound)
+        return self.p_hat
+
+
+class LuMengLaw(AdaptiveLaw):
+    """Eq. 12 control with the Lu-Meng inverse-inertia adaptation (module docstring).
+
+    gamma: the adaptation gain Γ = γ I (the gradient law has no covariance to shrink).
+    Diagnostics: cond_M_hat (float, every step), singular (solve failed), diverged.
+    """
+
+    name = "lu_meng"
+
+    def __init__(self, robot: Any, dt: float, impedance: ImpedanceParams | None = None,
+                 settings: AdaptationSettings | None = None, gamma: float = 2000.0,
+                 check_inputs: bool = True):
+        self._gamma = gamma
+        super().__init__(robot, dt, impedance, settings, check_inputs)
+        n, n_p = self.n, self.adaptation.n_p
+        self._rhs = np.zeros((n, n_p + 1))
+        self._phi = np.zeros((n, n_p))
+        self._z = np.zeros(n)
+        self._md = 1.0 / self._inv_md
+
+    def _make_adaptation(self) -> Any:
+        return LuMengAdaptation(self.settings, self.dt, self.n, self._gamma)
+
+    def step(self, inp: ControlInput) -> ControlOutput:
+        self._begin(inp)
+        d = self._diag
+        if self._estimate_unusable():
+            d["cond_M_hat"] = float("nan")
+            return self.out
+        try:
+            self._control(inp)
+        except ValueError:
+            # The model refuses a load whose total body mass vanished: that is divergence too.
+            self.adaptation.p_hat.fill(np.nan)
+            self._estimate_unusable()
+            d["cond_M_hat"] = float("inf")
+            return self.out
+        W, _ = self.robot.load_regressor(self.data, inp.q, inp.v, inp.a)
+        n_p = self.adaptation.n_p
+        self._rhs[:, :n_p] = W
+        np.multiply(self._kc, self.out.e, out=self._rhs[:, n_p])
+        d["cond_M_hat"] = float(np.linalg.cond(self._M))
+        try:
+            x = np.linalg.solve(self._M, self._rhs)  # the inverse inertia the paper avoids
+            d["singular"] = False
+        except np.linalg.LinAlgError:
+            x = np.full_like(self._rhs, np.nan)
+            d["singular"] = True
+        np.multiply(self._md[:, None], x[:, :n_p], out=self._phi)
+        np.add(self._s, x[:, n_p], out=self._z)
+        self._z *= self._md
+        ad = self.adaptation
+        ad.step(self._z, self._phi)
+        np.copyto(self.out.p_hat, ad.p_hat)
+        d["diverged"] = ad.diverged
+        d["frozen"], d["frozen_count"], d["projected"] = False, 0, False
+        return self.out
