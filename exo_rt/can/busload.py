@@ -36,6 +36,7 @@ Config (TOML; bus keys as in ``exo_rt.can.bus.BusConfig``)::
     rate_hz = 1000          # control cycle, for every_cycle frames
     limit = 0.70            # refuse to start above this utilisation (default 0.70)
     dbc = ["../dbc/x.dbc"]  # relative to the config file
+    dbc_bus = "left"        # only messages whose DBC attribute Bus is "left", "both" or unset
     use_dbc_cycle_times = true
     [[bus.frame]]
     name = "Set_Input_Torque"   # a DBC message, or give id + length for an ad-hoc frame
@@ -55,7 +56,7 @@ from exo_rt.can.bus import BusConfig, BusConfigError
 
 DEFAULT_LIMIT = 0.70
 FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
-BUS_BUDGET_KEYS = frozenset({"rate_hz", "limit", "dbc", "use_dbc_cycle_times", "frame"})
+BUS_BUDGET_KEYS = frozenset({"rate_hz", "limit", "dbc", "dbc_bus", "use_dbc_cycle_times", "frame"})
 FRAME_KEYS = ("name", "id", "length", "extended", "fd", "brs", "every_cycle", "period_ms", "hz",
               "count")
 
@@ -213,6 +214,13 @@ def _dbc_cycle_ms(msg: Any) -> float | None:
     return float(ms) if ms else None
 
 
+def _message_bus(msg: Any) -> str:
+    """The message's ``Bus`` attribute (reference DBCs: "left", "right", "both"), "" if none."""
+    attrs = getattr(getattr(msg, "dbc", None), "attributes", None) or {}
+    attr = attrs.get("Bus")
+    return str(attr.value) if attr is not None else ""
+
+
 def _frame_from_table(t: Mapping[str, Any], where: str, messages: dict[str, Any],
                       bus: BusConfig, rate_hz: float) -> FrameSpec:
     if not isinstance(t, Mapping):
@@ -237,7 +245,8 @@ def _frame_from_table(t: Mapping[str, Any], where: str, messages: dict[str, Any]
     if fid < 0 or fid > (0x1FFFFFFF if extended else 0x7FF):
         raise BusLoadError(f"{where}: id 0x{fid:X} out of range for a "
                            f"{'29' if extended else '11'}-bit identifier")
-    fd = t.get("fd", bus.fd)
+    # a DBC message counts as FD only if the DBC says so (VFrameFormat) or it cannot be classic
+    fd = t.get("fd", bus.fd and (msg is None or bool(msg.is_fd) or length > 8))
     brs = t.get("brs", fd and bus.data_bitrate is not None)
     if fd and not bus.fd:
         raise BusLoadError(f"{where}: an FD frame on bus {bus.name!r}, which is not fd = true")
@@ -278,10 +287,14 @@ def parse_budget(table: Mapping[str, Any], where: str, base: Path) -> BusBudget:
     limit = _num(table, "limit", where, DEFAULT_LIMIT)
     if limit > 1.0:
         raise BusLoadError(f"{where}: key 'limit' is a fraction (0.70 = 70 %), got {limit}")
+    dbc_bus = table.get("dbc_bus")
+    if dbc_bus is not None and not isinstance(dbc_bus, str):
+        raise BusLoadError(f"{where}: key 'dbc_bus' must be a string, got {dbc_bus!r}")
     messages: dict[str, Any] = {}
     for db in _load_dbcs(table.get("dbc", []), base, where):
         for m in db.messages:
-            messages.setdefault(m.name, m)
+            if dbc_bus is None or _message_bus(m) in (dbc_bus, "both", ""):
+                messages.setdefault(m.name, m)
     frame_tables = table.get("frame", [])
     if not isinstance(frame_tables, list):
         raise BusLoadError(f"{where}: 'frame' must be [[bus.frame]] tables")
