@@ -207,8 +207,9 @@ class ChildHandle:
 class NetnsSession:
     """One private namespace, a supervisor in it, and any number of children (see module doc)."""
 
-    def __init__(self, start_timeout: float = 15.0) -> None:
+    def __init__(self, start_timeout: float = 15.0, keep_dir: bool = False) -> None:
         self.dir = Path(tempfile.mkdtemp(prefix="exo-rt-netns-"))
+        self._keep_dir = keep_dir  # children's output files; removed on close unless kept
         self._proc = subprocess.Popen(
             netns_argv([sys.executable, "-m", "exo_rt.can.netns", "supervise"]),
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=(self.dir / "supervisor.err").open("w"),
@@ -267,6 +268,8 @@ class NetnsSession:
         _kill_group(self._proc)
         if self._proc.stdout is not None:
             self._proc.stdout.close()
+        if not self._keep_dir:
+            shutil.rmtree(self.dir, ignore_errors=True)
 
     def __enter__(self) -> "NetnsSession":
         return self
