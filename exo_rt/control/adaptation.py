@@ -38,6 +38,12 @@ class AdaptationSettings:
         a memory of about 1/β seconds). With P ≥ P0 it still gives V̇ = −εᵀε − β p̃ᵀ(P−P0)p̃ ≤ 0.
       - projection of p̂ onto physically consistent loads (see `project_physical`),
       - freeze-and-revert on non-finite ε, W, p̂ or H (counted in `frozen_count`).
+    filter_form: eq. 34 filters ε and W and pairs them as if p̃ were constant; while p̂ moves
+      (H0 = 200 makes it move fast) a/Λ(D)[W p̃] ≠ (a/Λ(D)[W]) p̃ and the estimate drifts (measured
+      on exo7: h_g m_l → 26 instead of 16). "swapped" (default, both modes) filters the
+      p̂-free signal u = ε − W p̂ = −W p instead and forms ε_f = W_f p̂ + u_f = W_f (p̂ − p) with
+      the current p̂ (the usual filtered prediction error); identical to eq. 34 when p̂ is
+      constant. "eq34" keeps the literal form.
     k_c: correction gain of F_c = −K_c e (NOTES.md sign), used by the law, not here.
     """
 
@@ -46,7 +52,8 @@ class AdaptationSettings:
     p_hat0: tuple[float, ...] = (60.0, 0.6, 10.0, 5.1)
     k_c: float = 50.0
     filter: FilterParams | None = field(default_factory=FilterParams)
-    forgetting: float = 0.5
+    filter_form: Literal["swapped", "eq34"] = "swapped"
+    forgetting: float = 2.0
     project: bool = True
     excitation_forgetting: float = 0.0
     rank_rtol: float = 1e-6
@@ -56,6 +63,8 @@ class AdaptationSettings:
 
     def __post_init__(self) -> None:
         w = "AdaptationSettings"
+        if self.filter_form not in ("swapped", "eq34"):
+            raise ValueError(f"{w}.filter_form: must be 'swapped' or 'eq34', got {self.filter_form!r}")
         if self.mode not in ("paper", "safeguarded"):
             raise ValueError(f"{w}.mode: must be 'paper' or 'safeguarded', got {self.mode!r}")
         for name in ("k_c", "forgetting", "excitation_forgetting"):
@@ -193,6 +202,9 @@ class LSAdaptation:
         self._wtw = np.zeros((n_p, n_p))
         self._wte = np.zeros(n_p)
         self._dp = np.zeros(n_p)
+        self._wp = np.zeros(n)
+        self._u = np.zeros(n)
+        self._eps_f = np.zeros(n)
         self.frozen = False
         self.frozen_count = 0
         self.projected = False
@@ -235,9 +247,17 @@ class LSAdaptation:
             # Keep NaN out of the filter state too, or it would poison every later sample.
             self._revert()
             return self.p_hat
-        if self.filter is not None:
-            eps, W = self.filter.step(eps, W)
-        return self.update(eps, W)
+        if self.filter is None:
+            return self.update(eps, W)
+        if self.settings.filter_form == "eq34":
+            eps_f, W_f = self.filter.step(eps, W)
+            return self.update(eps_f, W_f)
+        np.dot(W, self.p_hat, out=self._wp)
+        np.subtract(eps, self._wp, out=self._u)   # = −W p: no p̂ inside, safe to filter
+        u_f, W_f = self.filter.step(self._u, W)
+        np.dot(W_f, self.p_hat, out=self._eps_f)
+        self._eps_f += u_f
+        return self.update(self._eps_f, W_f)
 
     def update(self, eps_f: FloatArray, W_f: FloatArray) -> FloatArray:
         """One information-form step of eq. 27 on an already filtered pair; returns p̂."""
