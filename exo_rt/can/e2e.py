@@ -106,8 +106,9 @@ class E2EProfile:
     data_id: bytes
 
     @classmethod
-    def from_codec(cls, codec: Codec, crc_signal: str | None = None,
-                   counter_signal: str | None = None) -> E2EProfile:
+    def from_codec(cls, codec: Codec, crc_signal: str | None = None, counter_signal: str | None = None,
+                   frame_id: int | None = None) -> E2EProfile:
+        """``frame_id`` overrides the DBC id (a node-id templated frame sharing the layout)."""
         if crc_signal is None or counter_signal is None:
             found = find_e2e_signals(codec)
             crc_signal = crc_signal or found[0]
@@ -118,8 +119,9 @@ class E2EProfile:
             raise E2EError(str(e)) from None
         if crc.length != 8:
             raise E2EError(f"message {codec.name}: CRC signal {crc_signal} has {crc.length} bits, need 8")
-        width = 2 if codec.frame_id < 0x800 else 4
-        return cls(codec.name, codec.frame_id, codec.length, crc, ctr, codec.frame_id.to_bytes(width, "little"))
+        fid = codec.frame_id if frame_id is None else frame_id
+        width = 2 if fid < 0x800 else 4
+        return cls(codec.name, fid, codec.length, crc, ctr, fid.to_bytes(width, "little"))
 
     def compute_crc(self, data: bytes | bytearray) -> int:
         k = self.crc.byte_index()
