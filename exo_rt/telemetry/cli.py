@@ -74,6 +74,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--count", type=_positive(int), help="exit after this many samples")
     p.add_argument("--seconds", type=_positive(float), help="exit after this long")
 
+    p = sub.add_parser("stats", help="delivery summary of one key as JSON (count, order, latency)")
+    p.add_argument("key", type=_key, help=f"one of {list(ALL_KEYS)}")
+    _add_zenoh_args(p)
+    p.add_argument("--count", type=_positive(int), help="exit after this many samples")
+    p.add_argument("--seconds", type=_positive(float), help="exit after this long")
+
     p = sub.add_parser("watch", help="live terminal dashboard")
     _add_zenoh_args(p)
     p.add_argument("--once", action="store_true",
@@ -119,6 +125,41 @@ def run_echo(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_stats(args: argparse.Namespace) -> int:
+    """Latency is receive time minus the sample's t, meaningful when t is time.monotonic() of
+    a publisher on this machine (CLOCK_MONOTONIC is shared by processes)."""
+    from .subscriber import TelemetrySubscriber
+
+    stop = StopFlag()
+    deadline = time.monotonic() + args.seconds if args.seconds else None
+    seqs: list[int] = []
+    lat: list[float] = []
+    with TelemetrySubscriber(settings_from_args(args), args.device, (args.key,)) as sub:
+        print("ready", file=sys.stderr, flush=True)
+        while not stop and (args.count is None or len(seqs) < args.count):
+            if deadline is not None and time.monotonic() >= deadline:
+                break
+            msg = sub.get(timeout=0.1)
+            if msg is None:
+                continue
+            if msg.records is not None:
+                seqs.extend(int(s) for s in msg.records["seq"])
+                lat.extend(msg.recv_monotonic - float(t) for t in msg.records["t"])
+            elif msg.event is not None:
+                seqs.append(int(msg.event["seq"]))
+                lat.append(msg.recv_monotonic - float(msg.event["t"]))
+    lat.sort()
+
+    def pct(p: float) -> float | None:
+        return lat[min(len(lat) - 1, int(p * len(lat)))] * 1e3 if lat else None
+
+    print(json.dumps({"received": len(seqs), "first": seqs[0] if seqs else None,
+                      "last": seqs[-1] if seqs else None,
+                      "in_order": all(a < b for a, b in zip(seqs, seqs[1:])),
+                      "latency_ms": {"p50": pct(0.5), "p99": pct(0.99), "max": pct(1.0)}}))
+    return 0
+
+
 def run_info(args: argparse.Namespace) -> int:
     from .subscriber import alive_devices, query_info
 
@@ -138,6 +179,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "echo":
             return run_echo(args)
+        if args.command == "stats":
+            return run_stats(args)
         if args.command == "info":
             return run_info(args)
         if args.command == "watch":
