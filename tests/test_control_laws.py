@@ -249,3 +249,35 @@ def test_load_change_is_retracked_by_safeguarded_not_by_paper(exo7):
     # the step (measured 88 %); the paper's H has shrunk for 2 s and covered about 40 %.
     assert err["ls_safeguarded"] < 0.15 * (p2[2] - 16.0)
     assert err["ls_paper"] > 3 * err["ls_safeguarded"]
+
+
+def lu_meng_run(exo7, p_hat0, t_end=1.0):
+    """Lu-Meng on the gait; returns (max cond(M̂) seen, finished without blowing up)."""
+    user = exo7_user()
+    plant = Plant(exo7, exo7.p_true, user, 80.0, 2.0, substeps=1)
+    law = make_law("lu_meng", exo7, DT, adaptation=AdaptationSettings(p_hat0=p_hat0))
+    q, v, _ = user.state(0.0)
+    inp, tau_prev, conds = ControlInput.zeros(7), np.zeros(7), []
+    for k in range(int(t_end / DT)):
+        t = k * DT
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))) or np.max(np.abs(q)) > 10:
+            return max(conds), False
+        inp.q[:], inp.v[:], inp.a[:] = q, v, plant.accel(t, q, v, tau_prev)
+        inp.q0[:], inp.v0[:], inp.a0[:] = user.state(t)
+        inp.f[:] = plant.cuff(t, q, v)[0]
+        out = law.step(inp)
+        conds.append(out.diagnostics["cond_M_hat"])
+        if not np.all(np.isfinite(out.tau)):
+            return max(conds), False
+        tau_prev = out.tau.copy()
+        q, v = plant.step(t, q, v, tau_prev, DT)
+    return max(conds), True
+
+
+def test_lu_meng_works_when_M_hat_is_well_conditioned_and_fails_when_singular(exo7):
+    cond_ok, ok = lu_meng_run(exo7, (60.0, 0.6, 10.0, 5.1))
+    assert ok and cond_ok < 1e4
+    # j_l + h_g² m_l = −5.1 nearly cancels the torso's own inertia: M̂ close to singular
+    cond_bad, ok_bad = lu_meng_run(exo7, (60.0, -2.5, 10.0, -2.6))
+    assert not ok_bad
+    assert cond_bad > 10 * cond_ok  # measured 3.6e4 vs 9.5e2
