@@ -66,7 +66,11 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cycles", type=int, default=5000)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--switch-interval", type=float, default=None,
+                    help="sys.setswitchinterval for the run (CPython default 0.005 s)")
     args = ap.parse_args()
+    if args.switch_interval:
+        sys.setswitchinterval(args.switch_interval)
     lay = exo7_layout()
     src = StateSource(lay)
     off = TelemetryPublisher(TelemetryConfig.from_dict({"enabled": False}), "bench", lay)
