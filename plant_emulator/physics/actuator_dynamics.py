@@ -20,7 +20,7 @@ from typing import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from exo_rt.model.actuators import Actuator, moment_arms
+from exo_rt.model.actuators import Actuator
 
 FloatArray = NDArray[np.float64]
 
@@ -47,6 +47,10 @@ class ActuatorDynamics:
         self._gain = np.zeros(self.n)  # 1 − e^{−ω h}
         self._max_step = np.zeros(self.n)
         self._dy = np.zeros(self.n)
+        self._abs = np.zeros(self.n)
+        self._hS = (-1.0, 0)
+        self._E = np.zeros((0, self.n))
+        self._cyl_idx = tuple(int(i) for i in np.flatnonzero(self.is_cylinder))
 
     def reset(self, y0: FloatArray | None = None) -> None:
         """Outputs to y0 (default 0) and the held setpoint to the same value (no transient)."""
@@ -65,6 +69,42 @@ class ActuatorDynamics:
 
     def advance(self, h: float) -> None:
         """Advance the outputs by one substep h with the held setpoint."""
+        self.advance_setup(h)
+        dy = self._dy
+        np.subtract(self.u, self.y, out=dy)
+        dy *= self._gain
+        np.minimum(dy, self._max_step, out=dy)
+        np.maximum(dy, -self._max_step, out=dy)
+        self.y += dy
+
+    def advance_many(self, h: float, Y: FloatArray) -> FloatArray:
+        """Advance S = len(Y) substeps of h with the held setpoint; Y[s] = output after substep s.
+
+        Under the pure lag |u − y| only shrinks, so the largest per-substep change is the first
+        one: if that respects the rate limit, every substep does, and the exact solution
+        y_s = u − e^{−ω h (s+1)} (u − y) fills all rows in two array operations.
+        """
+        S = Y.shape[0]
+        if (h, S) != self._hS:
+            self.advance_setup(h)
+            s = np.arange(1, S + 1, dtype=np.float64)[:, None]
+            self._E = np.exp(-self.omega[None, :] * h * s)
+            self._hS = (h, S)
+        dy = self._dy
+        np.subtract(self.u, self.y, out=dy)
+        np.abs(dy, out=self._abs)
+        self._abs *= self._gain
+        if np.all(self._abs <= self._max_step):
+            np.multiply(self._E, dy, out=Y)
+            np.subtract(self.u, Y, out=Y)
+            self.y[:] = Y[S - 1]
+            return Y
+        for k in range(S):  # rate-limited: substep by substep
+            self.advance(h)
+            Y[k] = self.y
+        return Y
+
+    def advance_setup(self, h: float) -> None:
         if h != self._h:
             if not (math.isfinite(h) and h > 0.0):
                 raise ValueError(f"ActuatorDynamics.advance: substep must be finite and > 0, got {h}")
@@ -73,15 +113,14 @@ class ActuatorDynamics:
             np.subtract(1.0, self._gain, out=self._gain)
             np.multiply(self.rate_limit, h, out=self._max_step)
             self._h = h
-        dy = self._dy
-        np.subtract(self.u, self.y, out=dy)
-        dy *= self._gain
-        np.clip(dy, -self._max_step, self._max_step, out=dy)
-        self.y += dy
 
     def update_moment_arms(self, q: FloatArray) -> FloatArray:
         """r(q) for every actuator (1 for motors) from the attachment geometry."""
-        return moment_arms(self.actuators, q, self.r)
+        acts, r = self.actuators, self.r
+        # Scalar geometry for the few cylinders beats the vectorised helper's temporaries here.
+        for i in self._cyl_idx:
+            r[i] = acts[i].moment_arm(float(q[i]))
+        return r
 
     def joint_torque(self, out: FloatArray) -> FloatArray:
         """τ = r y with the moment arms of the last `update_moment_arms`."""

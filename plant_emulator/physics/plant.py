@@ -168,6 +168,9 @@ class Plant:
         # f = k⊙(A q0 − A q) + c⊙(A q̇0 − A q̇): the robot part as two matrices, once.
         self._KA = self._k[:, None] * self._A
         self._CA = self._c[:, None] * self._A
+        # In joint space B f = B FU − (B K A) q − (B C A) q̇, FU the user's part (per substep).
+        self._BKA = self._B @ self._KA
+        self._BCA = self._B @ self._CA
 
         limits = np.asarray(cfg.joint_limits if cfg.joint_limits is not None else robot.joint_limits, dtype=np.float64)
         if limits.shape != (n, 2) or np.any(np.isnan(limits)) or np.any(limits[:, 0] >= limits[:, 1]):
@@ -245,6 +248,9 @@ class Plant:
         self._A0 = np.zeros((S + 1, self.n))
         self._FU = np.zeros((S + 1, self.m))
         self._FUc = np.zeros((S + 1, self.m))
+        self._BF = np.zeros((S + 1, self.n))  # B FU + τ_act per substep
+        self._Y = np.zeros((S, self.n))
+        self._BF_rows = tuple(self._BF[s] for s in range(S + 1))
 
     # -- public API -------------------------------------------------------------------------------
     def set_load(self, p: Sequence[float] | FloatArray | None) -> None:
@@ -342,20 +348,22 @@ class Plant:
     def end_stop_torque(self, q: FloatArray, v: FloatArray, out: FloatArray) -> FloatArray:
         """One-sided spring-damper at the joint limits (zero inside); never pulls into a limit."""
         pen = self._pen
-        np.subtract(q, self._hi, out=pen)
-        np.maximum(pen, 0.0, out=pen)
-        np.subtract(q, self._lo, out=out)
-        np.minimum(out, 0.0, out=out)
-        pen += out
+        # pen = clamp(q) − q: zero inside, pointing back into the range outside.
+        np.maximum(q, self._lo, out=pen)
+        np.minimum(pen, self._hi, out=pen)
+        pen -= q
         if not pen.any():
             out.fill(0.0)
             return out
-        # In contact only (rare): allocations here are acceptable.
+        return self._contact_torque(pen, v, out)
+
+    def _contact_torque(self, pen: FloatArray, v: FloatArray, out: FloatArray) -> FloatArray:
+        # In contact only (rare): small allocations here are acceptable.
         contact = pen != 0.0
-        np.multiply(pen, -self._k_stop, out=out)
+        np.multiply(pen, self._k_stop, out=out)
         out -= np.where(contact, self._c_stop * v, 0.0)
-        # A damper leaving the stop would pull the joint back in: cut the sign-changing part.
-        np.copyto(out, np.where(pen > 0.0, np.minimum(out, 0.0), np.where(pen < 0.0, np.maximum(out, 0.0), 0.0)))
+        # A damper on the way out would pull the joint back in: keep only the pushing part.
+        np.copyto(out, np.where(pen > 0.0, np.maximum(out, 0.0), np.where(pen < 0.0, np.minimum(out, 0.0), 0.0)))
         return out
 
     # -- internals ---------------------------------------------------------------------------------
@@ -382,7 +390,7 @@ class Plant:
         return f
 
     def _generalized_force(self, row: int, tau_act: FloatArray) -> FloatArray:
-        """τ = τ_act + B f + τ_stop − τ_passive into self._tau."""
+        """τ = τ_act + B f + τ_stop − τ_passive into self._tau (reset; the loop inlines it)."""
         tau = self._tau
         np.dot(self._B, self._cuff(row), out=tau)
         tau += tau_act
@@ -399,24 +407,39 @@ class Plant:
         times += self.t
         self._profile.evaluate_into(times, self._Q0, self._V0, self._A0)
         self._user_cuff_terms(S + 1)
+        BF = self._BF
+        np.dot(self._FU, self._B.T, out=BF)
         act = self.actuators
         tau_act = self._tau_act
         if use_actuators:
             act.update_moment_arms(self._q)
+            Y = act.advance_many(h, self._Y)
+            Y *= act.r  # joint torques per substep
+            BF[:S] += Y
+            tau_act[:] = Y[S - 1]
         else:
+            BF[:S] += self._tau_hold
             tau_act[:] = self._tau_hold
-        q, v, a, tmp = self._q, self._v, self._a, self._tmp_n
-        model, data = self._model, self._data
+        q, v, tmp, tau, stop = self._q, self._v, self._tmp_n, self._tau, self._stop
+        BKA, BCA, rows = self._BKA, self._BCA, self._BF_rows
+        model, data, aba = self._model, self._data, pin.aba
+        dot, multiply, subtract = np.dot, np.multiply, np.subtract
+        passive = self._has_passive
+        a = self._a
         for s in range(S):
-            if use_actuators:
-                act.advance(h)
-                act.joint_torque(tau_act)
-            tau = self._generalized_force(s, tau_act)
-            a[:] = pin.aba(model, data, q, v, tau)
-            np.multiply(a, h, out=tmp)
+            dot(BKA, q, out=tau)
+            dot(BCA, v, out=tmp)
+            tau += tmp
+            subtract(rows[s], tau, out=tau)
+            tau += self.end_stop_torque(q, v, stop)
+            if passive:
+                tau -= self.robot.passive_torque(q, v, self._passive)
+            a = aba(model, data, q, v, tau)
+            multiply(a, h, out=tmp)
             v += tmp
-            np.multiply(v, h, out=tmp)
+            multiply(v, h, out=tmp)
             q += tmp
+        self._a[:] = a
         self.t += dt
         self._q0[:] = self._Q0[S]
         self._v0[:] = self._V0[S]
