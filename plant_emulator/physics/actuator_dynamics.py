@@ -43,12 +43,12 @@ class ActuatorDynamics:
         self.y = np.zeros(self.n)  # delivered output (N or Nm)
         self.u = np.zeros(self.n)  # clamped, held setpoint
         self.r = np.ones(self.n)  # moment arms at the last `update_moment_arms`
-        self._h = -1.0
+        self._h = math.nan  # NaN never equals h: the first call validates and sets up
         self._gain = np.zeros(self.n)  # 1 − e^{−ω h}
         self._max_step = np.zeros(self.n)
         self._dy = np.zeros(self.n)
         self._abs = np.zeros(self.n)
-        self._hS = (-1.0, 0)
+        self._hS = (math.nan, 0)
         self._E = np.zeros((0, self.n))
         self._cyl_idx = tuple(int(i) for i in np.flatnonzero(self.is_cylinder))
 
