@@ -243,7 +243,7 @@ class LSAdaptation:
     def step(self, eps: FloatArray, W: FloatArray) -> FloatArray:
         """Filter (ε, W) with a/Λ(D) (eq. 34) and apply one update; returns p̂ (a view)."""
         safeguarded = self.settings.mode == "safeguarded"
-        if safeguarded and not (np.all(np.isfinite(eps)) and np.all(np.isfinite(W))):
+        if safeguarded and not (math.isfinite(eps.sum() + W.sum())):
             # Keep NaN out of the filter state too, or it would poison every later sample.
             self._revert()
             return self.p_hat
@@ -266,7 +266,7 @@ class LSAdaptation:
         safeguarded = s.mode == "safeguarded"
         self.frozen = False
         self.projected = False
-        if safeguarded and not (np.all(np.isfinite(eps_f)) and np.all(np.isfinite(W_f))):
+        if safeguarded and not (math.isfinite(eps_f.sum() + W_f.sum())):
             self._revert()
             return self.p_hat
         np.dot(W_f.T, W_f, out=self._wtw)
@@ -291,7 +291,7 @@ class LSAdaptation:
         if safeguarded:
             if s.project and self.n_p == 4:
                 self.projected = project_physical(self.p_hat)
-            if not (np.all(np.isfinite(self.p_hat)) and np.all(np.isfinite(self.H))):
+            if not (math.isfinite(self.p_hat.sum() + self.H.sum())):
                 self._revert()
                 return self.p_hat
         self._save_good()

@@ -7,6 +7,7 @@ refill them in place; a law owns its `ControlOutput` and overwrites it every `st
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+import math
 from typing import Mapping
 
 import numpy as np
@@ -89,7 +90,8 @@ def check_input(inp: ControlInput, n: int, m: int, where: str) -> None:
         if not isinstance(arr, np.ndarray) or arr.shape != want:
             got = getattr(arr, "shape", type(arr).__name__)
             raise ValueError(f"{where}: ControlInput.{name} must be an array of shape {want}, got {got}")
-        if not np.all(np.isfinite(arr)):
+        # A sum is finite iff every entry is (short of 1e308 overflow): one cheap reduction.
+        if not math.isfinite(arr.sum()):
             raise ValueError(f"{where}: ControlInput.{name} is not finite: {arr.tolist()}")
 
 

@@ -1,0 +1,110 @@
+"""ControlPipeline: one control period, Measurement → applied actuator setpoints.
+
+    measurement (q, q̇ encoders; f cuffs; q0, q̇0, q̈0 user motion)
+      → StateEstimator (filtered q̇, estimated q̈)
+      → law.step(ControlInput) (eq. 3, 7 or 12 with its adaptation; desired τ)
+      → setpoints_from_torques (τ_i / r_i(q_i), exo_rt.model.actuators)
+      → CommandLimiter (finite, walls, limits, rate)
+      → applied setpoints (and the desired ones beside them)
+
+THE object the offline simulator (`exo_rt.sim.simulator`) and the real-time daemon both call every
+cycle, so both run the same code. Pure (no I/O, no clock) and writes into preallocated buffers;
+the `PipelineOutput` returned is owned by the pipeline and overwritten by the next step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+from typing import Any, Protocol
+
+import numpy as np
+
+from exo_rt.control.estimation import EstimatorSettings, StateEstimator
+from exo_rt.control.limits import CommandLimiter, LimitFlags, LimiterSettings
+from exo_rt.control.types import ControlInput, ControlOutput, FloatArray
+from exo_rt.model.actuators import setpoints_from_torques
+
+
+class MeasurementLike(Protocol):
+    """What a sensor sample must offer (plant_emulator's Measurement, or the daemon's decode)."""
+
+    t: float
+    q: FloatArray
+    v: FloatArray
+    f: FloatArray
+    q0: FloatArray
+    v0: FloatArray
+    a0: FloatArray
+
+
+@dataclass
+class PipelineOutput:
+    """One period's result. u_desired: the law's setpoints (N / Nm); u_applied: after the
+    limiter; tau: the law's generalized torque; control: the law's ControlOutput; inp: the
+    ControlInput the law saw (estimated q̇, q̈ included); flags: what the limiter changed."""
+
+    t: float
+    u_desired: FloatArray
+    u_applied: FloatArray
+    tau: FloatArray
+    control: ControlOutput
+    inp: ControlInput
+    flags: LimitFlags
+
+
+class ControlPipeline:
+    """estimator → law → torque-to-setpoint → limiter (module docstring).
+
+    law: any object with `dt`, `reset()` and `step(ControlInput) -> ControlOutput` (see
+    `exo_rt.control.make_law`). The estimator and limiter run at the law's dt.
+    """
+
+    def __init__(self, robot: Any, law: Any, estimator: EstimatorSettings | None = None,
+                 limiter: LimiterSettings | None = None):
+        dt = getattr(law, "dt", None)
+        if not (isinstance(dt, float) and math.isfinite(dt) and dt > 0):
+            raise ValueError(f"ControlPipeline: the law must have a finite dt > 0, got {dt!r}")
+        self.robot = robot
+        self.law = law
+        self.dt = dt
+        n, m = robot.nv, len(robot.link_names)
+        self.n, self.m = n, m
+        self.estimator = StateEstimator(n, dt, estimator)
+        self.limiter = CommandLimiter(robot, dt, limiter)
+        self._acts = tuple(robot.actuators)
+        self._inp = ControlInput.zeros(n, m)
+        self._u_desired = np.zeros(n)
+        self._nan = np.full(n, np.nan)
+        self.out = PipelineOutput(0.0, self._u_desired, self.limiter.applied, np.zeros(n),
+                                  ControlOutput.zeros(n), self._inp, self.limiter.flags)
+
+    def reset(self, u0: FloatArray | None = None) -> None:
+        """Re-arm the estimator, the law (δ = 0, p̂ = p̂(0)) and the limiter (u_prev = u0)."""
+        self.estimator.reset()
+        self.law.reset()
+        self.limiter.reset(u0)
+
+    def step(self, meas: MeasurementLike) -> PipelineOutput:
+        """One control period for the sample `meas` (module docstring)."""
+        inp, o = self._inp, self.out
+        v_est, a_est = self.estimator.step(meas.q, meas.v)
+        inp.t = float(meas.t)
+        inp.q[:] = meas.q
+        inp.v[:] = v_est
+        inp.a[:] = a_est
+        inp.q0[:] = meas.q0
+        inp.v0[:] = meas.v0
+        inp.a0[:] = meas.a0
+        inp.f[:] = meas.f
+        ctrl = self.law.step(inp)
+        if np.all(np.isfinite(ctrl.tau)):
+            setpoints_from_torques(self._acts, inp.q, ctrl.tau, self._u_desired)
+        else:
+            # The limiter decides what a non-finite request becomes; keep it visible as NaN.
+            self._u_desired[:] = self._nan
+        self.limiter.step(inp.q, inp.v, self._u_desired)
+        o.t = inp.t
+        o.tau = ctrl.tau
+        o.control = ctrl
+        return o
