@@ -184,7 +184,10 @@ class Codec:
         self.clamped: int = 0  # bit i set: signal i was clamped in the last encode
         self._check_mux()
         self._decode_into: Callable[[Any, MutableSequence[float]], int] = self._compile_decode()
-        self._encode_seq: Callable[[Sequence[float]], tuple[bytes, int]] = self._compile_encode()
+        self._encode_seq: Callable[[Sequence[float]], bytes] = self._compile_encode()
+        # the generated functions shadow the documented methods: no wrapper call on the hot path
+        self.decode_into = self._decode_into  # type: ignore[method-assign]
+        self.encode_seq = self._encode_seq  # type: ignore[method-assign]
 
     # ---- compile ---------------------------------------------------------------------------
     def _info(self, i: int, s: Signal, policy: Policy) -> SignalInfo:
@@ -217,6 +220,8 @@ class Codec:
             "_fb": int.from_bytes, "_round": round, "_divmod": divmod, "_isfinite": math.isfinite,
             "_f32": struct.Struct("<f"), "_u32": struct.Struct("<I"),
             "_f64": struct.Struct("<d"), "_u64": struct.Struct("<Q"), "_codec": self,
+            "_lf32": struct.Struct("<f").unpack_from, "_bf32": struct.Struct(">f").unpack_from,
+            "_lf64": struct.Struct("<d").unpack_from, "_bf64": struct.Struct(">d").unpack_from,
             "_scale": [s.scale for s in self.signals], "_offset": [s.offset for s in self.signals],
         }
 
@@ -225,9 +230,9 @@ class Codec:
         g.add(0, "def decode_into(data, out):")
         g.add(1, f"if len(data) != {self.length}:")
         g.add(2, "return 1")
-        if any(not s.big_endian for s in self.signals):
+        if any(not s.big_endian and not (s.is_float and s.shift % 8 == 0) for s in self.signals):
             g.add(1, "x = _fb(data, 'little')")
-        if any(s.big_endian for s in self.signals):
+        if any(s.big_endian and not (s.is_float and s.shift % 8 == 0) for s in self.signals):
             g.add(1, "y = _fb(data, 'big')")
         mux_vals: dict[str, str] = {}
         for s in self._ordered():
@@ -237,10 +242,19 @@ class Codec:
                 g.add(1, f"if {mux_vals[s.mux_signal]} in {ids!r}:")
                 depth = 2
             src = "y" if s.big_endian else "x"
-            g.add(depth, f"r = ({src} >> {s.shift}) & {(1 << s.length) - 1}")
-            if s.is_float:
+            if s.is_float and s.shift % 8 == 0:
+                # byte-aligned IEEE value (ODrive): one struct call straight from the payload
+                k = s.shift // 8
+                byte = self.length - k - s.length // 8 if s.big_endian else k
+                fn = ("_bf" if s.big_endian else "_lf") + str(s.length)
+                g.add(depth, f"r = {fn}(data, {byte})[0]")
+            else:
+                g.add(depth, f"r = ({src} >> {s.shift}) & {(1 << s.length) - 1}")
+            if s.is_float and s.shift % 8:
                 f, u = ("_f32", "_u32") if s.length == 32 else ("_f64", "_u64")
                 g.add(depth, f"r = {f}.unpack({u}.pack(r))[0]")
+            elif s.is_float:
+                pass
             elif s.signed:
                 sb = 1 << (s.length - 1)
                 g.add(depth, f"r = (r ^ {sb}) - {sb}")
@@ -248,11 +262,7 @@ class Codec:
                 var = f"m{s.index}"
                 mux_vals[s.name] = var
                 g.add(depth, f"{var} = r")
-            kind = _conversion_kind(self.message.signals[s.index])
-            if kind == "identity":
-                g.add(depth, f"out[{s.index}] = r")
-            else:
-                g.add(depth, f"out[{s.index}] = r * _scale[{s.index}] + _offset[{s.index}]")
+            g.add(depth, f"out[{s.index}] = {self._scaled_expr(s)}")
         for name, var in mux_vals.items():
             ids = sorted({i for t in self.signals if t.mux_signal == name for i in t.mux_ids})
             g.add(1, f"if {var} not in {tuple(ids)!r}:")
@@ -262,7 +272,16 @@ class Codec:
         exec("\n".join(g.lines), env)  # noqa: S102 - source generated above from the DBC only
         return env["decode_into"]
 
-    def _compile_encode(self) -> Callable[[Sequence[float]], tuple[bytes, int]]:
+    def _scaled_expr(self, s: SignalInfo) -> str:
+        """raw -> physical exactly as cantools computes it (raw * scale + offset), constants inlined."""
+        kind = _conversion_kind(self.message.signals[s.index])
+        if kind == "identity":
+            return "r"
+        expr = f"r * {s.scale!r}"
+        # adding an int 0 or 0.0 never changes a float result except -0.0, which compares equal
+        return expr if s.offset == 0 else f"{expr} + {s.offset!r}"
+
+    def _compile_encode(self) -> Callable[[Sequence[float]], bytes]:
         g = _Gen()
         g.add(0, "def encode_seq(v):")
         g.add(1, "x = 0")
@@ -289,10 +308,12 @@ class Codec:
                     g.add(depth, "r = _round(a)")
                 elif kind == "int":
                     # same arithmetic as cantools' LinearIntegerConversion (exact when divisible)
-                    g.add(depth, f"q, rem = _divmod(a - _offset[{i}], _scale[{i}])")
-                    g.add(depth, f"r = _round(q if rem == 0 else (a - _offset[{i}]) / _scale[{i}])")
+                    g.add(depth, f"q, rem = _divmod(a - {s.offset!r}, {s.scale!r})")
+                    g.add(depth, f"r = _round(q if rem == 0 else (a - {s.offset!r}) / {s.scale!r})")
+                elif s.offset == 0:
+                    g.add(depth, f"r = _round(a / {s.scale!r})")  # (a - 0) / s == a / s exactly
                 else:
-                    g.add(depth, f"r = _round((a - _offset[{i}]) / _scale[{i}])")
+                    g.add(depth, f"r = _round((a - {s.offset!r}) / {s.scale!r})")
                 rlo, rhi = _raw_limits(self.message.signals[i])
                 # rounding at the very edge of the range may step one LSB outside: saturate, never wrap
                 g.add(depth, f"if r < {int(rlo)}: r = {int(rlo)}")
@@ -310,7 +331,8 @@ class Codec:
         n = self.length
         if any(s.big_endian for s in self.signals):
             g.add(1, f"x |= _fb(y.to_bytes({n}, 'big'), 'little')")
-        g.add(1, f"return x.to_bytes({n}, 'little'), c")
+        g.add(1, "_codec.clamped = c")
+        g.add(1, f"return x.to_bytes({n}, 'little')")
         env = self._env()
         exec("\n".join(g.lines), env)  # noqa: S102 - source generated above from the DBC only
         return env["encode_seq"]
@@ -330,17 +352,17 @@ class Codec:
         raise CodecError(f"message {self.name}: multiplexer {self.names[i]} = {raw} selects no page")
 
     # ---- hot path ----------------------------------------------------------------------------
-    def decode_into(self, data: bytes | bytearray | memoryview, out: MutableSequence[float]) -> DecodeStatus:
+    def decode_into(self, data: bytes | bytearray | memoryview, out: MutableSequence[float]) -> int:
         """Decode into ``out[i]`` for signal ``names[i]``; never raises on malformed payloads.
 
-        Signals of multiplexer pages other than the one received are left untouched.
+        Returns a ``DecodeStatus`` value (a plain int on the hot path: 0 = OK). Signals of
+        multiplexer pages other than the one received are left untouched.
         """
-        return DecodeStatus(self._decode_into(data, out))
+        return self._decode_into(data, out)
 
     def encode_seq(self, values: Sequence[float]) -> bytes:
         """Encode ``values[i]`` for signal ``names[i]``; sets ``clamped`` (bit i = signal i)."""
-        data, self.clamped = self._encode_seq(values)
-        return data
+        return self._encode_seq(values)
 
     # ---- dict API (tests, start-up, tools) ---------------------------------------------------
     def decode(self, data: bytes | bytearray | memoryview) -> dict[str, float]:
