@@ -12,7 +12,7 @@ import pytest
 from exo_rt.can.busload import (BusLoadError, check_budget, classic_frame_bits, compute_load,
                                 fd_frame_bits, fd_payload_length, load_budget_config)
 
-VENDOR = Path("/work/shared/dbc-vendor")
+VENDOR = Path(__file__).resolve().parents[2] / "shared" / "dbc-vendor"
 
 
 def test_classic_frame_bits_by_hand() -> None:
