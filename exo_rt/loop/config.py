@@ -1,0 +1,439 @@
+"""The daemon's one TOML config: parsed and validated before anything touches a bus.
+
+Every error is a ``ConfigError`` whose message starts with the file and the dotted key
+(``configs/x.toml: loop.rate_hz: must be > 0, got -5``). ``load_config(path)`` does all checks that
+need no bus: types and ranges of every key, the model, the DBC files and the signals the daemon
+needs in them, loop rate against the DBC cycle times, and the bus-load budget
+(``exo_rt.can.busload.check_budget``). Format: docs/daemon.md.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+from exo_rt.can.bus import BUS_KEYS, BusConfig, BusConfigError
+from exo_rt.can.busload import BusBudget, BusLoad, BusLoadError, check_budget, parse_budget
+
+__all__ = [
+    "ConfigError", "DaemonConfig", "LoopSettings", "LifecycleSettings", "ControllerSettings",
+    "EstimationSettings", "LimitSettings", "SafeStateSettings", "BusEntry", "load_config",
+    "parse_config",
+]
+
+TOP_KEYS = ("device_id", "loop", "model", "can", "bus", "lifecycle", "controller", "estimation",
+            "limits", "safe_state", "telemetry", "rt", "recording")
+LAWS = ("proposed", "common", "ls_paper", "ls_safeguarded", "lu_meng", "fixed_load", "no_control")
+Q0_SOURCES = ("imu", "encoders")
+SAFE_MODES = ("ramp", "damping")
+DAEMON_BUS_KEYS = frozenset({"dbc_bus", "limit"})
+
+
+class ConfigError(ValueError):
+    """A config entry is missing, of the wrong type, out of range or inconsistent (names the key)."""
+
+
+class _T:
+    """A TOML table with its dotted location, for typed reads that name the key on error."""
+
+    def __init__(self, data: Any, where: str, known: tuple[str, ...] | frozenset[str]) -> None:
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"{where}: expected a table, got {type(data).__name__}")
+        unknown = sorted(set(data) - set(known))
+        if unknown:
+            raise ConfigError(f"{where}: unknown key(s) {unknown}; known: {sorted(known)}")
+        self.d = data
+        self.where = where
+
+    def key(self, k: str) -> str:
+        return f"{self.where}.{k}" if self.where else k
+
+    def num(self, k: str, default: float, lo: float | None = None, hi: float | None = None,
+            lo_open: bool = False) -> float:
+        v = self.d.get(k, default)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ConfigError(f"{self.key(k)}: must be a finite number, got {v!r}")
+        if lo is not None and (v < lo or (lo_open and v == lo)):
+            raise ConfigError(f"{self.key(k)}: must be {'>' if lo_open else '>='} {lo}, got {v!r}")
+        if hi is not None and v > hi:
+            raise ConfigError(f"{self.key(k)}: must be <= {hi}, got {v!r}")
+        return float(v)
+
+    def int(self, k: str, default: int, lo: int = 0, hi: int | None = None) -> int:
+        v = self.d.get(k, default)
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ConfigError(f"{self.key(k)}: must be an integer, got {v!r}")
+        if v < lo or (hi is not None and v > hi):
+            rng = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
+            raise ConfigError(f"{self.key(k)}: must be {rng}, got {v!r}")
+        return v
+
+    def bool(self, k: str, default: bool) -> bool:
+        v = self.d.get(k, default)
+        if not isinstance(v, bool):
+            raise ConfigError(f"{self.key(k)}: must be true or false, got {v!r}")
+        return v
+
+    def str(self, k: str, default: str | None, choices: tuple[str, ...] | None = None) -> str:
+        if k not in self.d and default is None:
+            raise ConfigError(f"{self.key(k)}: missing (required)")
+        v = self.d.get(k, default)
+        if not isinstance(v, str) or not v:
+            raise ConfigError(f"{self.key(k)}: must be a non-empty string, got {v!r}")
+        if choices is not None and v not in choices:
+            raise ConfigError(f"{self.key(k)}: must be one of {list(choices)}, got {v!r}")
+        return v
+
+    def sub(self, k: str, known: tuple[str, ...] | frozenset[str]) -> "_T":
+        return _T(self.d.get(k, {}), self.key(k), known)
+
+
+@dataclass(frozen=True)
+class LoopSettings:
+    rate_hz: float = 1000.0
+    collect_fraction: float = 0.6  # of the period after SYNC spent waiting for feedback
+    gc_freeze: bool = True
+    watchdog_every: int = 100  # cycles between systemd watchdog pings from the loop itself
+    stats_window: int = 60000  # cycles of timing samples kept for percentiles
+
+    @property
+    def period_ns(self) -> int:
+        return int(round(1e9 / self.rate_hz))
+
+
+@dataclass(frozen=True)
+class LifecycleSettings:
+    heartbeat_timeout_cycles: int = 20
+    wait_timeout_s: float = 0.0  # 0: wait for the nodes forever
+    e2e_window_cycles: int = 100
+    e2e_max_errors: int = 10
+    panel_required: bool = True
+    joint_limit_margin_rad: float = 0.05  # beyond the URDF limit by this much: fault
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    law: str = "ls_safeguarded"
+    q0_source: str = "imu"
+    impedance: Mapping[str, Any] = field(default_factory=dict)
+    adaptation: Mapping[str, Any] = field(default_factory=dict)
+    p: tuple[float, ...] | None = None
+
+
+@dataclass(frozen=True)
+class EstimationSettings:
+    """Maps onto exo_rt.control.estimation.EstimatorSettings."""
+
+    velocity: str = "drive"  # "drive" (the drive's own rate) or "differentiate" (from position)
+    cutoff_hz: float = 40.0
+    zeta: float = 0.7
+
+    def build(self) -> Any:
+        from exo_rt.control.estimation import EstimatorSettings
+
+        return EstimatorSettings(self.cutoff_hz, self.zeta, self.velocity == "drive")
+
+
+@dataclass(frozen=True)
+class LimitSettings:
+    """Maps onto exo_rt.control.limits.LimiterSettings (fractions of each actuator's ratings)."""
+
+    fraction: float = 1.0
+    rate_fraction: float = 1.0
+    wall_margin_rad: float = 0.026
+    wall_stiffness: float = 2000.0
+    wall_damping: float = 20.0
+    nonfinite_decay: float = 0.9
+
+    def build(self) -> Any:
+        from exo_rt.control.limits import LimiterSettings
+
+        return LimiterSettings(self.fraction, self.rate_fraction, self.wall_margin_rad,
+                               self.wall_stiffness, self.wall_damping, self.nonfinite_decay)
+
+
+@dataclass(frozen=True)
+class SafeStateSettings:
+    mode: str = "ramp"
+    ramp_cycles: int = 20
+    damping: float = 5.0  # Nm s/rad, damping-only mode
+    damping_cycles: int = 200
+
+
+@dataclass(frozen=True)
+class BusEntry:
+    bus: BusConfig
+    dbc_bus: str | None  # which DBC ``Bus`` attribute values this bus carries (None: all)
+    budget: BusBudget
+
+
+@dataclass(frozen=True)
+class DaemonConfig:
+    path: Path
+    device_id: str
+    loop: LoopSettings
+    model: str
+    dbc_paths: tuple[Path, ...]
+    buses: tuple[BusEntry, ...]
+    lifecycle: LifecycleSettings
+    controller: ControllerSettings
+    estimation: EstimationSettings
+    limits: LimitSettings
+    safe_state: SafeStateSettings
+    telemetry: Any  # exo_rt.telemetry.config.TelemetryConfig
+    rt: Mapping[str, Any]
+    recording: Path | None
+    bus_loads: tuple[BusLoad, ...] = ()
+    text: str = ""
+
+
+def load_config(path: str | Path) -> DaemonConfig:
+    """Read and validate; raises ConfigError naming file and key. Opens no bus."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read config: {exc.strerror or exc}") from None
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: invalid TOML: {exc}") from None
+    try:
+        cfg = parse_config(doc, p.resolve().parent, p)
+    except ConfigError as exc:
+        raise ConfigError(f"{p}: {exc}") from None
+    object.__setattr__(cfg, "text", text)
+    return cfg
+
+
+def parse_config(doc: Mapping[str, Any], base: Path, path: Path = Path("<config>")) -> DaemonConfig:
+    top = _T(doc, "", TOP_KEYS)
+    device_id = top.str("device_id", "exo7")
+    loop = _loop(top.sub("loop", ("rate_hz", "collect_fraction", "gc_freeze", "watchdog_every",
+                                  "stats_window")))
+    model = _model(top.sub("model", ("name",)))
+    can_t = top.sub("can", ("dbc",))
+    dbc_paths = _dbc_paths(can_t, base)
+    robot = _robot(model)
+    _check_dbc(dbc_paths, robot.joint_names, robot.link_names, loop.rate_hz)
+    buses = _buses(doc.get("bus"), dbc_paths, base, loop.rate_hz)
+    lifecycle = _lifecycle(top.sub("lifecycle", tuple(LifecycleSettings.__dataclass_fields__)))
+    controller = _controller(top.sub("controller", tuple(ControllerSettings.__dataclass_fields__)),
+                             robot, loop.rate_hz)
+    estimation = _estimation(top.sub("estimation", tuple(EstimationSettings.__dataclass_fields__)),
+                             loop.rate_hz)
+    limits = _limits(top.sub("limits", tuple(LimitSettings.__dataclass_fields__)), robot, loop.rate_hz)
+    safe = _safe(top.sub("safe_state", tuple(SafeStateSettings.__dataclass_fields__)))
+    telemetry = _telemetry(doc.get("telemetry"), loop.rate_hz)
+    rt = top.sub("rt", ("sched_fifo", "priority", "mlockall", "cpu_affinity", "gc_freeze")).d
+    recording = None
+    if "recording" in doc:
+        rec = top.sub("recording", ("can_log",))
+        recording = (base / rec.str("can_log", None)).resolve()
+        if not recording.parent.is_dir():
+            raise ConfigError(f"recording.can_log: directory {recording.parent} does not exist")
+    try:
+        loads = tuple(check_budget([b.budget for b in buses]))
+    except BusLoadError as exc:
+        raise ConfigError(f"bus: {exc}") from None
+    return DaemonConfig(path, device_id, loop, model, dbc_paths, tuple(buses), lifecycle, controller,
+                        estimation, limits, safe, telemetry, dict(rt), recording, loads)
+
+
+def _loop(t: _T) -> LoopSettings:
+    rate = t.num("rate_hz", 1000.0, lo=0.0, hi=4000.0, lo_open=True)
+    frac = t.num("collect_fraction", 0.6, lo=0.05, hi=0.9)
+    return LoopSettings(rate, frac, t.bool("gc_freeze", True), t.int("watchdog_every", 100, lo=1),
+                        t.int("stats_window", 60000, lo=100))
+
+
+def _model(t: _T) -> str:
+    # Only the shipped exo7 robot has the bus layout the reference DBCs describe.
+    return t.str("name", "exo7", choices=("exo7",))
+
+
+def _robot(name: str) -> Any:
+    from exo_rt.model import load_exo7
+
+    return load_exo7()
+
+
+def _dbc_paths(t: _T, base: Path) -> tuple[Path, ...]:
+    paths = t.d.get("dbc")
+    if paths is None:
+        raise ConfigError("can.dbc: missing (required): list of DBC files, relative to the config")
+    if isinstance(paths, str):
+        paths = [paths]
+    if not isinstance(paths, list) or not paths or not all(isinstance(x, str) for x in paths):
+        raise ConfigError(f"can.dbc: must be a non-empty list of paths, got {paths!r}")
+    out = []
+    for x in paths:
+        p = (base / x).resolve()
+        if not p.is_file():
+            raise ConfigError(f"can.dbc: file not found: {p}")
+        out.append(p)
+    return tuple(out)
+
+
+def required_messages(joints: tuple[str, ...]) -> dict[str, tuple[str, ...]]:
+    """The DBC messages (and their signals) the daemon reads or writes, by the exo7 naming."""
+    need = {"SYNC": ("Cycle",), "CtrlState": ("State", "Fault", "JointsEnabled"),
+            "Panel": ("Enable", "Disable", "Reset", "EStop")}
+    for j in joints:
+        need[f"DriveCmd_{j}"] = ("Mode", "Enable", "Setpoint")
+        need[f"DriveFb_{j}"] = ("Status", "Fault", "Position", "Velocity")
+    return need
+
+
+def _check_dbc(paths: tuple[Path, ...], joints: tuple[str, ...], links: tuple[str, ...],
+               rate_hz: float) -> None:
+    from exo_rt.can.dbcload import DbcError, load_dbc
+
+    messages: dict[str, Any] = {}
+    for p in paths:
+        try:
+            db = load_dbc(p)
+        except DbcError as exc:
+            raise ConfigError(f"can.dbc: {exc}") from None
+        for m in db.messages:
+            messages.setdefault(m.name, m)
+    for name, sigs in required_messages(joints).items():
+        m = messages.get(name)
+        if m is None:
+            raise ConfigError(f"can.dbc: message {name!r} not found in {[str(p) for p in paths]}")
+        have = {s.name for s in m.signals}
+        missing = [s for s in sigs if s not in have]
+        if missing:
+            raise ConfigError(f"can.dbc: message {name} lacks signal(s) {missing}")
+    sig_names = {s.name for m in messages.values() for s in m.signals}
+    for link in links:
+        if f"Moment_{link}" not in sig_names:
+            raise ConfigError(f"can.dbc: no cuff signal Moment_{link} for link {link!r}")
+    for j in joints:
+        if not ({f"Angle_{j}"} & sig_names or f"Motion_{j}" in messages):
+            raise ConfigError(f"can.dbc: no user-motion signal for joint {j!r} (Angle_{j} or Motion_{j})")
+    period_ms = 1000.0 / rate_hz
+    for name in ("SYNC", f"DriveCmd_{joints[0]}"):
+        ms = messages[name].cycle_time
+        if ms and abs(ms - period_ms) > 1e-6:
+            raise ConfigError(f"loop.rate_hz: {rate_hz:g} Hz (period {period_ms:g} ms) does not match "
+                              f"the DBC cycle time of {name} ({ms} ms)")
+
+
+def _buses(tables: Any, dbc_paths: tuple[Path, ...], base: Path, rate_hz: float) -> list[BusEntry]:
+    if not isinstance(tables, list) or not tables:
+        raise ConfigError("bus: expected one or more [[bus]] tables")
+    out: list[BusEntry] = []
+    for i, t in enumerate(tables):
+        where = f"bus[{i}]"
+        if not isinstance(t, Mapping):
+            raise ConfigError(f"{where}: expected a table")
+        try:
+            bus = BusConfig.from_dict(t, where, extra_keys=DAEMON_BUS_KEYS)
+        except BusConfigError as exc:
+            raise ConfigError(str(exc)) from None
+        dbc_bus = t.get("dbc_bus")
+        if dbc_bus is not None and dbc_bus not in ("left", "right"):
+            raise ConfigError(f"{where}.dbc_bus: must be 'left' or 'right' (or absent: all), got {dbc_bus!r}")
+        if bus.interface not in ("udp_multicast", "virtual", "socketcan") and not bus.options:
+            pass  # other python-can interfaces are allowed by name
+        budget_table = {k: v for k, v in t.items() if k in BUS_KEYS or k in ("dbc_bus", "limit")}
+        budget_table["dbc"] = [str(p) for p in dbc_paths]
+        budget_table["rate_hz"] = rate_hz
+        try:
+            budget = parse_budget(budget_table, where, base)
+        except BusLoadError as exc:
+            raise ConfigError(str(exc)) from None
+        out.append(BusEntry(bus, dbc_bus, budget))
+    names = [b.bus.name for b in out]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise ConfigError(f"bus: name(s) {dup} used more than once")
+    carried = [b.dbc_bus for b in out]
+    if None in carried and len(out) > 1:
+        raise ConfigError("bus: with several buses each needs dbc_bus ('left' or 'right')")
+    if None not in carried and set(carried) != {"left", "right"}:
+        raise ConfigError(f"bus: the buses carry {sorted(set(carried))}; both 'left' and 'right' are needed")
+    return out
+
+
+def _lifecycle(t: _T) -> LifecycleSettings:
+    return LifecycleSettings(
+        t.int("heartbeat_timeout_cycles", 20, lo=2, hi=10000),
+        t.num("wait_timeout_s", 0.0, lo=0.0),
+        t.int("e2e_window_cycles", 100, lo=1, hi=100000),
+        t.int("e2e_max_errors", 10, lo=1),
+        t.bool("panel_required", True),
+        t.num("joint_limit_margin_rad", 0.05, lo=0.0, hi=1.0),
+    )
+
+
+def _controller(t: _T, robot: Any, rate_hz: float) -> ControllerSettings:
+    law = t.str("law", "ls_safeguarded", choices=LAWS)
+    q0 = t.str("q0_source", "imu", choices=Q0_SOURCES)
+    imp = t.sub("impedance", ("Md", "Cd", "Kd")).d
+    adapt = dict(t.sub("adaptation", ("H0", "p_hat0", "k_c", "forgetting", "project",
+                                      "filter_form", "p_bound", "eps_bound")).d)
+    p = t.d.get("p")
+    if p is not None:
+        if (not isinstance(p, list) or len(p) != robot.n_load_params
+                or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in p)):
+            raise ConfigError(f"controller.p: must be a list of {robot.n_load_params} numbers, got {p!r}")
+        p = tuple(float(x) for x in p)
+    if "p_hat0" in adapt:
+        adapt["p_hat0"] = tuple(adapt["p_hat0"]) if isinstance(adapt["p_hat0"], list) else adapt["p_hat0"]
+    # Build the law once here: the control package's own validation names its field.
+    from exo_rt.control import make_law
+
+    try:
+        make_law(law, robot, 1.0 / rate_hz, impedance=dict(imp) or None, adaptation=adapt or None,
+                 p=p)
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(f"controller: {exc}") from None
+    return ControllerSettings(law, q0, dict(imp), adapt, p)
+
+
+def _estimation(t: _T, rate_hz: float) -> EstimationSettings:
+    vel = t.str("velocity", "drive", choices=("drive", "differentiate"))
+    nyq = rate_hz / 2.0
+    return EstimationSettings(vel, t.num("cutoff_hz", 40.0, lo=0.0, hi=nyq, lo_open=True),
+                              t.num("zeta", 0.7, lo=0.0, hi=10.0, lo_open=True))
+
+
+def _limits(t: _T, robot: Any, rate_hz: float) -> LimitSettings:
+    s = LimitSettings(
+        t.num("fraction", 1.0, lo=0.0, hi=1.0, lo_open=True),
+        t.num("rate_fraction", 1.0, lo=0.0, hi=1.0, lo_open=True),
+        t.num("wall_margin_rad", 0.026, lo=0.0, hi=1.0),
+        t.num("wall_stiffness", 2000.0, lo=0.0), t.num("wall_damping", 20.0, lo=0.0),
+        t.num("nonfinite_decay", 0.9, lo=0.0, hi=1.0))
+    from exo_rt.control.limits import CommandLimiter
+
+    try:
+        CommandLimiter(robot, 1.0 / rate_hz, s.build())
+    except ValueError as exc:
+        raise ConfigError(f"limits: {exc}") from None
+    return s
+
+
+def _safe(t: _T) -> SafeStateSettings:
+    return SafeStateSettings(t.str("mode", "ramp", choices=SAFE_MODES),
+                             t.int("ramp_cycles", 20, lo=1, hi=10000),
+                             t.num("damping", 5.0, lo=0.0), t.int("damping_cycles", 200, lo=1))
+
+
+def _telemetry(table: Any, rate_hz: float) -> Any:
+    from exo_rt.telemetry.config import TelemetryConfig, TelemetryConfigError
+    from exo_rt.telemetry.zenoh_config import ZenohConfigError
+
+    try:
+        cfg = TelemetryConfig.from_dict(table if table is not None else {"enabled": False})
+        if cfg.enabled:
+            for key in cfg.rates:
+                cfg.decimation(key, rate_hz)
+    except (TelemetryConfigError, ZenohConfigError) as exc:
+        raise ConfigError(str(exc)) from None
+    return cfg

@@ -1,0 +1,415 @@
+"""Hardware interface of the daemon (ros2_control's "hardware" part): CAN I/O only.
+
+Owns the ``CanPort``s, the compiled codecs, E2E protectors (send) and the E2E checker (receive),
+and the map from DBC signals to the measurement arrays (exo7 naming: ``DriveFb_<joint>``,
+``DriveCmd_<joint>``, ``Moment_<link>``, ``Angle/Rate/Accel_<joint>``, ``Panel``, ``SYNC``,
+``CtrlState``). Per cycle:
+
+    write_sync(k)                      SYNC k on every bus
+    collect(k, deadline_ns) -> Measurement   the cycle's feedback until complete or the deadline;
+                                       per-node freshness, panel edges, E2E errors, bus events
+    write_commands(u, mode, enable, reset)   one DriveCmd per joint (each value gated before)
+    write_state(state, fault, enabled)  CtrlState, the controller's heartbeat (every 10 ms)
+
+Bus input never raises: a frame with a wrong length, an unknown id, a bad CRC or a repeated
+counter is classified and counted, its data is not used. Drive fault reset is encoded as
+Mode = off with Enable = 1 (the DriveCmd layout has no spare bit on classic CAN; docs/daemon.md).
+"""
+
+from __future__ import annotations
+
+import select
+import time
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import can
+import numpy as np
+
+from exo_rt.can.bus import CanPort, open_bus
+from exo_rt.can.codec import Codec, DecodeStatus, Policy
+from exo_rt.can.dbcload import load_dbc
+from exo_rt.can.e2e import E2EChecker, E2EProfile, E2EProtector, E2EStatus, budgets_from_cycle_times
+from exo_rt.can.recording import CanRecorder
+from exo_rt.loop.config import BusEntry, DaemonConfig
+
+MODE_OFF, MODE_FORCE, MODE_HOLD, MODE_SAFE_STOP = 0, 1, 2, 3
+STATUS_FAULT = 4
+PANEL_NODE = 1
+
+# target array codes for the rx map
+_Q, _V, _OUT, _STATUS, _DFAULT, _F, _Q0, _V0, _A0, _PANEL = range(10)
+
+
+@dataclass
+class Measurement:
+    """One cycle's inputs, preallocated; arrays are overwritten by each collect."""
+
+    n: int
+    m: int
+    cycle: int = 0
+    q: np.ndarray = field(init=False)
+    v: np.ndarray = field(init=False)
+    output: np.ndarray = field(init=False)
+    f: np.ndarray = field(init=False)
+    q0: np.ndarray = field(init=False)
+    v0: np.ndarray = field(init=False)
+    a0: np.ndarray = field(init=False)
+    drive_status: np.ndarray = field(init=False)
+    drive_fault: np.ndarray = field(init=False)
+    panel: np.ndarray = field(init=False)  # Enable, Disable, Reset, EStop (last usable frame)
+    complete: bool = False
+    frames: int = 0
+    enable_edge: bool = False
+    disable_edge: bool = False
+    reset_edge: bool = False
+
+    def __post_init__(self) -> None:
+        n, m = self.n, self.m
+        self.q, self.v, self.output = np.zeros(n), np.zeros(n), np.zeros(n)
+        self.f = np.zeros(m)
+        self.q0, self.v0, self.a0 = np.zeros(n), np.zeros(n), np.zeros(n)
+        self.drive_status = np.zeros(n, dtype=np.int64)
+        self.drive_fault = np.zeros(n, dtype=np.int64)
+        self.panel = np.zeros(4)
+
+
+class _Rx:
+    """One received message: codec, value buffer, (signal index, target code, target index)."""
+
+    __slots__ = ("codec", "vals", "targets", "node_idx", "every_cycle", "slot", "is_panel")
+
+    def __init__(self, codec: Codec, targets: list[tuple[int, int, int]], node_idx: int,
+                 every_cycle: bool, slot: int, is_panel: bool) -> None:
+        self.codec = codec
+        self.vals: list[float] = [0.0] * len(codec.names)
+        self.targets = tuple(targets)
+        self.node_idx = node_idx
+        self.every_cycle = every_cycle
+        self.slot = slot
+        self.is_panel = is_panel
+
+
+class _Tx:
+    """One sent message: codec, protector, prebuilt python-can Message, value list."""
+
+    __slots__ = ("codec", "prot", "msg", "vals", "port")
+
+    def __init__(self, codec: Codec, port: CanPort) -> None:
+        self.codec = codec
+        self.prot = E2EProtector(E2EProfile.from_codec(codec))
+        self.msg = can.Message(arbitration_id=codec.frame_id, is_extended_id=codec.frame_id > 0x7FF,
+                               data=bytearray(codec.length), is_fd=codec.is_fd,
+                               bitrate_switch=codec.is_fd)
+        self.vals: list[float] = [0.0] * len(codec.names)
+        self.port = port
+
+    def send(self) -> bool:
+        payload = self.prot.protect(self.codec.encode_seq(self.vals))
+        self.msg.data = payload
+        self.msg.timestamp = time.time()
+        return self.port.send(self.msg)
+
+
+@dataclass
+class BusCounters:
+    e2e_errors: np.ndarray  # per node: corrupted + repeated + stale, total
+    error_frames: int = 0
+    bus_off: bool = False
+    send_failed: int = 0
+
+
+class HardwareInterface:
+    """See the module docstring. ``open()`` opens the buses; nothing is sent before it."""
+
+    def __init__(self, cfg: DaemonConfig, robot: Any, allow_multicast_outside_netns: bool = False) -> None:
+        self.cfg = cfg
+        self.joints: tuple[str, ...] = tuple(robot.joint_names)
+        self.links: tuple[str, ...] = tuple(robot.link_names)
+        self.n, self.m = len(self.joints), len(self.links)
+        self.meas = Measurement(self.n, self.m)
+        self._allow = allow_multicast_outside_netns
+        self.ports: list[CanPort] = []
+        self.recorders: list[CanRecorder] = []
+        self._messages: dict[str, Any] = {}
+        for p in cfg.dbc_paths:
+            for msg in load_dbc(p).messages:
+                self._messages.setdefault(msg.name, msg)
+        self.period_ms = 1000.0 / cfg.loop.rate_hz
+        self.q0_from_encoders = cfg.controller.q0_source == "encoders"
+
+    # ---- set-up ---------------------------------------------------------------------------
+    def _bus_of(self, msg: Any) -> str:
+        attr = (msg.dbc.attributes if msg.dbc else {}).get("Bus")
+        return attr.value if attr is not None else "both"
+
+    def _port_index(self, bus_attr: str) -> list[int]:
+        entries: Sequence[BusEntry] = self.cfg.buses
+        return [i for i, e in enumerate(entries)
+                if e.dbc_bus is None or bus_attr in ("both", "", e.dbc_bus)]
+
+    def open(self) -> None:
+        """Open every bus (and recorder); builds the rx/tx tables."""
+        try:
+            for e in self.cfg.buses:
+                rec = None
+                if self.cfg.recording is not None:
+                    path = self.cfg.recording
+                    path = path.with_name(f"{path.stem}-{e.bus.name}{path.suffix}")
+                    rec = CanRecorder(path, channel=e.bus.name)
+                    self.recorders.append(rec)
+                self.ports.append(open_bus(e.bus, self._allow, recorder=rec))
+            self._build()
+        except BaseException:
+            self.close()
+            raise
+
+    def _build(self) -> None:
+        msgs = self._messages
+        jidx = {j: i for i, j in enumerate(self.joints)}
+        lidx = {l: i for i, l in enumerate(self.links)}
+        self._rx: dict[int, _Rx] = {}
+        self.node_ids: list[int] = []
+        profiles, cycle_ms = [], {}
+        slots = 0
+        for name, msg in msgs.items():
+            if name.startswith(("DriveCmd_", "SYNC", "CtrlState", "DriveDiag_")):
+                continue
+            codec = Codec(msg)
+            targets: list[tuple[int, int, int]] = []
+            for si, sn in enumerate(codec.names):
+                t = self._target(name, sn, jidx, lidx)
+                if t is not None:
+                    targets.append((si, *t))
+            if not targets:
+                continue
+            node = msg.frame_id >> 5
+            if node not in self.node_ids:
+                self.node_ids.append(node)
+            every = bool(msg.cycle_time) and msg.cycle_time <= self.period_ms + 1e-9
+            self._rx[msg.frame_id] = _Rx(codec, targets, self.node_ids.index(node), every,
+                                         slots if every else -1, name == "Panel")
+            slots += 1 if every else 0
+            profiles.append(E2EProfile.from_codec(codec))
+            cycle_ms[msg.frame_id] = msg.cycle_time or self.period_ms
+        self.n_expected = slots
+        self._seen = np.full(max(slots, 1), -1, dtype=np.int64)
+        budgets = budgets_from_cycle_times(cycle_ms, self.period_ms)
+        self.checker = E2EChecker(profiles, budgets)
+        nn = len(self.node_ids)
+        self.node_budget = np.ones(nn, dtype=np.int64)
+        for fid, rx in self._rx.items():
+            self.node_budget[rx.node_idx] = max(self.node_budget[rx.node_idx], budgets[fid])
+        self.node_last = np.full(nn, -(10**9), dtype=np.int64)
+        self.node_seen = np.zeros(nn, dtype=bool)
+        self.panel_idx = self.node_ids.index(PANEL_NODE) if PANEL_NODE in self.node_ids else -1
+        self.counters = BusCounters(np.zeros(nn, dtype=np.int64))
+        self._e2e_window = np.zeros((self.cfg.lifecycle.e2e_window_cycles, nn), dtype=np.int64)
+        self._panel_prev = np.zeros(4)
+        # tx
+        self._sync = [_Tx(Codec(msgs["SYNC"]), self.ports[i]) for i in self._port_index("both")]
+        self._state_tx = [_Tx(Codec(msgs["CtrlState"]), self.ports[i]) for i in self._port_index("both")]
+        self.state_every = max(1, round((msgs["CtrlState"].cycle_time or 10) / self.period_ms))
+        self._cmd: list[_Tx] = []
+        for j in self.joints:
+            m = msgs[f"DriveCmd_{j}"]
+            codec = Codec(m, default_policy=Policy.REFUSE)
+            port = self.ports[self._port_index(self._bus_of(m))[0]]
+            self._cmd.append(_Tx(codec, port))
+        c0 = self._cmd[0].codec
+        self._i_mode, self._i_en, self._i_sp = (c0.index["Mode"], c0.index["Enable"], c0.index["Setpoint"])
+        sc = self._sync[0].codec if self._sync else None
+        self._i_cycle = sc.index["Cycle"] if sc else 0
+        s = self._state_tx[0].codec
+        self._i_state, self._i_sfault, self._i_jen = s.index["State"], s.index["Fault"], s.index["JointsEnabled"]
+        self._fds = self._filenos()
+        self._last_err = [0] * len(self.ports)
+
+    def _target(self, msg: str, sig: str, jidx: dict[str, int], lidx: dict[str, int]) -> tuple[int, int] | None:
+        if msg.startswith("DriveFb_"):
+            j = jidx.get(msg[8:])
+            code = {"Position": _Q, "Velocity": _V, "Output": _OUT, "Status": _STATUS, "Fault": _DFAULT}.get(sig)
+            return None if j is None or code is None else (code, j)
+        if sig.startswith("Moment_"):
+            i = lidx.get(sig[7:])
+            return None if i is None else (_F, i)
+        if msg == "Panel":
+            k = ("Enable", "Disable", "Reset", "EStop").index(sig) if sig in ("Enable", "Disable", "Reset", "EStop") else -1
+            return None if k < 0 else (_PANEL, k)
+        for prefix, code in (("Angle", _Q0), ("Rate", _V0), ("Accel", _A0)):
+            if sig == prefix and msg.startswith("Motion_"):
+                j = jidx.get(msg[7:])
+                return None if j is None else (code, j)
+            if sig.startswith(prefix + "_"):
+                j = jidx.get(sig[len(prefix) + 1:])
+                return None if j is None else (code, j)
+        return None
+
+    def _filenos(self) -> list[int] | None:
+        fds = []
+        for p in self.ports:
+            try:
+                fd = p.bus.fileno()
+            except (NotImplementedError, AttributeError, OSError):
+                return None
+            if not isinstance(fd, int) or fd < 0:
+                return None
+            fds.append(fd)
+        return fds
+
+    def close(self) -> None:
+        """Shut the buses, then close the recorders (which flush everything queued)."""
+        for p in self.ports:
+            try:
+                p.shutdown()
+            except Exception:  # a failing shutdown must not keep the recorders from flushing
+                pass
+        for r in self.recorders:
+            r.close()
+
+    # ---- per cycle --------------------------------------------------------------------------
+    def write_sync(self, k: int) -> bool:
+        ok = True
+        for tx in self._sync:
+            tx.vals[self._i_cycle] = k & 0xFFFF
+            tx.prot.counter = k & tx.prot.profile.counter.mask  # the cycle is SYNC's counter
+            ok = tx.send() and ok
+        return ok
+
+    def collect(self, k: int, deadline_ns: int) -> Measurement:
+        """Receive until every per-cycle frame of cycle ``k`` arrived or ``deadline_ns``."""
+        ms = self.meas
+        ms.cycle = k
+        ms.frames = 0
+        got = 0
+        need = self.n_expected
+        ports = self.ports
+        np_ = len(ports)
+        win = self._e2e_window[k % len(self._e2e_window)]
+        win.fill(0)
+        while True:
+            for p in ports:
+                while True:
+                    msg = p.recv(0.0)
+                    if msg is None:
+                        break
+                    got += self._on_frame(msg, k, win)
+            if got >= need:
+                break
+            now = time.monotonic_ns()
+            left = deadline_ns - now
+            if left <= 0:
+                break
+            if self._fds is not None:
+                select.select(self._fds, (), (), left * 1e-9)
+            elif np_ == 1:
+                msg = ports[0].recv(left * 1e-9)
+                if msg is not None:
+                    got += self._on_frame(msg, k, win)
+            else:
+                time.sleep(min(left * 1e-9, 100e-6))
+        ms.complete = got >= need
+        self._panel_edges()
+        self._bus_events()
+        return ms
+
+    def _on_frame(self, msg: can.Message, k: int, win: np.ndarray) -> int:
+        fid = msg.arbitration_id
+        rx = self._rx.get(fid)
+        if rx is None:
+            return 0
+        data = msg.data
+        st = self.checker.check(fid, data, k)
+        if not st.usable:
+            if st is not E2EStatus.UNKNOWN_ID:
+                win[rx.node_idx] += 1
+                self.counters.e2e_errors[rx.node_idx] += 1
+            return 0
+        if rx.codec.decode_into(data, rx.vals) is not DecodeStatus.OK:
+            win[rx.node_idx] += 1
+            self.counters.e2e_errors[rx.node_idx] += 1
+            return 0
+        self.meas.frames += 1
+        self._store(rx)
+        self.node_last[rx.node_idx] = k
+        self.node_seen[rx.node_idx] = True
+        if rx.slot >= 0 and self._seen[rx.slot] != k:
+            self._seen[rx.slot] = k
+            return 1
+        return 0
+
+    def _store(self, rx: _Rx) -> None:
+        ms = self.meas
+        vals = rx.vals
+        arrays = (ms.q, ms.v, ms.output, ms.drive_status, ms.drive_fault, ms.f, ms.q0, ms.v0, ms.a0,
+                  ms.panel)
+        for si, code, idx in rx.targets:
+            arrays[code][idx] = vals[si]
+
+    def _panel_edges(self) -> None:
+        ms = self.meas
+        p, prev = ms.panel, self._panel_prev
+        ms.enable_edge = bool(p[0] > 0.5 and prev[0] <= 0.5)
+        ms.disable_edge = bool(p[1] > 0.5 and prev[1] <= 0.5)
+        ms.reset_edge = bool(p[2] > 0.5 and prev[2] <= 0.5)
+        np.copyto(prev, p)
+
+    def _bus_events(self) -> None:
+        c = self.counters
+        c.bus_off = False
+        c.send_failed = 0
+        ef = 0
+        for p in self.ports:
+            c.bus_off = c.bus_off or p.bus_off
+            c.send_failed += p.stats.send_failed
+            ef += p.stats.error_frames
+        c.error_frames = ef
+
+    def pop_events(self) -> list[Any]:
+        """Bus events of every port (call off the hot path, e.g. when counters changed)."""
+        out = []
+        for p in self.ports:
+            out.extend(p.pop_events())
+        return out
+
+    # ---- node health -------------------------------------------------------------------------
+    def silent_nodes(self, k: int, timeout_cycles: int) -> int:
+        """Number of nodes without a usable frame for more than timeout × their budget cycles."""
+        late = (k - self.node_last) > timeout_cycles * self.node_budget
+        return int(np.count_nonzero(late))
+
+    def silent_node_ids(self, k: int, timeout_cycles: int) -> list[int]:
+        late = (k - self.node_last) > timeout_cycles * self.node_budget
+        return [self.node_ids[i] for i in np.flatnonzero(late)]
+
+    def panel_silent(self, k: int, timeout_cycles: int) -> bool:
+        if self.panel_idx < 0:
+            return True
+        return bool(k - self.node_last[self.panel_idx] > timeout_cycles * self.node_budget[self.panel_idx])
+
+    def e2e_errors_in_window(self) -> int:
+        """Largest per-node E2E error count over the last e2e_window_cycles."""
+        return int(self._e2e_window.sum(axis=0).max()) if self._e2e_window.size else 0
+
+    # ---- commands ------------------------------------------------------------------------------
+    def write_commands(self, u: np.ndarray, mode: int, enable: bool, reset: bool) -> int:
+        """One DriveCmd per joint; returns how many sends failed. ``u`` is already gated."""
+        failed = 0
+        en = 1.0 if (enable or reset) else 0.0
+        md = float(MODE_OFF if reset else mode)
+        for i, tx in enumerate(self._cmd):
+            v = tx.vals
+            v[self._i_mode] = md
+            v[self._i_en] = en
+            v[self._i_sp] = float(u[i]) if enable else 0.0
+            if not tx.send():
+                failed += 1
+        return failed
+
+    def write_state(self, state_code: int, fault_code: int, enabled_mask: int) -> None:
+        for tx in self._state_tx:
+            v = tx.vals
+            v[self._i_state] = float(min(state_code, 5))
+            v[self._i_sfault] = float(fault_code)
+            v[self._i_jen] = float(enabled_mask)
+            tx.send()
