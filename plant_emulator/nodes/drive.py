@@ -12,7 +12,9 @@ enable edge):
     ENABLED/QUICK_STOP --valid cmd, Enable=0 or Mode off--> DISABLED
     ENABLED --valid cmd, Mode safe_stop--> QUICK_STOP
     any --watchdog expired or injected fault--> FAULT (latched, output zero)
-    FAULT --valid cmd with Enable=0 (the reset)--> DISABLED, then an Enable=1 command enables
+    FAULT --valid cmd with Mode off and Enable=1 (the reset)--> DISABLED, then an Enable=1
+          command in force_torque enables. A plain disabled command (Enable=0) keeps the fault
+          latched: the controller sends those every cycle and may reset only on an operator reset.
 
 Only ENABLED with Mode force_torque applies the setpoint; hold and quick stop output zero force
 (the emulated actuators have no position loop to hold with). A setpoint beyond the drive's own
@@ -118,7 +120,7 @@ class Drive:
         self.setpoint = lim if setpoint > lim else (-lim if setpoint < -lim else setpoint)
         st = self.status
         if st == self._FAULT:
-            if enable == 0:
+            if enable == 1 and m == self._OFF:
                 self.status, self.fault = self._DISABLED, 0
         elif enable == 0 or m == self._OFF:
             self.status = self._DISABLED
