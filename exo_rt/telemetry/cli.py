@@ -100,6 +100,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("info", help="query exo/<device>/info and the alive tokens")
     _add_zenoh_args(p)
     p.add_argument("--timeout", type=_positive(float), default=2.0)
+
+    from dashboards.cli import add_subcommands  # serve (browser) and foxglove (bridge)
+
+    add_subcommands(sub, _add_zenoh_args, _positive)
     return parser
 
 
@@ -195,7 +199,11 @@ def main(argv: list[str] | None = None) -> int:
             from .plot import run_plot
 
             return run_plot(args)
-    except (ZenohConfigError, ValueError, FileNotFoundError) as exc:
+        if args.command in ("serve", "foxglove"):
+            from dashboards.cli import run
+
+            return run(args, settings_from_args(args), StopFlag())
+    except (ZenohConfigError, ValueError, FileNotFoundError, OSError) as exc:
         print(f"exo-telemetry {args.command}: error: {exc}", file=sys.stderr)
         return 2
     parser.error(f"unknown command {args.command}")
