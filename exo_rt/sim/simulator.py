@@ -1,0 +1,116 @@
+"""Offline simulator: the project's plant physics and the SAME ControlPipeline the daemon calls.
+
+Cycle (the emulator on the CAN bus uses exactly this ordering), k = 0..N−1:
+    plant.step(u_applied_prev, dt)      # setpoint held over the period (zero-order hold)
+    meas = plant.sense()
+    out  = pipeline.step(meas)          # estimator → law → setpoints → limiter
+    u_applied_prev = out.u_applied
+    trace.record(...)
+Load changes of the scenario are applied (Plant.set_load) at the first step with t ≥ t_change.
+A run stops early once it is clearly unbounded (non-finite state or a joint 0.5 rad beyond its
+range): the rest of the trace would only repeat that.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+import sys
+import time
+from typing import Any, TextIO
+
+import numpy as np
+
+from exo_rt.control.pipeline import ControlPipeline
+from exo_rt.sim.scenarios import Scenario
+from exo_rt.sim.trace import Trace
+
+_ESCAPE_RAD = 0.5
+
+
+@dataclass
+class RunResult:
+    law: str
+    trace: Trace
+    robot: Any
+    wall_seconds: float
+    stopped_early: bool
+    info_basis: Any = None
+
+
+def _cond_every(law_name: str) -> int:
+    # Lu-Meng reports cond(M̂) itself every step; the LS laws are sampled (a crba + svd each).
+    return 0 if law_name == "lu_meng" else 10
+
+
+def run_law(scenario: Scenario, law_name: str, seconds: float | None = None, seed: int = 0,
+            progress: TextIO | None = sys.stderr) -> RunResult:
+    """Simulate one law of `scenario` for `seconds` (default the scenario's) and trace it."""
+    duration = scenario.seconds if seconds is None else float(seconds)
+    if not (math.isfinite(duration) and duration > 0):
+        raise ValueError(f"run_law: seconds must be finite and > 0, got {seconds!r}")
+    robot = scenario.make_robot()
+    plant = scenario.make_plant(robot, seed)
+    law = scenario.make_law(law_name, robot)
+    pipe = ControlPipeline(robot, law)
+    dt = scenario.dt
+    n_steps = max(1, int(round(duration / dt)))
+    trace = Trace(n_steps, robot.nv, len(robot.link_names), robot.n_load_params)
+    plant.reset(0.0)
+    pipe.reset()
+    u = np.zeros(robot.nv)
+    if scenario.warm_start and law_name != "no_control":
+        # The robot is worn and holding its posture at t0: start the actuators at the first
+        # command instead of zero force (paper section 4.2 initial conditions).
+        first = pipe.step(plant.sense())
+        if np.all(np.isfinite(first.u_desired)):
+            u = np.clip(first.u_desired, -pipe.limiter.limit, pipe.limiter.limit)
+        pipe.reset(u)
+        plant.actuators.reset(u)
+    changes = sorted(scenario.load_changes)
+    ci = 0
+    data = robot.create_data()
+    every = _cond_every(law_name)
+    lo, hi = robot.joint_limits[:, 0] - _ESCAPE_RAD, robot.joint_limits[:, 1] + _ESCAPE_RAD
+    next_report = 1.0
+    t0 = time.perf_counter()
+    stopped = False
+    for k in range(n_steps):
+        if ci < len(changes) and plant.t + 1e-12 >= changes[ci][0]:
+            plant.set_load(changes[ci][1])
+            ci += 1
+        plant.step(u, dt)
+        meas = plant.sense()
+        out = pipe.step(meas)
+        u = out.u_applied
+        trace.record(plant.truth, meas, out)
+        if every and k % every == 0:
+            trace.cond_M_hat[k] = _cond(robot, data, plant.truth.q, out.control.p_hat)
+        q = plant.truth.q
+        if not np.all(np.isfinite(q)) or np.any(q < lo) or np.any(q > hi):
+            stopped = True
+            break
+        if progress is not None and plant.t >= next_report:
+            progress.write(f"  {scenario.name} {law_name}: t = {plant.t:5.1f} / {duration:.1f} s\n")
+            next_report += 1.0
+    wall = time.perf_counter() - t0
+    basis = None
+    adapt = getattr(law, "adaptation", None)
+    if adapt is not None and hasattr(adapt, "identified_basis"):
+        basis = adapt.identified_basis()
+    return RunResult(law_name, trace, robot, wall, stopped, basis)
+
+
+def _cond(robot: Any, data: Any, q: np.ndarray, p_hat: np.ndarray | None) -> float:
+    if robot.n_load_params == 0:
+        p = None
+    elif p_hat is None:
+        p = robot.p_true
+    else:
+        p = p_hat
+    if p is not None and not np.all(np.isfinite(p)):
+        return float("inf")
+    try:
+        return float(np.linalg.cond(robot.mass_matrix(data, q, p)))
+    except ValueError:
+        return float("inf")
