@@ -60,7 +60,8 @@ from .faults.model import Fault, FaultError, parse_fault
 __all__ = ["ConfigError", "EmulatorConfig", "ScenarioConfig", "TruthConfig", "load_config", "parse_config",
            "SCENARIOS"]
 
-SCENARIOS = ("walking", "load_change", "standing", "singular_inertia")
+SCENARIOS = ("walking", "load_change", "standing", "singular_inertia", "exo7-known", "exo7-adaptive",
+             "exo7-singular", "exo7-load-change", "exo7-no-control")
 _TOP = ("emulator", "drives", "scenario", "truth", "bus", "fault")
 _EMU = ("dbc", "dt_ms", "seed", "free_run_after_periods", "sensor_mode", "stream_hz", "control", "max_steps")
 _SCN = ("name", "gait_speed", "cuff_k", "cuff_c", "load", "load_change_s", "load_after", "sensors")

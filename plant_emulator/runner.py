@@ -41,7 +41,7 @@ from .config import EmulatorConfig
 from .faults.model import ONE_SHOT, Fault, FaultError, FaultKind, parse_fault
 from .nodes.drive import Drive
 from .nodes.layout import Layout, NodeSpec, TxFrame, build_layout
-from .scenario import plant_config
+from .scenario import load_changes, plant_config
 from .truth import TruthRecorder
 
 __all__ = ["Emulator", "EmulatorStats", "build_emulator"]
@@ -142,8 +142,7 @@ class Emulator:
         self.dt = (cfg.dt_ms if cfg.dt_ms is not None else self.layout.sync_ms) * 1e-3
         self.plant = Plant(r, plant_config(r, cfg.scenario), seed=cfg.seed)
         self.plant.reset(0.0)
-        self._load_change = cfg.scenario.name == "load_change"
-        self._t_change = cfg.scenario.load_change_s
+        self._load_changes = list(load_changes(cfg.scenario))
         self.k = 0  # physics steps done
         self.stats = EmulatorStats()
         self.stop_requested = False
@@ -372,9 +371,8 @@ class Emulator:
         u = self._u
         for j, d in enumerate(self.drives):
             u[j] = d.tick(self.k)
-        if self._load_change and t >= self._t_change:
-            self.plant.set_load(self.cfg.scenario.load_after)
-            self._load_change = False
+        while self._load_changes and t >= self._load_changes[0][0]:
+            self.plant.set_load(self._load_changes.pop(0)[1])
         self.plant.step(u, self.dt)
         self.k += 1
         st = self.stats

@@ -1,62 +1,69 @@
-"""Scenario settings -> the plant's configuration (the same physics objects the simulator uses).
+"""Scenario settings -> the plant's configuration, taken from the offline simulator's scenarios.
 
-Scenarios: ``walking`` (default: normal gait with the 50 kg load), ``load_change`` (walking, the
-load switches to ``load_after`` at ``load_change_s``), ``standing`` (constant posture),
-``singular_inertia`` (standing, then a slow quintic move into a posture with the legs folded
-under the torso; the controller's *estimated* inertia is what goes singular in the paper's fig. 14,
-the true plant stays regular). If ``exo_rt.sim.scenarios`` defines the scenario with
-``plant_config(name, **overrides)``, that definition wins so the emulator and the offline
-simulator cannot disagree.
+``exo_rt.sim.scenarios`` is the one definition (so emulator and simulator cannot disagree); the
+emulator accepts its exo7 names (exo7-known, exo7-adaptive, exo7-singular, exo7-load-change,
+exo7-no-control) and the aliases ``walking`` (exo7-known: gait with the 50 kg load, the default),
+``load_change``, ``singular_inertia`` (the load taken off at 2 s: the controller's estimated
+inertia goes singular, paper fig. 14), plus ``standing`` (a constant posture, defined here).
+[scenario] overrides: gait_speed, cuff_k/cuff_c, load, sensors, load_change_s/load_after.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
 from exo_rt.model import RobotModel
-from plant_emulator.physics import (CuffConfig, EXO7_CUFFS, GaitReference, KeyframeProfile, PlantConfig,
+from plant_emulator.physics import (CuffConfig, EXO7_CUFFS, GaitReference, PlantConfig,
                                     SensorConfig, StandingProfile)
 
 from .config import ScenarioConfig
 
-__all__ = ["plant_config", "STANDING_POSTURE"]
+__all__ = ["plant_config", "load_changes", "STANDING_POSTURE", "ALIASES"]
 
 # torso 5 deg lean, hips 10 deg flexed, knees 10 deg flexed, ankles neutral (robot coordinates:
 # hip flexion is -q, knee flexion +q; exo_rt.model.exo7.ANATOMICAL_SIGN)
 STANDING_POSTURE = tuple(math.radians(x) for x in (5.0, -10.0, 10.0, 0.0, -10.0, 10.0, 0.0))
-FOLDED_POSTURE = tuple(math.radians(x) for x in (20.0, -100.0, 110.0, 10.0, -100.0, 110.0, 10.0))
 
 
-def _external(sc: ScenarioConfig) -> PlantConfig | None:
-    try:
-        from exo_rt.sim import scenarios  # type: ignore[attr-defined]
-    except ImportError:
-        return None
-    fn = getattr(scenarios, "plant_config", None)
-    if fn is None:
-        return None
-    try:
-        return fn(sc.name, gait_speed=sc.gait_speed, cuff_k=sc.cuff_k, cuff_c=sc.cuff_c, load=sc.load)
-    except (KeyError, TypeError):
-        return None
+ALIASES = {"walking": "exo7-known", "load_change": "exo7-load-change", "singular_inertia": "exo7-singular"}
+
+
+def _sim_scenario(name: str) -> Any:
+    from exo_rt.sim import scenarios
+    sc = scenarios.get(ALIASES.get(name, name))
+    if sc.robot != "exo7":
+        raise ValueError(f"scenario {name!r} is for robot {sc.robot!r}; the bench emulates exo7")
+    return sc
+
+
+def load_changes(sc: ScenarioConfig) -> tuple[tuple[float, tuple[float, ...]], ...]:
+    """(t, p) load switches: the simulator's scenario's, or the [scenario] load_change_s override."""
+    if sc.name == "standing":
+        return ()
+    base = _sim_scenario(sc.name).load_changes
+    if sc.name == "load_change" and (sc.load_change_s, sc.load_after) != (5.0, (0.0, 0.0, 0.0, 0.0)):
+        return ((sc.load_change_s, sc.load_after),)
+    return tuple(base)
 
 
 def plant_config(robot: RobotModel, sc: ScenarioConfig) -> PlantConfig:
-    ext = _external(sc)
-    if ext is not None:
-        return ext
-    sensors = SensorConfig.ideal() if sc.sensors == "ideal" else SensorConfig.realistic()
-    cuffs = None
+    """The simulator's scenario (exo_rt.sim.scenarios) with the [scenario] overrides applied."""
+    kwargs: dict[str, Any] = {}
+    if sc.name != "standing":
+        kwargs = {k: (v() if callable(v) else v) for k, v in _sim_scenario(sc.name).plant.items()}
+    if sc.sensors == "ideal":
+        kwargs["sensors"] = SensorConfig.ideal()
+    elif "sensors" not in kwargs:
+        kwargs["sensors"] = SensorConfig.realistic()
     if sc.cuff_k is not None or sc.cuff_c is not None:
-        cuffs = CuffConfig(k=sc.cuff_k or EXO7_CUFFS.k, c=sc.cuff_c or EXO7_CUFFS.c)
-    if sc.name in ("walking", "load_change"):
-        profile = GaitReference(speed_scale=sc.gait_speed)
-    elif sc.name == "standing":
-        profile = StandingProfile(np.array(STANDING_POSTURE))
-    else:  # singular_inertia
-        profile = KeyframeProfile([(0.0, STANDING_POSTURE), (1.0, STANDING_POSTURE),
-                                   (4.0, FOLDED_POSTURE), (60.0, FOLDED_POSTURE)])
-    return PlantConfig(p_true=sc.load if sc.load is not None else tuple(robot.p_true), cuffs=cuffs,
-                       sensors=sensors, profile=profile)
+        kwargs["cuffs"] = CuffConfig(k=sc.cuff_k or EXO7_CUFFS.k, c=sc.cuff_c or EXO7_CUFFS.c)
+    if sc.name == "standing":
+        kwargs["profile"] = StandingProfile(np.array(STANDING_POSTURE))
+    elif sc.gait_speed != 1.0:
+        kwargs["profile"] = GaitReference(speed_scale=sc.gait_speed)
+    if sc.load is not None:
+        kwargs["p_true"] = sc.load
+    return PlantConfig(**kwargs)
