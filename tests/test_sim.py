@@ -1,0 +1,55 @@
+"""Offline simulator, scenarios, metrics.json and the CLI (real plant, real laws)."""
+
+import json
+
+import pytest
+
+from exo_rt import cli
+from exo_rt.sim import scenarios
+from exo_rt.sim.paper import run_scenario
+
+REQUIRED = {"stable", "joints", "interface_moment_rms", "interface_moment_peak", "tracking_rms_deg",
+            "tracking_peak_deg", "actuator_peak", "p_hat_final", "p_true", "identified",
+            "cond_M_hat", "user_deviation_rms_deg"}
+
+
+def test_unknown_scenario_is_named():
+    with pytest.raises(ValueError, match="unknown scenario 'nope'.*paper-1dof"):
+        scenarios.get("nope")
+
+
+def test_every_issue_scenario_exists():
+    for name in ("paper-1dof", "exo7-known", "exo7-adaptive", "exo7-singular", "exo7-load-change",
+                 "exo7-no-control"):
+        assert scenarios.get(name).name == name
+
+
+def test_paper_1dof_proposed_needs_less_interface_force(tmp_path):
+    doc = run_scenario("paper-1dof", tmp_path, seconds=8.0, progress=None)
+    on_disk = json.loads((tmp_path / "metrics.json").read_text())
+    assert on_disk["scenario"] == "paper-1dof" and set(on_disk["runs"]) == {"proposed", "common", "no_control"}
+    for r in on_disk["runs"].values():
+        assert REQUIRED <= set(r)
+    p, c = doc["runs"]["proposed"], doc["runs"]["common"]
+    assert p["stable"] and c["stable"]
+    # Same plant, same user, same cuff: the paper's section 2.2 claim, measured.
+    assert p["interface_moment_rms"][0] < c["interface_moment_rms"][0]
+    assert p["interface_moment_peak"][0] < c["interface_moment_peak"][0]
+    assert (tmp_path / "onedof.png").stat().st_size > 1000
+
+
+def test_exo7_short_run_reports_identification_and_load_change(tmp_path):
+    doc = run_scenario("exo7-load-change", tmp_path, seconds=0.3, progress=None,
+                       laws=["ls_safeguarded"], make_figures=False)
+    r = doc["runs"]["ls_safeguarded"]
+    assert r["joints"][0] == "torso" and len(r["interface_moment_rms"]) == 7
+    assert {x["combination"] for x in r["identified"]} <= {"j_l + h_g^2 m_l", "h_g m_l"}
+    assert "reconverge_seconds" in r and r["p_true"] == [50.0, 1.0, 16.0, 5.12]
+
+
+def test_cli_rejects_bad_scenario_and_seconds(tmp_path, capsys):
+    assert cli.main(["sim", "--scenario", "bogus", "--out", str(tmp_path)]) == 2
+    assert "unknown scenario 'bogus'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli.main(["sim", "--scenario", "paper-1dof", "--out", str(tmp_path), "--seconds", "-3"])
+    assert "--seconds must be finite and > 0" in capsys.readouterr().err
