@@ -146,7 +146,10 @@ class DashboardServer:
         self.latest = Latest()
         self.stop_event = threading.Event()
         self._plotly = plotly_js()
-        self._httpd = ThreadingHTTPServer((host, port), self._handler_class())
+        try:
+            self._httpd = ThreadingHTTPServer((host, port), self._handler_class())
+        except OSError as exc:
+            raise OSError(f"cannot listen on http://{host}:{port}/: {exc.strerror}") from exc
         self._httpd.daemon_threads = True
         try:
             self.subscriber = TelemetrySubscriber(settings, device, ALL_KEYS,
