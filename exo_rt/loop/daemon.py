@@ -210,6 +210,9 @@ class Daemon:
                                0x7F if act.drive_enable else 0)
             if k % wd_every == 0:
                 notifier.watchdog()
+            if act.state is State.WAITING and k % 1000 == 500:
+                log.info("waiting for nodes %s (frames this cycle %d)",
+                         hw.silent_node_ids(k, cfg.lifecycle.heartbeat_timeout_cycles), meas.frames)
             if not ready_sent:
                 notifier.ready("waiting for nodes")
                 ready_sent = True

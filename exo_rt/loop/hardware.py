@@ -325,7 +325,7 @@ class HardwareInterface:
                 win[rx.node_idx] += 1
                 self.counters.e2e_errors[rx.node_idx] += 1
             return 0
-        if rx.codec.decode_into(data, rx.vals) is not DecodeStatus.OK:
+        if rx.codec.decode_into(data, rx.vals) != DecodeStatus.OK:  # may be a plain int
             win[rx.node_idx] += 1
             self.counters.e2e_errors[rx.node_idx] += 1
             return 0
