@@ -110,6 +110,9 @@ class ModelData:
         self.W = np.zeros((n, k))
         self.Y0 = np.zeros(n)
         self.passive = np.zeros(n)
+        self.pi = np.zeros(10)                           # load body parameters being set
+        if robot._B_const is not None:
+            self.B[:] = robot._B_const
 
 
 class RobotModel:
@@ -144,6 +147,10 @@ class RobotModel:
         if load is not None:
             self._pi_known = _frozen(model.inertias[load_joint_id].toDynamicParameters())
             self._load_cols = slice(10 * (load_joint_id - 1), 10 * load_joint_id)
+        self._vec_shape = (model.nv,)
+        self._B_const: np.ndarray | None = None
+        if _cuff_map_is_constant(model, self.cuff_components):
+            self._B_const = _frozen(self._cuff_map_generic(self.create_data(), pin.neutral(model)))
         self._sealed = True
 
     def __setattr__(self, name: str, value: object) -> None:
@@ -194,8 +201,23 @@ class RobotModel:
     def cuff_map(self, data: ModelData, q: np.ndarray) -> np.ndarray:
         """B(q) (n, m): column i is the cuff i frame Jacobian row of its moment axis (pitch for
         exo7, LOCAL_WORLD_ALIGNED), so B f is the generalized force of the cuff moments f (eq. 6).
+
+        When `cuff_map_is_constant` (planar chains such as exo7, see `_cuff_map_is_constant`)
+        B was computed once at construction and is only copied (the caller may scribble on it).
         """
         self._check_vec(q, "q")
+        if self._B_const is not None:
+            np.copyto(data.B, self._B_const)
+            return data.B
+        return self._cuff_map_generic(data, q)
+
+    @property
+    def cuff_map_is_constant(self) -> bool:
+        """True when B(q) is proven configuration-independent and `cuff_map` skips Pinocchio."""
+        return self._B_const is not None
+
+    def _cuff_map_generic(self, data: ModelData, q: np.ndarray) -> np.ndarray:
+        """B(q) from the frame Jacobians at q (any robot)."""
         model, d = self._model, data.data
         pin.computeJointJacobians(model, d, q)
         for i, (fid, comp) in enumerate(zip(self.cuff_frame_ids, self.cuff_components)):
@@ -208,17 +230,23 @@ class RobotModel:
 
         W: columns of pin.computeJointTorqueRegressor for the load body times LoadSpec.P.
         """
-        self._check_vec(q, "q")
-        self._check_vec(v, "v")
-        self._check_vec(a, "a")
-        model, d = self._model, data.data
-        if self.load is not None:
-            reg = pin.computeJointTorqueRegressor(model, d, q, v, a)
-            np.dot(reg[:, self._load_cols], self.load.P, out=data.W)
-        np.copyto(data.Y0, pin.rnea(model, d, q, v, a))
+        self.load_regressor_w(data, q, v, a)
+        np.copyto(data.Y0, pin.rnea(self._model, data.data, q, v, a))
         if self._has_passive:
             data.Y0 += self.passive_torque(q, v, data.passive)
         return data.W, data.Y0
+
+    def load_regressor_w(self, data: ModelData, q: np.ndarray, v: np.ndarray,
+                         a: np.ndarray) -> np.ndarray:
+        """W (n, 4) of `load_regressor` alone: the adaptive laws need no Y0, and skipping its
+        RNEA saves a Pinocchio pass per cycle."""
+        self._check_vec(q, "q")
+        self._check_vec(v, "v")
+        self._check_vec(a, "a")
+        if self.load is not None:
+            reg = pin.computeJointTorqueRegressor(self._model, data.data, q, v, a)
+            np.dot(reg[:, self._load_cols], self.load.P, out=data.W)
+        return data.W
 
     def passive_torque(self, q: np.ndarray, v: np.ndarray, out: np.ndarray) -> np.ndarray:
         """Passive joint spring/damper torque K q + C q̇ (part of h). true_model does NOT hold it:
@@ -247,14 +275,16 @@ class RobotModel:
         # Resetting the inertia allocates: only when p changed (bytes compare is the cheapest).
         key = p.tobytes() if isinstance(p, np.ndarray) else np.asarray(p, np.float64).tobytes()
         if key != data._p_bytes:
-            data._model_p.inertias[self.load_joint_id] = self._load_inertia(p, "p")
+            data._model_p.inertias[self.load_joint_id] = self._load_inertia(p, "p", data.pi)
             data._p_bytes = key
         return data._model_p, data._data_p
 
-    def _load_inertia(self, p: np.ndarray, where: str) -> pin.Inertia:
+    def _load_inertia(self, p: np.ndarray, where: str,
+                      out: np.ndarray | None = None) -> pin.Inertia:
         assert self.load is not None
         p = np.asarray(p, dtype=np.float64)
-        pi = self.load.P @ p
+        # out: a preallocated (10,) buffer on the per-cycle path (p̂ changes every cycle)
+        pi = self.load.P @ p if out is None else np.dot(self.load.P, p, out=out)
         pi += self._pi_known
         # sum() of a 4-list is the cheapest finiteness test (NaN/inf propagate through it)
         if not math.isfinite(sum(p.tolist())) or abs(pi[0]) < 1e-12:
@@ -263,9 +293,46 @@ class RobotModel:
         return pin.Inertia.FromDynamicParameters(pi)
 
     def _check_vec(self, x: np.ndarray, name: str) -> None:
+        # Exact ndarrays (every per-cycle caller) skip np.shape's dispatch.
+        if type(x) is np.ndarray and x.shape == self._vec_shape:
+            return
         if np.shape(x) != (self._model.nv,):
             raise ValueError(f"{self.name}: {name} must have shape ({self._model.nv},), "
                              f"got {np.shape(x)}")
+
+
+# 1-DOF joints that rotate about (R*) or slide along (P*) one axis, fixed in their parent frame.
+_REVOLUTE = ("JointModelRX", "JointModelRY", "JointModelRZ", "JointModelRevoluteUnaligned")
+_PRISMATIC = ("JointModelPX", "JointModelPY", "JointModelPZ", "JointModelPrismaticUnaligned")
+
+
+def _cuff_map_is_constant(model: pin.Model, cuff_components: Sequence[int]) -> bool:
+    """Whether B(q) is independent of q, decided from the structure (not by sampling q).
+
+    Prismatic joints do not rotate anything. If every revolute joint's axis is parallel to one
+    world direction u at the neutral configuration, each joint rotation is about a line parallel
+    to u, which maps u onto itself; by induction along the tree every axis stays parallel to u at
+    any q, so the angular Jacobian columns (u for an ancestor revolute joint, 0 otherwise, in
+    LOCAL_WORLD_ALIGNED) are constant, and so are the rows rx/ry/rz of B. Linear rows (tx/ty/tz)
+    depend on q through the lever arms unless there is no revolute joint at all (then every
+    prismatic axis keeps its direction too). Anything else takes the generic path.
+    """
+    kinds = [model.joints[j].shortname() for j in range(1, model.njoints)]
+    if not all(k in _REVOLUTE or k in _PRISMATIC for k in kinds):
+        return False
+    revolute = [j for j, k in enumerate(kinds, start=1) if k in _REVOLUTE]
+    if not revolute:
+        return True
+    if any(c < 3 for c in cuff_components):
+        return False
+    data = model.createData()
+    pin.computeJointJacobians(model, data, pin.neutral(model))
+    axes = []
+    for j in revolute:
+        col = model.joints[j].idx_v
+        axes.append(np.array(pin.getJointJacobian(model, data, j, pin.WORLD)[3:, col]))
+    u = axes[0] / np.linalg.norm(axes[0])
+    return all(np.linalg.norm(np.cross(u, a)) <= 1e-12 * np.linalg.norm(a) for a in axes)
 
 
 def _frozen(x: np.ndarray) -> np.ndarray:
