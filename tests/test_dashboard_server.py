@@ -64,7 +64,11 @@ def get(url: str) -> tuple[int, str, bytes]:
 
 
 def sse_frames(url: str, n: int, timeout: float = 20.0) -> list[dict[str, Any]]:
-    """Read `n` data frames from the SSE stream that already carry a state sample."""
+    """Read `n` data frames that carry a state sample and the joint names.
+
+    The names come from the device's info reply, which the server asks for once it has seen the
+    device, so the first frames may still carry the header's placeholder names.
+    """
     out: list[dict[str, Any]] = []
     deadline = time.monotonic() + timeout
     with urllib.request.urlopen(url, timeout=10) as r:
@@ -73,7 +77,8 @@ def sse_frames(url: str, n: int, timeout: float = 20.0) -> list[dict[str, Any]]:
             line = r.readline()
             if line.startswith(b"data: "):
                 frame = json.loads(line[6:])
-                if "state" in frame:
+                lay = frame.get("layout") or {}
+                if "state" in frame and lay.get("joint_names", [""])[0] == "torso":
                     out.append(frame)
     return out
 
