@@ -7,7 +7,7 @@ serve` as a subprocess, Debian's chromium driven over the DevTools protocol.
 from __future__ import annotations
 
 import math
-import shutil
+import os
 import threading
 import time
 from pathlib import Path
@@ -21,8 +21,10 @@ from exo_rt.telemetry.publisher import TelemetryPublisher
 from exo_rt.telemetry.testing import (cli_command, exo7_layout, free_port, loopback_config,
                                       running, wait_for_line)
 
-pytestmark = pytest.mark.skipif(shutil.which("chromium") is None,
-                                reason="Debian chromium not installed (scripts/bootstrap)")
+# scripts/bootstrap installs chromium unless EXO_RT_BROWSER_TESTS=0; a missing browser otherwise
+# fails (in Chromium()) instead of silently skipping the only end-to-end check of the page
+pytestmark = pytest.mark.skipif(os.environ.get("EXO_RT_BROWSER_TESTS", "1") == "0",
+                                reason="EXO_RT_BROWSER_TESTS=0")
 
 ARTIFACTS = Path(__file__).resolve().parent.parent / "artifacts"
 CYCLE_HZ = 200.0
@@ -94,7 +96,8 @@ READ = """(() => {
 def test_dashboard_shows_changing_live_values(live_run: str) -> None:
     with Chromium() as browser:
         browser.navigate(live_run)
-        browser.wait_for("Number(document.getElementById('plot-tracking').dataset.points) > 3 "
+        browser.wait_for("document.getElementById('q-hip_l') !== null "  # names from info
+                         "&& Number(document.getElementById('plot-tracking').dataset.points) > 3 "
                          "&& Number(document.getElementById('plot-params').dataset.points) > 3 "
                          "&& Number(document.getElementById('plot-timing').dataset.points) > 3",
                          timeout=30)
