@@ -50,13 +50,17 @@ class SecondOrderBank:
     """Independent channels ẍ + c ẋ + k x = g u, discretised exactly (ZOH), any array shape.
 
     c, k, g broadcast against the channel shape (e.g. per joint rows). `advance(u)` moves every
-    channel by one period with u held; x and xd are the states at the current sample.
+    channel by one period with u held; x and xd are the states at the current sample (views
+    into the current state buffer: re-read them after `advance`, writing into them is fine).
     """
 
     def __init__(self, c: FloatArray, k: FloatArray, g: FloatArray, dt: float, shape: tuple[int, ...]):
         c_b, k_b, g_b = (np.broadcast_to(np.asarray(v, dtype=np.float64), shape) for v in (c, k, g))
-        self._p11, self._p12, self._p21, self._p22 = (np.empty(shape) for _ in range(4))
-        self._g1, self._g2 = np.empty(shape), np.empty(shape)
+        # Rows [x⁺ ; ẋ⁺] of the transition, stacked so that one broadcast multiply produces both
+        # rows: x⁺ = (Φ11 x + Φ12 ẋ) + Γ1 u, ẋ⁺ = (Φ21 x + Φ22 ẋ) + Γ2 u, the same operation
+        # order (hence the same rounding) as the two rows written out.
+        two = (2,) + tuple(shape)
+        self._phi_x, self._phi_xd, self._gam = np.empty(two), np.empty(two), np.empty(two)
         # Identical (c, k, g) channels share one matrix; compute each distinct triple once.
         cache: dict[tuple[float, float, float], tuple[FloatArray, FloatArray]] = {}
         for idx in np.ndindex(*shape):
@@ -64,32 +68,35 @@ class SecondOrderBank:
             if key not in cache:
                 cache[key] = zoh_second_order(key[0], key[1], key[2], dt)
             phi, gam = cache[key]
-            self._p11[idx], self._p12[idx] = phi[0, 0], phi[0, 1]
-            self._p21[idx], self._p22[idx] = phi[1, 0], phi[1, 1]
-            self._g1[idx], self._g2[idx] = gam
-        self.x = np.zeros(shape)
-        self.xd = np.zeros(shape)
-        self._t1 = np.empty(shape)
-        self._t2 = np.empty(shape)
+            self._phi_x[(0,) + idx], self._phi_xd[(0,) + idx] = phi[0, 0], phi[0, 1]
+            self._phi_x[(1,) + idx], self._phi_xd[(1,) + idx] = phi[1, 0], phi[1, 1]
+            self._gam[(0,) + idx], self._gam[(1,) + idx] = gam
+        # Two state buffers [x ; ẋ]: advance writes the next state into the idle one, then swaps.
+        self._states = (np.zeros(two), np.zeros(two))
+        self._views = tuple((st[0], st[1]) for st in self._states)
+        self._cur = 0
+        self.x, self.xd = self._views[0]
+        self._tmp = np.empty(two)
+
+    @property
+    def state(self) -> FloatArray:
+        """[x ; ẋ] (2, *shape) at the current sample (a view, replaced by `advance`)."""
+        return self._states[self._cur]
 
     def reset(self) -> None:
-        self.x.fill(0.0)
-        self.xd.fill(0.0)
+        for st in self._states:  # both: views of the idle one may still be read (RegressorFilter)
+            st.fill(0.0)
 
     def advance(self, u: FloatArray) -> None:
-        t1, t2 = self._t1, self._t2
-        np.multiply(self._p11, self.x, out=t1)
-        np.multiply(self._p12, self.xd, out=t2)
-        t1 += t2
-        np.multiply(self._g1, u, out=t2)
-        t1 += t2  # t1 = new x
-        np.multiply(self._p21, self.x, out=self.x)
-        np.multiply(self._p22, self.xd, out=t2)
-        self.x += t2
-        np.multiply(self._g2, u, out=t2)
-        self.x += t2  # self.x now holds the new xd
-        self.xd, self.x = self.x, self.xd  # swap buffers without allocation
-        self.x[...] = t1
+        nxt = 1 - self._cur
+        new, tmp = self._states[nxt], self._tmp
+        np.multiply(self._phi_x, self.x, out=new)
+        np.multiply(self._phi_xd, self.xd, out=tmp)
+        new += tmp
+        np.multiply(self._gam, u, out=tmp)
+        new += tmp
+        self._cur = nxt
+        self.x, self.xd = self._views[nxt]
 
 
 @dataclass(frozen=True)
@@ -130,24 +137,29 @@ class RegressorFilter:
         self.n, self.n_p = n, n_p
         self._bank = SecondOrderBank(params.lambda1, params.lambda2, params.a, dt, (n, n_p + 1))
         self._u = np.zeros((n, n_p + 1))
-        self._y = np.zeros((n, n_p + 1))
-        self.eps_f = self._y[:, 0]
-        self.W_f = self._y[:, 1:]
+        self._u_eps = self._u[:, 0]
+        self._u_W = self._u[:, 1:]
+        # The output is the state before the advance; the bank writes the next state into its
+        # other buffer, so views of the current one stay valid until the next step (no copy).
+        self._outs = tuple((x[:, 0], x[:, 1:]) for x, _ in self._bank._views)
+        self.eps_f, self.W_f = self._outs[self._bank._cur]
 
     def reset(self) -> None:
         self._bank.reset()
-        self._y.fill(0.0)
+        self.eps_f, self.W_f = self._outs[self._bank._cur]
 
     def discrete_poles(self) -> FloatArray:
         """Eigenvalues of the per-channel transition matrix (= exp(roots(Λ)·dt) for exact ZOH)."""
         b = self._bank
-        phi = np.array([[b._p11[0, 0], b._p12[0, 0]], [b._p21[0, 0], b._p22[0, 0]]])
+        phi = np.array([[b._phi_x[0, 0, 0], b._phi_xd[0, 0, 0]],
+                        [b._phi_x[1, 0, 0], b._phi_xd[1, 0, 0]]])
         return np.linalg.eigvals(phi)
 
     def step(self, eps: FloatArray, W: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Filtered (ε_f, W_f) at this sample, views into the filter (valid until the next step)."""
-        self._y[...] = self._bank.x
-        self._u[:, 0] = eps
-        self._u[:, 1:] = W
-        self._bank.advance(self._u)
-        return self.eps_f, self.W_f
+        bank = self._bank
+        self.eps_f, self.W_f = out = self._outs[bank._cur]
+        self._u_eps[...] = eps
+        self._u_W[...] = W
+        bank.advance(self._u)
+        return out
