@@ -51,16 +51,24 @@ def _frames(msgs: list) -> list[tuple]:
     return out
 
 
-def _time(fn, repeat: int) -> float:
-    best = float("inf")
-    for _ in range(5):  # best of 5 rounds: the machine is shared
+def _time_pair(base, ours, repeat: int, rounds: int) -> tuple[float, float]:
+    """Best-of-``rounds`` seconds per cycle of both, rounds interleaved.
+
+    The machine is shared: alternating the two within each round makes a burst of foreign load
+    hit both alike, so their ratio stays meaningful even when absolute times jump.
+    """
+    best_b = best_o = float("inf")
+    for _ in range(rounds):
         t0 = time.perf_counter()
-        fn(repeat)
-        best = min(best, time.perf_counter() - t0)
-    return best / repeat
+        base(repeat)
+        t1 = time.perf_counter()
+        ours(repeat)
+        t2 = time.perf_counter()
+        best_b, best_o = min(best_b, t1 - t0), min(best_o, t2 - t1)
+    return best_b / repeat, best_o / repeat
 
 
-def bench(frames: list[tuple], repeat: int) -> dict:
+def bench(frames: list[tuple], repeat: int, rounds: int = 15) -> dict:
     outs = [[0.0] * len(f[1].names) for f in frames]
 
     def ct_decode(n: int) -> None:
@@ -89,12 +97,14 @@ def bench(frames: list[tuple], repeat: int) -> dict:
         ref = m.decode(data, decode_choices=False)
         assert all(out[c.index[k]] == v for k, v in ref.items()), m.name
     nf = len(frames)
+    ct_dec, our_dec = _time_pair(ct_decode, our_decode, repeat, rounds)
+    ct_enc, our_enc = _time_pair(ct_encode, our_encode, repeat, rounds)
     r = {
         "frames": nf,
-        "cantools_decode_us": _time(ct_decode, repeat) / nf * 1e6,
-        "codec_decode_us": _time(our_decode, repeat) / nf * 1e6,
-        "cantools_encode_us": _time(ct_encode, repeat) / nf * 1e6,
-        "codec_encode_us": _time(our_encode, repeat) / nf * 1e6,
+        "cantools_decode_us": ct_dec / nf * 1e6,
+        "codec_decode_us": our_dec / nf * 1e6,
+        "cantools_encode_us": ct_enc / nf * 1e6,
+        "codec_encode_us": our_enc / nf * 1e6,
     }
     r["decode_ratio"] = r["cantools_decode_us"] / r["codec_decode_us"]
     r["encode_ratio"] = r["cantools_encode_us"] / r["codec_encode_us"]
@@ -104,16 +114,17 @@ def bench(frames: list[tuple], repeat: int) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=300, help="cycles per timing round")
+    ap.add_argument("--rounds", type=int, default=15, help="interleaved timing rounds (best is kept)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "codec.json")
     args = ap.parse_args(argv)
     sets = {layout: _frames(_cycle_messages(load_dbc(p))) for layout, p in REFERENCE_DBC.items()}
     odrive = load_dbc(VENDOR)
     sets["odrive"] = _frames([odrive.get_message_by_frame_id(i) for i in (0x09, 0x0E, 0x29, 0x2E)])
     result = {
-        "what": "per-frame codec time vs cantools on the same frames, best of 5 rounds",
+        "what": "per-frame codec time vs cantools on the same frames, best of %d interleaved rounds" % args.rounds,
         "python": platform.python_version(), "cantools": cantools.__version__,
-        "command": "python benchmarks/bench_codec.py --repeat %d" % args.repeat,
-        "sets": {name: bench(frames, args.repeat) for name, frames in sets.items()},
+        "command": "python benchmarks/bench_codec.py --repeat %d --rounds %d" % (args.repeat, args.rounds),
+        "sets": {name: bench(frames, args.repeat, args.rounds) for name, frames in sets.items()},
     }
     all_dec = [s["decode_ratio"] for s in result["sets"].values()]
     all_enc = [s["encode_ratio"] for s in result["sets"].values()]
