@@ -105,10 +105,11 @@ def project_physical(p: FloatArray) -> bool:
     metric dm² + 2 dc² + ds²; j_l is clipped at 0. Returns True if p was changed.
     """
     changed = False
-    if p[1] < 0.0:
+    # Python floats: the same IEEE arithmetic as numpy scalars, without their overhead.
+    m, j, c, s = p.tolist() if isinstance(p, np.ndarray) else (p[0], p[1], p[2], p[3])
+    if j < 0.0:
         p[1] = 0.0
         changed = True
-    m, c, s = p[0], p[2], p[3]
     t = (m + s) * 0.7071067811865476
     x = (m - s) * 0.7071067811865476
     y = c * 1.4142135623730951
@@ -133,6 +134,26 @@ def is_physical(p: FloatArray, tol: float = 1e-9) -> bool:
     m, j, c, s = (float(v) for v in p)
     scale = max(1.0, abs(m * s), c * c)
     return m >= -tol and j >= -tol and s >= -tol and m * s - c * c >= -tol * scale
+
+
+_add_reduce = np.add.reduce
+
+
+def _all_finite2(a: FloatArray, b: FloatArray) -> bool:
+    """The guard's test: is the sum of all entries of a and b finite (NaN/inf propagate)?
+    np.add.reduce is what ndarray.sum runs, minus its Python-level wrapper."""
+    return math.isfinite(_add_reduce(a, axis=None) + _add_reduce(b, axis=None))
+
+
+def _diverged(p: FloatArray, eps: FloatArray, p_bound: float, eps_bound: float) -> bool:
+    """max|p| > p_bound or max|ε| > eps_bound or p not finite, as numpy's NaN-propagating max
+    decides it (a NaN in ε makes its max NaN, hence not above the bound)."""
+    pl = p.tolist()  # a few entries: Python floats beat three numpy reductions
+    if not all(map(math.isfinite, pl)):
+        return True
+    if pl and max(map(abs, pl)) > p_bound:
+        return True
+    return eps.size > 0 and bool(np.abs(eps).max() > eps_bound)
 
 
 def _rref(a: FloatArray, tol: float) -> FloatArray:
@@ -190,6 +211,15 @@ class LSAdaptation:
                              f"{settings.forgetting}·{dt}")
         self._H0 = settings.h0_matrix()
         self._P0 = np.linalg.inv(self._H0)
+        self._safeguarded = settings.mode == "safeguarded"
+        self._swapped = settings.filter_form == "swapped"
+        # Forgetting blend P ← (1 − β dt) P + (β dt) P0: both factors once, not every step.
+        beta_dt = settings.forgetting * dt
+        self._forget = self._safeguarded and settings.forgetting > 0.0
+        self._keep = 1.0 - beta_dt
+        self._bP0 = beta_dt * self._P0
+        self._info_keep = 1.0 - settings.excitation_forgetting * dt
+        self._project = self._safeguarded and settings.project and n_p == 4
         self.filter = (RegressorFilter(settings.filter, dt, n, n_p)
                        if settings.filter is not None else None)
         self.p_hat = np.zeros(n_p)
@@ -229,9 +259,9 @@ class LSAdaptation:
             self.filter.reset()
 
     def _save_good(self) -> None:
-        self._good_p[:] = self.p_hat
-        self._good_H[:] = self.H
-        self._good_P[:] = self.P
+        np.copyto(self._good_p, self.p_hat)
+        np.copyto(self._good_H, self.H)
+        np.copyto(self._good_P, self.P)
 
     def _revert(self) -> None:
         self.p_hat[:] = self._good_p
@@ -242,14 +272,13 @@ class LSAdaptation:
 
     def step(self, eps: FloatArray, W: FloatArray) -> FloatArray:
         """Filter (ε, W) with a/Λ(D) (eq. 34) and apply one update; returns p̂ (a view)."""
-        safeguarded = self.settings.mode == "safeguarded"
-        if safeguarded and not (math.isfinite(eps.sum() + W.sum())):
+        if self._safeguarded and not _all_finite2(eps, W):
             # Keep NaN out of the filter state too, or it would poison every later sample.
             self._revert()
             return self.p_hat
         if self.filter is None:
             return self.update(eps, W)
-        if self.settings.filter_form == "eq34":
+        if not self._swapped:
             eps_f, W_f = self.filter.step(eps, W)
             return self.update(eps_f, W_f)
         np.dot(W, self.p_hat, out=self._wp)
@@ -263,41 +292,40 @@ class LSAdaptation:
         """One information-form step of eq. 27 on an already filtered pair; returns p̂."""
         s = self.settings
         dt = self.dt
-        safeguarded = s.mode == "safeguarded"
+        safeguarded = self._safeguarded
         self.frozen = False
         self.projected = False
-        if safeguarded and not (math.isfinite(eps_f.sum() + W_f.sum())):
+        if safeguarded and not _all_finite2(eps_f, W_f):
             self._revert()
             return self.p_hat
-        np.dot(W_f.T, W_f, out=self._wtw)
-        self._wtw *= dt
+        wtw, P, H = self._wtw, self.P, self.H
+        np.dot(W_f.T, W_f, out=wtw)
+        wtw *= dt
         if s.excitation_forgetting > 0.0:
-            self.info *= 1.0 - s.excitation_forgetting * dt
-        self.info += self._wtw
-        if safeguarded and s.forgetting > 0.0:
+            self.info *= self._info_keep
+        self.info += wtw
+        if self._forget:
             # P ← P − β dt (P − P0): a convex blend toward P0, then the new information.
-            self.P *= 1.0 - s.forgetting * dt
-            self.P += (s.forgetting * dt) * self._P0
-        self.P += self._wtw
-        self.P += self.P.T
-        self.P *= 0.5
-        self.H[:] = np.linalg.inv(self.P)
-        self.H += self.H.T
-        self.H *= 0.5
+            P *= self._keep
+            P += self._bP0
+        P += wtw
+        P += P.T
+        P *= 0.5
+        np.copyto(H, np.linalg.inv(P))
+        H += H.T
+        H *= 0.5
         np.dot(W_f.T, eps_f, out=self._wte)
-        np.dot(self.H, self._wte, out=self._dp)
+        np.dot(H, self._wte, out=self._dp)
         self._dp *= dt
         self.p_hat -= self._dp
         if safeguarded:
-            if s.project and self.n_p == 4:
+            if self._project:
                 self.projected = project_physical(self.p_hat)
-            if not (math.isfinite(self.p_hat.sum() + self.H.sum())):
+            if not _all_finite2(self.p_hat, H):
                 self._revert()
                 return self.p_hat
         self._save_good()
-        self.diverged = bool(np.max(np.abs(self.p_hat), initial=0.0) > s.p_bound
-                             or np.max(np.abs(eps_f), initial=0.0) > s.eps_bound
-                             or not np.all(np.isfinite(self.p_hat)))
+        self.diverged = _diverged(self.p_hat, eps_f, s.p_bound, s.eps_bound)
         return self.p_hat
 
     def lyapunov(self, p_true: FloatArray) -> float:
