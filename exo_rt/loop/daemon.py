@@ -330,6 +330,10 @@ class Daemon:
         log.log(level, "cycle %d: %s -> %s (%s)", k, old.name.lower(), new.name.lower(), act.reason)
         if new is State.FAULT or (new is State.SAFE_STOP and fault is not Fault.NONE):
             self.faults_seen += 1
+            if fault is Fault.DRIVE_FAULT:
+                hm = self.hw.meas
+                log.warning("drive status %s fault codes %s", hm.drive_status.tolist(),
+                            hm.drive_fault.tolist())
             tel.event("fault", cycle=k, fault=fault.name.lower(), state=new.name.lower())
         tel.event("transition", cycle=k, old=old.name.lower(), new=new.name.lower(), reason=act.reason)
         notifier.status(f"{new.name.lower()} ({act.reason})")

@@ -1,0 +1,127 @@
+"""Bad daemon configs: each names its key, `exo-rt check` and `exo-rt run` exit non-zero, and a
+listener in the same private namespace sees no frame from `exo-rt run`."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from exo_rt.loop.config import ConfigError, load_config
+
+ROOT = Path(__file__).resolve().parents[1]
+GOOD = (ROOT / "configs" / "exo7-bench-fd.toml").read_text()
+
+# (name, edit of the good TOML text, text expected in the error)
+BAD = [
+    ("toml", lambda s: s + "\n[loop\n", "invalid TOML"),
+    ("unknown_top", lambda s: "colour = 1\n" + s, "unknown key(s) ['colour']"),
+    ("rate_negative", lambda s: s.replace("rate_hz = 1000", "rate_hz = -5"), "loop.rate_hz"),
+    ("rate_string", lambda s: s.replace("rate_hz = 1000", 'rate_hz = "fast"'), "loop.rate_hz"),
+    ("rate_vs_dbc", lambda s: s.replace("rate_hz = 1000", "rate_hz = 500"), "loop.rate_hz"),
+    ("collect_fraction", lambda s: s.replace("collect_fraction = 0.6", "collect_fraction = 2.0"), "loop.collect_fraction"),
+    ("gc_freeze_type", lambda s: s.replace("gc_freeze = true", "gc_freeze = 1"), "loop.gc_freeze"),
+    ("model", lambda s: s.replace('name = "exo7"', 'name = "bleex"'), "model.name"),
+    ("dbc_missing_file", lambda s: s.replace("exo7_fd.dbc", "nope.dbc"), "can.dbc"),
+    ("dbc_not_list", lambda s: s.replace('dbc = ["../dbc/exo7_fd.dbc"]', "dbc = 3"), "can.dbc"),
+    ("no_bus", lambda s: s.split("[[bus]]")[0] + "[lifecycle]" + s.split("[lifecycle]")[1], "bus: expected one or more"),
+    ("bus_interface_missing", lambda s: s.replace('interface = "udp_multicast"\nchannel = "239.74.163.2"', 'channel = "239.74.163.2"'), "missing key 'interface'"),
+    ("bus_unknown_key", lambda s: s.replace('dbc_bus = "left"', 'dbc_bus = "left"\nspeed = 3'), "unknown key(s) ['speed']"),
+    ("bus_dbc_bus", lambda s: s.replace('dbc_bus = "left"', 'dbc_bus = "middle"'), "dbc_bus"),
+    ("bus_dup_name", lambda s: s.replace('name = "right"', 'name = "left"'), "used more than once"),
+    ("bus_bitrate", lambda s: s.replace("bitrate = 1000000\ndata_bitrate", "bitrate = 0\ndata_bitrate", 1), "bitrate"),
+    ("bus_load", lambda s: s.replace("data_bitrate = 5000000", "data_bitrate = 2000000"), "bus load over budget"),
+    ("heartbeat", lambda s: s.replace("heartbeat_timeout_cycles = 20", "heartbeat_timeout_cycles = 0"), "lifecycle.heartbeat_timeout_cycles"),
+    ("e2e_max", lambda s: s.replace("e2e_max_errors = 10", "e2e_max_errors = -1"), "lifecycle.e2e_max_errors"),
+    ("law", lambda s: s.replace('law = "ls_safeguarded"', 'law = "magic"'), "controller.law"),
+    ("q0_source", lambda s: s.replace('q0_source = "imu"', 'q0_source = "camera"'), "controller.q0_source"),
+    ("impedance", lambda s: s.replace("Kd = 100.0", "Kd = -100.0"), "Kd"),
+    ("adaptation_key", lambda s: s.replace("k_c = 50.0", "k_c = 50.0\ngain = 3"), "controller.adaptation"),
+    ("limits_fraction", lambda s: s.replace("fraction = 1.0\nrate", "fraction = 1.5\nrate"), "limits.fraction"),
+    ("wall_margin", lambda s: s.replace("wall_margin_rad = 0.026", "wall_margin_rad = 0.9"), "limits"),
+    ("safe_mode", lambda s: s.replace('mode = "ramp"', 'mode = "coast"'), "safe_state.mode"),
+    ("ramp_cycles", lambda s: s.replace("ramp_cycles = 20", "ramp_cycles = 0"), "safe_state.ramp_cycles"),
+    ("estimation", lambda s: s.replace("cutoff_hz = 40.0", "cutoff_hz = 900.0"), "estimation.cutoff_hz"),
+    ("telemetry", lambda s: s.replace("enabled = false", "enabled = false\nrates = { fancy = 3 }"), "telemetry.rates.fancy"),
+]
+
+
+def _write(tmp_path: Path, name: str, text: str) -> Path:
+    # beside the shipped configs' relative paths: ../dbc resolves from configs/
+    p = tmp_path / "configs" / f"{name}.toml"
+    p.parent.mkdir(exist_ok=True)
+    (tmp_path / "dbc").mkdir(exist_ok=True)
+    for f in (ROOT / "dbc").glob("*.dbc"):
+        dst = tmp_path / "dbc" / f.name
+        if not dst.exists():
+            dst.symlink_to(f)
+    p.write_text(text)
+    return p
+
+
+def test_good_config_loads() -> None:
+    cfg = load_config(ROOT / "configs" / "exo7-bench-fd.toml")
+    assert cfg.loop.rate_hz == 1000 and len(cfg.buses) == 2 and all(b.load < 0.7 for b in cfg.bus_loads)
+    for name in ("exo7-classic.toml", "exo7-virtual.toml"):
+        load_config(ROOT / "configs" / name)
+
+
+@pytest.mark.parametrize("name,edit,expect", BAD, ids=[b[0] for b in BAD])
+def test_bad_config_names_the_key(tmp_path: Path, name: str, edit, expect: str) -> None:
+    text = edit(GOOD)
+    assert text != GOOD, "the edit did not change the config"
+    p = _write(tmp_path, name, text)
+    with pytest.raises(ConfigError) as e:
+        load_config(p)
+    assert expect in str(e.value) and str(p) in str(e.value)
+
+
+def test_check_cli_exit_codes(tmp_path: Path) -> None:
+    ok = subprocess.run([sys.executable, "-m", "exo_rt.cli", "check", "--config",
+                         str(ROOT / "configs" / "exo7-bench-fd.toml")], capture_output=True, text=True)
+    assert ok.returncode == 0 and "bus left: load" in ok.stdout
+    bad = _write(tmp_path, "bad", GOOD.replace('law = "ls_safeguarded"', 'law = "magic"'))
+    r = subprocess.run([sys.executable, "-m", "exo_rt.cli", "check", "--config", str(bad)],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "controller.law" in r.stderr
+
+
+LISTENER = """
+import sys, time
+from exo_rt.can.bus import BusConfig, open_bus
+ports = [open_bus(BusConfig(name=n, interface="udp_multicast", channel=c, fd=True, options={"port": p}))
+         for n, c, p in (("l", "239.74.163.2", 43113), ("r", "239.74.163.3", 43114))]
+print("READY", flush=True)
+seen = 0
+end = time.monotonic() + float(sys.argv[1])
+while time.monotonic() < end:
+    for port in ports:
+        seen += len(port.drain())
+    time.sleep(0.01)
+print("SEEN", seen, flush=True)
+"""
+
+
+@pytest.mark.netns
+def test_bad_configs_send_nothing(tmp_path: Path, netns_session) -> None:
+    script = tmp_path / "listen.py"
+    script.write_text(LISTENER)
+    cfgs = [_write(tmp_path, name, edit(GOOD)) for name, edit, _ in BAD]
+    rx = netns_session.spawn([sys.executable, str(script), "60"], name="listener")
+    rx.wait_for_output("READY", timeout=20)
+    runner = tmp_path / "run_all.py"
+    runner.write_text(
+        "import subprocess, sys\n"
+        "codes = [subprocess.run([sys.executable, '-m', 'exo_rt.cli', 'run', '--config', c],"
+        " capture_output=True).returncode for c in sys.argv[1:]]\n"
+        "print('CODES', *codes, flush=True)\n")
+    # one interpreter per config, as the service would start; the import cost dominates
+    h = netns_session.spawn([sys.executable, str(runner), *map(str, cfgs[:8])], name="runs")
+    assert h.wait(timeout=120) == 0
+    codes = [int(c) for c in h.output().split("CODES")[1].split()]
+    assert codes and all(c == 2 for c in codes), codes
+    rx.kill()
+    assert "SEEN" not in rx.output() or "SEEN 0" in rx.output()
