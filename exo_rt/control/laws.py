@@ -46,10 +46,13 @@ class _ImpedanceLaw:
         self.data = robot.create_data()
         self.generator = DesiredImpedance(self.impedance, n, self.dt)
         self.out = ControlOutput.zeros(n, n_p_out, with_eps)
-        self._M = np.zeros((n, n))
-        self._h = np.zeros(n)
-        self._B = np.zeros((n, m))
+        # The model writes M, h into fixed buffers of this law's own ModelData: use them in place
+        # (copied only if a model returns other arrays).
+        self._M = self.data.M if hasattr(self.data, "M") else np.zeros((n, n))
+        self._h = self.data.h if hasattr(self.data, "h") else np.zeros(n)
         self._Bf = np.zeros(n)
+        self._fields = tuple(_INPUT_FIELDS)
+        self._shape_n, self._shape_m = (n,), (m,)
         self._r = np.zeros(n)   # the bracket of eq. 7 / 12: commanded joint acceleration
         self._t1 = np.zeros(n)
         self._t2 = np.zeros(n)
@@ -61,7 +64,7 @@ class _ImpedanceLaw:
 
     def _begin(self, inp: ControlInput) -> ControlOutput:
         """Validate, run eq. 5, e = q − q_d, e0 = q − q0, ė = q̇ − q̇_d."""
-        if self.check_inputs:
+        if self.check_inputs and not self._input_ok(inp):
             check_input(inp, self.n, self.m, f"{type(self).__name__}.step(t={inp.t})")
         o = self.out
         self.generator.step(inp.q0, inp.v0, inp.a0, inp.f, o.q_d, o.v_d, o.a_d)
@@ -70,13 +73,30 @@ class _ImpedanceLaw:
         np.subtract(inp.v, o.v_d, out=self._ed)
         return o
 
+    def _input_ok(self, inp: ControlInput) -> bool:
+        """Fast acceptance test equivalent to `check_input` passing: exact ndarrays of the right
+        shapes whose entries sum to a finite number (the same per-array test check_input makes:
+        a finite sum of sums implies finite sums). False means "let check_input decide"."""
+        n, m = self._shape_n, self._shape_m
+        total = 0.0
+        for name in self._fields:
+            arr = getattr(inp, name)
+            if type(arr) is not np.ndarray or arr.shape != (m if name == "f" else n):
+                return False
+            total += _add_reduce(arr)
+        return math.isfinite(total)
+
     def _model(self, inp: ControlInput, p: FloatArray | None) -> None:
-        """M(q,p), h(q,v,p), B(q), B f copied into this law's buffers (model views are transient)."""
+        """M(q,p), h(q,v,p) into this law's buffers, B f (model views are transient: used before
+        the next model call)."""
         r, d = self.robot, self.data
-        np.copyto(self._M, r.mass_matrix(d, inp.q, p))
-        np.copyto(self._h, r.nonlinear(d, inp.q, inp.v, p))
-        np.copyto(self._B, r.cuff_map(d, inp.q))
-        np.dot(self._B, inp.f, out=self._Bf)
+        M = r.mass_matrix(d, inp.q, p)
+        if M is not self._M:
+            np.copyto(self._M, M)
+        h = r.nonlinear(d, inp.q, inp.v, p)
+        if h is not self._h:
+            np.copyto(self._h, h)
+        np.dot(r.cuff_map(d, inp.q), inp.f, out=self._Bf)
 
     def _eq7_bracket(self, inp: ControlInput) -> None:
         """r = q̈0 − M_d⁻¹ (C_d ė0 + K_d e0 − f)  (eqs. 7, 12), into self._r."""
@@ -94,6 +114,10 @@ class _ImpedanceLaw:
         np.dot(self._M, self._r, out=tau)
         tau -= self._Bf
         tau += self._h
+
+
+_INPUT_FIELDS = ("q", "v", "a", "q0", "v0", "a0", "f")
+_add_reduce = np.add.reduce
 
 
 def _load_vector(robot: Any, p: Any, where: str) -> FloatArray | None:
@@ -215,6 +239,8 @@ class AdaptiveLaw(_ImpedanceLaw):
         self.adaptation = self._make_adaptation()
         self._p_used = np.zeros(n_p)
         self._s = np.zeros(self.n)
+        self._kce = np.zeros(self.n)
+        self._w_only = getattr(robot, "load_regressor_w", None)
         self._diag: dict[str, Any] = {}
         self.out.diagnostics = self._diag
         self.reset()
@@ -232,17 +258,17 @@ class AdaptiveLaw(_ImpedanceLaw):
         return self.adaptation.p_hat
 
     def _eps(self, inp: ControlInput) -> None:
-        """ε = M̂ (ë + C_n ė + K_n e) + K_c e (eq. 18, F_c = −K_c e), into out.eps."""
+        """ε = M̂ (ë + C_n ė + K_n e) + K_c e (eq. 18, F_c = −K_c e), into out.eps.
+        Needs self._kce = K_c e (from `_control`)."""
         o = self.out
-        s = self._s
+        s, t2 = self._s, self._t2
         np.subtract(inp.a, o.a_d, out=s)
-        np.multiply(self._cn, self._ed, out=self._t2)
-        s += self._t2
-        np.multiply(self._kn, o.e, out=self._t2)
-        s += self._t2  # s = ë + C_n ė + K_n e, kept for the Lu-Meng baseline
+        np.multiply(self._cn, self._ed, out=t2)
+        s += t2
+        np.multiply(self._kn, o.e, out=t2)
+        s += t2  # s = ë + C_n ė + K_n e, kept for the Lu-Meng baseline
         np.dot(self._M, s, out=o.eps)
-        np.multiply(self._kc, o.e, out=self._t2)
-        o.eps += self._t2
+        o.eps += self._kce
 
     def _control(self, inp: ControlInput) -> None:
         o = self.out
@@ -250,14 +276,20 @@ class AdaptiveLaw(_ImpedanceLaw):
         self._model(inp, self._p_used)
         self._eq7_bracket(inp)
         self._tau_from_bracket()
-        np.multiply(self._kc, o.e, out=self._t2)
-        o.tau -= self._t2  # F_c = −K_c e
+        np.multiply(self._kc, o.e, out=self._kce)
+        o.tau -= self._kce  # F_c = −K_c e
         self._eps(inp)
+
+    def _regressor(self, inp: ControlInput) -> FloatArray:
+        """W(q, q̇, q̈) of section 3 (Y0 is not needed by the adaptation)."""
+        if self._w_only is not None:
+            return self._w_only(self.data, inp.q, inp.v, inp.a)
+        return self.robot.load_regressor(self.data, inp.q, inp.v, inp.a)[0]
 
     def _estimate_unusable(self) -> bool:
         """A non-finite p̂ (possible in the unguarded paper mode or Lu-Meng) cannot build M̂:
         report NaN torques and `diverged` instead of raising, so the daemon's safety decides."""
-        if np.all(np.isfinite(self.adaptation.p_hat)):
+        if math.isfinite(_add_reduce(self.adaptation.p_hat)) or np.all(np.isfinite(self.adaptation.p_hat)):
             return False
         self.out.tau.fill(np.nan)
         self.out.eps.fill(np.nan)
@@ -270,9 +302,8 @@ class AdaptiveLaw(_ImpedanceLaw):
         if self._estimate_unusable():
             return self.out
         self._control(inp)
-        W, _ = self.robot.load_regressor(self.data, inp.q, inp.v, inp.a)
         ad = self.adaptation
-        ad.step(self.out.eps, W)
+        ad.step(self.out.eps, self._regressor(inp))
         np.copyto(self.out.p_hat, ad.p_hat)
         d = self._diag
         d["frozen"] = ad.frozen
