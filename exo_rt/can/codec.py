@@ -149,6 +149,53 @@ def _conversion_kind(sig: Signal) -> str:
     return "linear" if (conv.scale, conv.offset) != (1, 0) or isinstance(conv.scale, float) else "identity"
 
 
+_STRUCT_CODES = {8: "Bb", 16: "Hh", 32: "Ii", 64: "Qq"}
+_MIN_STRUCT_FIELDS = 3  # below this one struct call costs more than the shifts it saves
+
+
+@dataclass(frozen=True)
+class _StructPlan:
+    """One ``struct.Struct`` over the whole payload reading the byte-aligned fields of one byte order."""
+
+    struct: struct.Struct
+    indices: tuple[int, ...]  # signal index of each struct item, in payload order
+
+
+def _struct_code(s: SignalInfo) -> str | None:
+    if s.shift % 8 or s.length not in _STRUCT_CODES:
+        return None
+    if s.is_float:
+        return "f" if s.length == 32 else "d"
+    return _STRUCT_CODES[s.length][s.signed]
+
+
+def _struct_plan(signals: Sequence[SignalInfo], nbytes: int, big: bool) -> _StructPlan | None:
+    """Struct for the aligned fields of byte order ``big``, or None if it would not pay off."""
+    fields: list[tuple[int, int, str, int]] = []  # (first byte, size, code, signal index)
+    taken = bytearray(nbytes)
+    candidates = [s for s in signals if s.big_endian == big]
+    for s in candidates:
+        code = _struct_code(s)
+        if code is None or s.mux_signal is not None:
+            continue  # page signals overlap other pages: left to shift/mask
+        size = s.length // 8
+        first = nbytes - s.shift // 8 - size if big else s.shift // 8
+        if any(taken[first:first + size]):
+            continue
+        taken[first:first + size] = b"\x01" * size
+        fields.append((first, size, code, s.index))
+    if not fields or (len(fields) < len(candidates) and len(fields) < _MIN_STRUCT_FIELDS):
+        return None
+    fields.sort()
+    fmt, pos = [">" if big else "<"], 0
+    for first, size, code, _ in fields:
+        fmt.append(f"{first - pos}x{code}" if first > pos else code)
+        pos = first + size
+    if pos < nbytes:
+        fmt.append(f"{nbytes - pos}x")
+    return _StructPlan(struct.Struct("".join(fmt)), tuple(f[3] for f in fields))
+
+
 class _Gen:
     """Accumulates generated source lines with indentation."""
 
@@ -183,6 +230,9 @@ class Codec:
         self.index: dict[str, int] = {n: i for i, n in enumerate(self.names)}
         self.clamped: int = 0  # bit i set: signal i was clamped in the last encode
         self._check_mux()
+        self._plans: dict[bool, _StructPlan] | None = None
+        self._bias: dict[bool, int] | None = None
+        self.source: dict[str, str] = {}  # generated functions, for review and debugging
         self._decode_into: Callable[[Any, MutableSequence[float]], int] = self._compile_decode()
         self._encode_seq: Callable[[Sequence[float]], bytes] = self._compile_encode()
         # the generated functions shadow the documented methods: no wrapper call on the hot path
@@ -216,114 +266,237 @@ class Codec:
         return any(t.mux_signal == s.name for t in self.signals)
 
     def _env(self) -> dict[str, Any]:
-        return {
-            "_fb": int.from_bytes, "_round": round, "_divmod": divmod, "_isfinite": math.isfinite,
+        env: dict[str, Any] = {
+            "_fb": int.from_bytes, "_round": round,
             "_f32": struct.Struct("<f"), "_u32": struct.Struct("<I"),
             "_f64": struct.Struct("<d"), "_u64": struct.Struct("<Q"), "_codec": self,
-            "_lf32": struct.Struct("<f").unpack_from, "_bf32": struct.Struct(">f").unpack_from,
-            "_lf64": struct.Struct("<d").unpack_from, "_bf64": struct.Struct(">d").unpack_from,
             "_scale": [s.scale for s in self.signals], "_offset": [s.offset for s in self.signals],
         }
+        for big, plan in self._struct_plans().items():
+            env["_sbe" if big else "_sle"] = plan.struct
+        return env
+
+    # A field struct can read whole: byte-aligned 8/16/32/64-bit integer or IEEE float, not on a
+    # multiplexer page (pages overlap). struct then does extraction and sign extension in C.
+    def _struct_plans(self) -> dict[bool, _StructPlan]:
+        if self._plans is None:
+            self._plans = {}
+            for big in (False, True):
+                plan = _struct_plan(self.signals, self.length, big)
+                if plan is not None:
+                    self._plans[big] = plan
+        return self._plans
+
+    def _in_struct(self, s: SignalInfo) -> bool:
+        plan = self._struct_plans().get(s.big_endian)
+        return plan is not None and s.index in plan.indices
+
+    def _biased(self) -> dict[bool, int]:
+        """Per byte order: XOR mask of the sign bits of signed integer fields read by shift/mask.
+
+        XOR-ing the payload integer once with it lets each signed field decode as ``u - 2**(n-1)``
+        (one op instead of two). Only fields no other signal overlaps qualify: the flipped bit
+        would otherwise corrupt the overlapping signal.
+        """
+        if self._bias is None:
+            self._bias = {False: 0, True: 0}
+            for s in self.signals:
+                if s.signed and not s.is_float and not self._in_struct(s) and not self._overlaps(s):
+                    self._bias[s.big_endian] |= 1 << (s.shift + s.length - 1)
+        return self._bias
+
+    def _overlaps(self, s: SignalInfo) -> bool:
+        return any(t is not s and t.big_endian == s.big_endian and t.shift < s.shift + s.length
+                   and s.shift < t.shift + t.length for t in self.signals)
+
+    def _raw_expr(self, s: SignalInfo) -> str:
+        """Python expression of the raw value of ``s`` from ``x`` (little) / ``y`` (big endian)."""
+        if self._in_struct(s):
+            return f"f{s.index}"
+        src = "y" if s.big_endian else "x"
+        e = src if s.shift == 0 else f"{src} >> {s.shift}"
+        if s.shift + s.length < 8 * self.length:  # the top field needs no mask
+            e = f"{e} & {(1 << s.length) - 1}"
+        if s.is_float:
+            f, u = ("_f32", "_u32") if s.length == 32 else ("_f64", "_u64")
+            return f"{f}.unpack({u}.pack({e}))[0]"
+        if s.signed:
+            sb = 1 << (s.length - 1)
+            if self._biased()[s.big_endian] >> (s.shift + s.length - 1) & 1:
+                return f"(({e}) - {sb})"
+            return f"((({e}) ^ {sb}) - {sb})"
+        return f"({e})"
+
+    def _needs_int(self, big: bool) -> bool:
+        return any(s.big_endian == big and not self._in_struct(s) for s in self.signals)
 
     def _compile_decode(self) -> Callable[[Any, MutableSequence[float]], int]:
         g = _Gen()
         g.add(0, "def decode_into(data, out):")
         g.add(1, f"if len(data) != {self.length}:")
-        g.add(2, "return 1")
-        if any(not s.big_endian and not (s.is_float and s.shift % 8 == 0) for s in self.signals):
-            g.add(1, "x = _fb(data, 'little')")
-        if any(s.big_endian and not (s.is_float and s.shift % 8 == 0) for s in self.signals):
-            g.add(1, "y = _fb(data, 'big')")
-        mux_vals: dict[str, str] = {}
-        for s in self._ordered():
-            depth = 1
-            if s.mux_signal is not None:
-                ids = s.mux_ids
-                g.add(1, f"if {mux_vals[s.mux_signal]} in {ids!r}:")
-                depth = 2
-            src = "y" if s.big_endian else "x"
-            if s.is_float and s.shift % 8 == 0:
-                # byte-aligned IEEE value (ODrive): one struct call straight from the payload
-                k = s.shift // 8
-                byte = self.length - k - s.length // 8 if s.big_endian else k
-                fn = ("_bf" if s.big_endian else "_lf") + str(s.length)
-                g.add(depth, f"r = {fn}(data, {byte})[0]")
-            else:
-                g.add(depth, f"r = ({src} >> {s.shift}) & {(1 << s.length) - 1}")
-            if s.is_float and s.shift % 8:
-                f, u = ("_f32", "_u32") if s.length == 32 else ("_f64", "_u64")
-                g.add(depth, f"r = {f}.unpack({u}.pack(r))[0]")
-            elif s.is_float:
-                pass
-            elif s.signed:
-                sb = 1 << (s.length - 1)
-                g.add(depth, f"r = (r ^ {sb}) - {sb}")
-            if self._is_mux(s):
-                var = f"m{s.index}"
-                mux_vals[s.name] = var
-                g.add(depth, f"{var} = r")
-            g.add(depth, f"out[{s.index}] = {self._scaled_expr(s)}")
-        for name, var in mux_vals.items():
-            ids = sorted({i for t in self.signals if t.mux_signal == name for i in t.mux_ids})
-            g.add(1, f"if {var} not in {tuple(ids)!r}:")
-            g.add(2, "return 2")
-        g.add(1, "return 0")
-        env = self._env()
-        exec("\n".join(g.lines), env)  # noqa: S102 - source generated above from the DBC only
-        return env["decode_into"]
-
-    def _scaled_expr(self, s: SignalInfo) -> str:
-        """raw -> physical exactly as cantools computes it (raw * scale + offset), constants inlined."""
-        kind = _conversion_kind(self.message.signals[s.index])
-        if kind == "identity":
-            return "r"
-        expr = f"r * {s.scale!r}"
-        # adding an int 0 or 0.0 never changes a float result except -0.0, which compares equal
-        return expr if s.offset == 0 else f"{expr} + {s.offset!r}"
-
-    def _compile_encode(self) -> Callable[[Sequence[float]], bytes]:
-        g = _Gen()
-        g.add(0, "def encode_seq(v):")
-        g.add(1, "x = 0")
-        g.add(1, "y = 0")
-        g.add(1, "c = 0")
+        g.add(2, "return _BAD_LENGTH")
+        for big, plan in self._struct_plans().items():
+            g.add(1, f"{', '.join(f'f{i}' for i in plan.indices)}, = {'_sbe' if big else '_sle'}.unpack(data)")
+        for big, var in ((False, "x"), (True, "y")):
+            if self._needs_int(big):
+                bias = self._biased()[big]
+                g.add(1, f"{var} = _fb(data, {'big' if big else 'little'!r})" + (f" ^ {bias}" if bias else ""))
         mux_vals: dict[str, str] = {}
         for s in self._ordered():
             depth = 1
             if s.mux_signal is not None:
                 g.add(1, f"if {mux_vals[s.mux_signal]} in {s.mux_ids!r}:")
                 depth = 2
-            i = s.index
-            g.add(depth, f"a = v[{i}]")
-            g.add(depth, f"if not ({s.lo!r} <= a <= {s.hi!r}):")
-            g.add(depth + 1, f"a = _codec._out_of_range({i}, a)")
-            g.add(depth + 1, f"c |= {1 << i}")
-            kind = _conversion_kind(self.message.signals[i])
-            if s.is_float:
-                f, u = ("_f32", "_u32") if s.length == 32 else ("_f64", "_u64")
-                expr = "a" if kind == "identity" else f"(a - _offset[{i}]) / _scale[{i}]"
-                g.add(depth, f"r = {u}.unpack({f}.pack({expr}))[0]")
-            else:
-                if kind == "identity":
-                    g.add(depth, "r = _round(a)")
-                elif kind == "int":
-                    # same arithmetic as cantools' LinearIntegerConversion (exact when divisible)
-                    g.add(depth, f"q, rem = _divmod(a - {s.offset!r}, {s.scale!r})")
-                    g.add(depth, f"r = _round(q if rem == 0 else (a - {s.offset!r}) / {s.scale!r})")
-                elif s.offset == 0:
-                    g.add(depth, f"r = _round(a / {s.scale!r})")  # (a - 0) / s == a / s exactly
-                else:
-                    g.add(depth, f"r = _round((a - {s.offset!r}) / {s.scale!r})")
-                rlo, rhi = _raw_limits(self.message.signals[i])
-                # rounding at the very edge of the range may step one LSB outside: saturate, never wrap
-                g.add(depth, f"if r < {int(rlo)}: r = {int(rlo)}")
-                g.add(depth, f"elif r > {int(rhi)}: r = {int(rhi)}")
+            raw = self._raw_expr(s)
             if self._is_mux(s):
-                var = f"m{i}"
+                var = f"m{s.index}"
                 mux_vals[s.name] = var
-                g.add(depth, f"{var} = r")
+                g.add(depth, f"{var} = {raw}")
+                raw = var
+            g.add(depth, f"out[{s.index}] = {self._scaled_expr(s, raw)}")
+        for name, var in mux_vals.items():
+            ids = sorted({i for t in self.signals if t.mux_signal == name for i in t.mux_ids})
+            g.add(1, f"if {var} not in {tuple(ids)!r}:")
+            g.add(2, "return _BAD_MUX")
+        g.add(1, "return _OK")
+        return self._exec(g, "decode_into")
+
+    def _exec(self, g: _Gen, name: str) -> Any:
+        env = self._env()
+        # the enum members themselves, so callers may compare with ``is`` as well as ``==``
+        env.update(_OK=DecodeStatus.OK, _BAD_LENGTH=DecodeStatus.BAD_LENGTH, _BAD_MUX=DecodeStatus.BAD_MUX)
+        self.source[name] = "\n".join(g.lines)
+        exec(self.source[name], env)  # noqa: S102 - source generated above from the DBC only
+        return env[name]
+
+    def _scaled_expr(self, s: SignalInfo, raw: str) -> str:
+        """raw -> physical exactly as cantools computes it (raw * scale + offset), constants inlined."""
+        kind = _conversion_kind(self.message.signals[s.index])
+        if kind == "identity":
+            return raw
+        expr = f"{raw} * {s.scale!r}"
+        # adding an int 0 or 0.0 never changes a float result except -0.0, which compares equal
+        return expr if s.offset == 0 else f"{expr} + {s.offset!r}"
+
+    def _raw_needs_saturation(self, s: SignalInfo) -> bool:
+        """False if rounding the physical limits already lands inside the raw range.
+
+        Every conversion below ((a - offset) / scale, divmod, round) is monotonic in ``a``, so the
+        raw values of [lo, hi] lie between those of the two ends; only then is saturation dropped.
+        """
+        if s.is_float:
+            return True
+        rlo, rhi = _raw_limits(self.message.signals[s.index])
+        ends = (self._raw_of(s, s.lo), self._raw_of(s, s.hi))
+        return not (rlo <= min(ends) and max(ends) <= rhi)
+
+    def _raw_of(self, s: SignalInfo, a: float) -> int:
+        """The generated encoder's arithmetic, evaluated at compile time (for the range ends)."""
+        kind = _conversion_kind(self.message.signals[s.index])
+        if kind == "identity":
+            return round(a)
+        if kind == "int":
+            q, rem = divmod(a - s.offset, s.scale)
+            return round(q if rem == 0 else (a - s.offset) / s.scale)
+        return round((a - s.offset) / s.scale)
+
+    def _encode_value(self, g: _Gen, depth: int, s: SignalInfo, var: str) -> None:
+        """Lines computing raw ``var`` of ``s`` from ``v[index]``: range policy, then cantools' arithmetic."""
+        i = s.index
+        g.add(depth, f"a = v[{i}]")
+        g.add(depth, f"if not ({s.lo!r} <= a <= {s.hi!r}):")
+        g.add(depth + 1, f"a = _codec._out_of_range({i}, a)")
+        g.add(depth + 1, f"c |= {1 << i}")
+        kind = _conversion_kind(self.message.signals[i])
+        if s.is_float:
+            expr = "a" if kind == "identity" else f"(a - _offset[{i}]) / _scale[{i}]"
+            if self._in_struct(s):
+                g.add(depth, f"{var} = {expr}")  # struct packs the float itself
+            else:
+                f, u = ("_f32", "_u32") if s.length == 32 else ("_f64", "_u64")
+                g.add(depth, f"{var} = {u}.unpack({f}.pack({expr}))[0]")
+            return
+        if kind == "identity":
+            g.add(depth, f"{var} = _round(a)")
+        elif kind == "int":
+            # same arithmetic as cantools' LinearIntegerConversion (exact when divisible)
+            g.add(depth, f"q, rem = divmod(a - {s.offset!r}, {s.scale!r})")
+            g.add(depth, f"{var} = _round(q if rem == 0 else (a - {s.offset!r}) / {s.scale!r})")
+        elif s.offset == 0:
+            g.add(depth, f"{var} = _round(a / {s.scale!r})")  # (a - 0) / s == a / s exactly
+        else:
+            g.add(depth, f"{var} = _round((a - {s.offset!r}) / {s.scale!r})")
+        if self._raw_needs_saturation(s):
+            rlo, rhi = _raw_limits(self.message.signals[i])
+            # rounding at the very edge of the range may step one LSB outside: saturate, never wrap
+            g.add(depth, f"if {var} < {int(rlo)}: {var} = {int(rlo)}")
+            g.add(depth, f"elif {var} > {int(rhi)}: {var} = {int(rhi)}")
+
+    def _compile_encode(self) -> Callable[[Sequence[float]], bytes]:
+        g = _Gen()
+        g.add(0, "def encode_seq(v):")
+        g.add(1, "c = 0")
+        plans = self._struct_plans()
+        only_struct = len(plans) == 1 and not self._needs_int(False) and not self._needs_int(True)
+        if not self.is_multiplexed and (only_struct or not plans):
+            self._encode_flat(g, only_struct)
+        else:
+            self._encode_general(g)
+        return self._exec(g, "encode_seq")
+
+    def _encode_flat(self, g: _Gen, only_struct: bool) -> None:
+        """No multiplexing: every raw value into a local, then one struct pack or one integer."""
+        for s in self.signals:
+            self._encode_value(g, 1, s, f"r{s.index}")
+        g.add(1, "_codec.clamped = c")
+        if only_struct:
+            big, plan = next(iter(self._struct_plans().items()))
+            g.add(1, f"return {'_sbe' if big else '_sle'}.pack({', '.join(f'r{i}' for i in plan.indices)})")
+            return
+        for big, var in ((False, "x"), (True, "y")):
+            terms = []
+            for s in self.signals:
+                if s.big_endian != big:
+                    continue
+                r = f"r{s.index}"
+                if s.signed and not s.is_float:
+                    # biased to 0..2**n-1, so no mask; the final XOR turns it into two's complement
+                    r = f"({r} + {1 << (s.length - 1)})"
+                terms.append(r if s.shift == 0 else f"{r} << {s.shift}")
+            if terms:
+                bias = sum(1 << (s.shift + s.length - 1) for s in self.signals
+                           if s.big_endian == big and s.signed and not s.is_float)
+                body = " | ".join(terms)
+                g.add(1, f"{var} = " + (f"({body}) ^ {bias}" if bias else body))
+        n = self.length
+        if self._needs_int(True) and self._needs_int(False):
+            g.add(1, f"return (x | _fb(y.to_bytes({n}, 'big'), 'little')).to_bytes({n}, 'little')")
+        elif self._needs_int(True):
+            g.add(1, f"return y.to_bytes({n}, 'big')")
+        elif self._needs_int(False):
+            g.add(1, f"return x.to_bytes({n}, 'little')")
+        else:
+            g.add(1, f"return {bytes(n)!r}")  # a message without signals
+
+    def _encode_general(self, g: _Gen) -> None:
+        """Multiplexed (or struct and shift/mask mixed): masked OR per signal, pages conditional."""
+        g.add(1, "x = 0")
+        g.add(1, "y = 0")
+        mux_vals: dict[str, str] = {}
+        for s in self._ordered():
+            depth = 1
+            if s.mux_signal is not None:
+                g.add(1, f"if {mux_vals[s.mux_signal]} in {s.mux_ids!r}:")
+                depth = 2
+            var = f"r{s.index}"
+            self._encode_value(g, depth, s, var)
+            if s.is_float and self._in_struct(s):
+                f, u = ("_f32", "_u32") if s.length == 32 else ("_f64", "_u64")
+                g.add(depth, f"{var} = {u}.unpack({f}.pack({var}))[0]")
+            if self._is_mux(s):
+                mux_vals[s.name] = var
             dst = "y" if s.big_endian else "x"
-            g.add(depth, f"{dst} |= (r & {(1 << s.length) - 1}) << {s.shift}")
+            g.add(depth, f"{dst} |= ({var} & {(1 << s.length) - 1}) << {s.shift}")
         for name, var in mux_vals.items():
             ids = sorted({i for t in self.signals if t.mux_signal == name for i in t.mux_ids})
             g.add(1, f"if {var} not in {tuple(ids)!r}:")
@@ -333,9 +506,6 @@ class Codec:
             g.add(1, f"x |= _fb(y.to_bytes({n}, 'big'), 'little')")
         g.add(1, "_codec.clamped = c")
         g.add(1, f"return x.to_bytes({n}, 'little')")
-        env = self._env()
-        exec("\n".join(g.lines), env)  # noqa: S102 - source generated above from the DBC only
-        return env["encode_seq"]
 
     def _out_of_range(self, i: int, value: Any) -> float:
         s = self.signals[i]
