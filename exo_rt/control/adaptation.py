@@ -137,6 +137,27 @@ def is_physical(p: FloatArray, tol: float = 1e-9) -> bool:
 
 
 _add_reduce = np.add.reduce
+# The gufunc behind np.linalg.inv, minus its ~2.5 us of Python checks and errstate set-up.
+_raw_inv = getattr(getattr(np.linalg, "_umath_linalg", None), "inv", None)
+
+
+def _inv_into(P: FloatArray, out: FloatArray) -> None:
+    """out = np.linalg.inv(P), bit for bit. The raw gufunc only runs on a finite P and only its
+    finite results are kept; anything else goes through np.linalg.inv, so a singular or
+    non-finite P behaves exactly as before (LinAlgError or the same NaN matrix)."""
+    if _raw_inv is not None and math.isfinite(_add_reduce(P, axis=None)):
+        res = _raw_inv(P, signature="d->d")
+        if math.isfinite(_add_reduce(res, axis=None)):
+            np.copyto(out, res)
+            return
+    np.copyto(out, np.linalg.inv(P))
+
+
+def _symmetrise(A: FloatArray, A_T: FloatArray, tmp: FloatArray) -> None:
+    """A ← (A + Aᵀ)/2 with the same rounding as `A += A.T; A *= 0.5`, without numpy's
+    overlap copy (A_T is a view of A)."""
+    np.add(A, A_T, out=tmp)
+    np.multiply(tmp, 0.5, out=A)
 
 
 def _all_finite2(a: FloatArray, b: FloatArray) -> bool:
@@ -230,6 +251,8 @@ class LSAdaptation:
         self._good_H = np.zeros((n_p, n_p))
         self._good_P = np.zeros((n_p, n_p))
         self._wtw = np.zeros((n_p, n_p))
+        self._sym = np.zeros((n_p, n_p))
+        self._PT, self._HT = self.P.T, self.H.T  # fixed views: P and H are only written in place
         self._wte = np.zeros(n_p)
         self._dp = np.zeros(n_p)
         self._wp = np.zeros(n)
@@ -309,11 +332,9 @@ class LSAdaptation:
             P *= self._keep
             P += self._bP0
         P += wtw
-        P += P.T
-        P *= 0.5
-        np.copyto(H, np.linalg.inv(P))
-        H += H.T
-        H *= 0.5
+        _symmetrise(P, self._PT, self._sym)
+        _inv_into(P, H)
+        _symmetrise(H, self._HT, self._sym)
         np.dot(W_f.T, eps_f, out=self._wte)
         np.dot(H, self._wte, out=self._dp)
         self._dp *= dt

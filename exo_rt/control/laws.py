@@ -289,7 +289,8 @@ class AdaptiveLaw(_ImpedanceLaw):
     def _estimate_unusable(self) -> bool:
         """A non-finite p̂ (possible in the unguarded paper mode or Lu-Meng) cannot build M̂:
         report NaN torques and `diverged` instead of raising, so the daemon's safety decides."""
-        if math.isfinite(_add_reduce(self.adaptation.p_hat)) or np.all(np.isfinite(self.adaptation.p_hat)):
+        p_hat = self.adaptation.p_hat
+        if math.isfinite(_add_reduce(p_hat)) or np.all(np.isfinite(p_hat)):
             return False
         self.out.tau.fill(np.nan)
         self.out.eps.fill(np.nan)
