@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import enum
 import re
+import struct
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 
@@ -42,15 +43,61 @@ def _make_table(poly: int) -> tuple[int, ...]:
 
 
 _TABLE = _make_table(CRC8H2F_POLY)
+# Two bytes per step, register kept shifted left by 8: with w = b0 << 8 | b1 (a big-endian word),
+# _TABLE2S[(c << 8) ^ w] == _TABLE[_TABLE[c ^ b0] ^ b1] << 8, so a step is one XOR and one lookup.
+_TABLE2S = tuple(_TABLE[_TABLE[i >> 8] ^ (i & 0xFF)] << 8 for i in range(1 << 16))
 
 
 def crc8h2f(data: bytes | bytearray, skip: int = -1) -> int:
     """CRC8H2F of ``data``; the byte at index ``skip`` is taken as zero (the CRC's own byte)."""
     t = _TABLE
     c = 0xFF
+    if skip < 0 or skip >= len(data):
+        for b in data:
+            c = t[c ^ b]
+        return c ^ 0xFF
     for i, b in enumerate(data):
         c = t[c ^ (0 if i == skip else b)]
     return c ^ 0xFF
+
+
+def _register_after(data: bytes, start: int) -> int:
+    """CRC register (no final XOR) after feeding ``data`` from register value ``start``."""
+    c = start
+    for b in data:
+        c = _TABLE[c ^ b]
+    return c
+
+
+def _compile_crc(data_id: bytes, length: int, crc_byte: int) -> Callable[[bytes | bytearray], int]:
+    """CRC of data id + ``length``-byte payload with byte ``crc_byte`` zeroed, specialised.
+
+    * the data id is constant per frame: its register value is computed once;
+    * the payload goes two bytes per lookup (_TABLE2S), the words read by one struct call;
+    * the CRC byte is not zeroed in a copy: the register update is linear over GF(2), so feeding
+      byte b instead of 0 at position k changes the result by a value depending on b only
+      (b followed by length - k - 1 zero bytes from register 0), tabulated per frame.
+    """
+    t, t2s = _TABLE, _TABLE2S
+    start = _register_after(data_id, 0xFF)
+    tail = bytes(length - crc_byte - 1)
+    fix = tuple(_register_after(tail, t[b]) ^ 0xFF for b in range(256))  # final XOR folded in
+    odd = length % 2
+    words = struct.Struct(f">{length // 2}H").unpack_from
+
+    if odd:
+        def crc(data: bytes | bytearray) -> int:
+            c = t[start ^ data[0]] << 8
+            for w in words(data, 1):
+                c = t2s[c ^ w]
+            return (c >> 8) ^ fix[data[crc_byte]]
+    else:
+        def crc(data: bytes | bytearray) -> int:
+            c = start << 8
+            for w in words(data):
+                c = t2s[c ^ w]
+            return (c >> 8) ^ fix[data[crc_byte]]
+    return crc
 
 
 class E2EError(ValueError):
@@ -104,6 +151,8 @@ class E2EProfile:
     crc: RawField
     counter: RawField
     data_id: bytes
+    _fast_crc: Callable[[bytes | bytearray], int] | None = field(init=False, repr=False, compare=False,
+                                                                  default=None)
 
     @classmethod
     def from_codec(cls, codec: Codec, crc_signal: str | None = None, counter_signal: str | None = None,
@@ -123,7 +172,14 @@ class E2EProfile:
         width = 2 if fid < 0x800 else 4
         return cls(codec.name, fid, codec.length, crc, ctr, fid.to_bytes(width, "little"))
 
+    def __post_init__(self) -> None:
+        k = self.crc.byte_index()
+        fast = None if k is None else _compile_crc(self.data_id, self.length, k)
+        object.__setattr__(self, "_fast_crc", fast)  # frozen dataclass: set once, here
+
     def compute_crc(self, data: bytes | bytearray) -> int:
+        if self._fast_crc is not None and len(data) == self.length:
+            return self._fast_crc(data)
         k = self.crc.byte_index()
         if k is not None:
             return crc8h2f(self.data_id + bytes(data), len(self.data_id) + k)
