@@ -130,6 +130,10 @@ class ActuatorDynamics:
     def _check(self, x: FloatArray, what: str) -> None:
         if np.shape(x) != (self.n,):
             raise ValueError(f"ActuatorDynamics: {what} must have shape ({self.n},), got {np.shape(x)}")
+        # A finite sum proves every entry finite (NaN/inf propagate); only then skip the
+        # elementwise test, which stays the authority (e.g. when huge finite entries overflow).
+        if type(x) is np.ndarray and math.isfinite(np.add.reduce(x)):
+            return
         if not np.all(np.isfinite(x)):
             bad = [self.actuators[i].name for i in np.flatnonzero(~np.isfinite(x))]
             raise ValueError(f"ActuatorDynamics: {what} is not finite for actuator(s) {bad}")

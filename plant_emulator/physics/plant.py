@@ -352,7 +352,7 @@ class Plant:
         np.maximum(q, self._lo, out=pen)
         np.minimum(pen, self._hi, out=pen)
         pen -= q
-        if not pen.any():
+        if not np.logical_or.reduce(pen):  # = pen.any(), without the method's wrapper
             out.fill(0.0)
             return out
         return self._contact_torque(pen, v, out)
@@ -424,6 +424,8 @@ class Plant:
         BKA, BCA, rows = self._BKA, self._BCA, self._BF_rows
         model, data, aba = self._model, self._data, pin.aba
         dot, multiply, subtract = np.dot, np.multiply, np.subtract
+        maximum, minimum, nonzero = np.maximum, np.minimum, np.logical_or.reduce
+        lo, hi, pen = self._lo, self._hi, self._pen
         passive = self._has_passive
         a = self._a
         for s in range(S):
@@ -431,7 +433,12 @@ class Plant:
             dot(BCA, v, out=tmp)
             tau += tmp
             subtract(rows[s], tau, out=tau)
-            tau += self.end_stop_torque(q, v, stop)
+            # end_stop_torque inlined: outside contact it is exactly zero, so nothing is added.
+            maximum(q, lo, out=pen)
+            minimum(pen, hi, out=pen)
+            pen -= q
+            if nonzero(pen):
+                tau += self._contact_torque(pen, v, stop)
             if passive:
                 tau -= self.robot.passive_torque(q, v, self._passive)
             a = aba(model, data, q, v, tau)
