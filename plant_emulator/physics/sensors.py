@@ -169,6 +169,14 @@ class SensorModel:
         self._enc = (_Delay(c.encoder_latency, n), _Delay(c.encoder_latency, n))
         self._imu = (_Delay(c.imu_latency, n), _Delay(c.imu_latency, n), _Delay(c.imu_latency, n))
         self._cuff = _Delay(c.cuff_latency, m)
+        # All of a sample's noise in one draw: Generator.standard_normal fills an array element
+        # by element from the same stream, so one call of 4n + m values yields exactly the
+        # values of the five per-channel calls (v, q0, q̇0, q̈0, f), in that order.
+        self._batch = all(x > 0.0 for x in (c.velocity_noise, c.imu_angle_noise, c.imu_rate_noise,
+                                            c.imu_accel_noise, c.cuff_noise))
+        self._noise_all = np.zeros(4 * n + m)
+        self._noise_rows = tuple(self._noise_all[k * n:(k + 1) * n] for k in range(4)) + (
+            self._noise_all[4 * n:],)
         self._started = False
         self._out = Measurement(0.0, np.zeros(n), np.zeros(n), np.zeros(m), np.zeros(n), np.zeros(n), np.zeros(n))
 
@@ -194,6 +202,9 @@ class SensorModel:
         self, q: FloatArray, v: FloatArray, f: FloatArray, q0: FloatArray, v0: FloatArray, a0: FloatArray
     ) -> None:
         """Record one sample of the truth (noise drawn now, in a fixed channel order)."""
+        if self._batch:
+            self._sample_batched(q, v, f, q0, v0, a0)
+            return
         c = self.config
         x = self._x_n
         x[:] = q
@@ -209,6 +220,35 @@ class SensorModel:
         xm += self.bias
         self._put(self._cuff, xm)
         self._started = True
+
+    def _sample_batched(
+        self, q: FloatArray, v: FloatArray, f: FloatArray, q0: FloatArray, v0: FloatArray, a0: FloatArray
+    ) -> None:
+        """`sample` when every channel is noisy: the same arithmetic on one batched draw."""
+        c = self.config
+        self.rng.standard_normal(out=self._noise_all)
+        nv, nq0, nv0, na0, nf = self._noise_rows
+        x = self._x_n
+        x[:] = q
+        _quantise(x, c.encoder_resolution)
+        self._put(self._enc[0], x)
+        self._put(self._enc[1], self._add_noise(v, nv, c.velocity_noise, x, c.velocity_resolution))
+        self._put(self._imu[0], self._add_noise(q0, nq0, c.imu_angle_noise, x))
+        self._put(self._imu[1], self._add_noise(v0, nv0, c.imu_rate_noise, x))
+        self._put(self._imu[2], self._add_noise(a0, na0, c.imu_accel_noise, x))
+        xm = self._add_noise(f, nf, c.cuff_noise, self._x_m)
+        xm += self.bias
+        self._put(self._cuff, xm)
+        self._started = True
+
+    @staticmethod
+    def _add_noise(src: FloatArray, noise: FloatArray, sigma: float, out: FloatArray,
+                   resolution: float = 0.0) -> FloatArray:
+        """out = src + σ·noise (as `_noisy` computes it), then quantised to `resolution`."""
+        noise *= sigma
+        np.add(src, noise, out=out)
+        _quantise(out, resolution)
+        return out
 
     def _put(self, d: _Delay, x: FloatArray) -> None:
         if self._started:
