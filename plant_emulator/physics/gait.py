@@ -254,17 +254,23 @@ class GaitReference:
         return ws
 
     # -- preallocated -------------------------------------------------------------------
-    def evaluate_into(self, t: FloatArray, Q: FloatArray, V: FloatArray, A: FloatArray) -> None:
-        """Write q0, q̇0, q̈0 at the times t (T,) into preallocated (T, 7) outputs."""
-        arg, c, s, res, tmp = self._workspace(t.shape[0])
+    def evaluate_stacked(self, t: FloatArray, out: FloatArray) -> None:
+        """Write [q0 | q̇0 | q̈0] at the times t (T,) into a preallocated C-contiguous (T, 21)
+        array (the plant keeps its per-substep motion in one, so nothing is copied)."""
+        arg, c, s, _, tmp = self._workspace(t.shape[0])
         np.multiply.outer(t, self._rate, out=arg)
         arg += self._phase
         np.cos(arg, out=c)
         np.sin(arg, out=s)
-        np.dot(c, self._Gc, out=res)
+        np.dot(c, self._Gc, out=out)
         np.dot(s, self._Gs, out=tmp)
-        res += tmp
-        res += self._offset
+        out += tmp
+        out += self._offset
+
+    def evaluate_into(self, t: FloatArray, Q: FloatArray, V: FloatArray, A: FloatArray) -> None:
+        """Write q0, q̇0, q̈0 at the times t (T,) into preallocated (T, 7) outputs."""
+        res = self._workspace(t.shape[0])[3]
+        self.evaluate_stacked(t, res)
         Q[:] = res[:, 0:7]
         V[:] = res[:, 7:14]
         A[:] = res[:, 14:21]

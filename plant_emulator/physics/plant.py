@@ -243,9 +243,12 @@ class Plant:
         self._S = S
         self._steps = np.arange(S + 1, dtype=np.float64)
         self._times = np.zeros(S + 1)
-        self._Q0 = np.zeros((S + 1, self.n))
-        self._V0 = np.zeros((S + 1, self.n))
-        self._A0 = np.zeros((S + 1, self.n))
+        n = self.n
+        # [q0 | q̇0 | q̈0] per substep time in one array: a profile with `evaluate_stacked`
+        # writes it in one go; Q0, V0, A0 are views of it.
+        self._QVA = np.zeros((S + 1, 3 * n))
+        self._Q0, self._V0, self._A0 = self._QVA[:, :n], self._QVA[:, n:2 * n], self._QVA[:, 2 * n:]
+        self._stacked = getattr(self._profile, "evaluate_stacked", None)
         self._FU = np.zeros((S + 1, self.m))
         self._FUc = np.zeros((S + 1, self.m))
         self._BF = np.zeros((S + 1, self.n))  # B FU + τ_act per substep
@@ -405,7 +408,10 @@ class Plant:
         times = self._times
         np.multiply(self._steps, h, out=times)
         times += self.t
-        self._profile.evaluate_into(times, self._Q0, self._V0, self._A0)
+        if self._stacked is not None:
+            self._stacked(times, self._QVA)
+        else:
+            self._profile.evaluate_into(times, self._Q0, self._V0, self._A0)
         self._user_cuff_terms(S + 1)
         BF = self._BF
         np.dot(self._FU, self._B.T, out=BF)
