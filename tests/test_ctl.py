@@ -124,8 +124,10 @@ def test_continues_the_counter_of_a_panel_already_on_the_bus() -> None:
     assert len(ctl) == 2
     first = frames.index(ctl[0])
     before = [m for m in frames[:first] if buttons([m])[0] == (0, 0, 0, 0)]
-    # the press continues the counter of the last panel frame heard before it
-    assert counters(ctl)[0] == (counters(before)[-1] + 1) & 0xFF
+    # the press jumps half the counter range past the last panel frame heard before it ...
+    assert counters(ctl)[0] == (counters(before)[-1] + 1 + 127) & 0xFF
+    # ... so the daemon's checker accepts every frame of both interleaved senders
+    assert set(check_e2e(frames)) <= {E2EStatus.OK, E2EStatus.SKIPPED}
 
 
 def test_config_selects_the_bus_carrying_the_panel() -> None:

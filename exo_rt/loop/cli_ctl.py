@@ -85,18 +85,67 @@ class Target:
     endpoints: list[str]
 
 
-def _load_daemon_config(path: Path) -> Any:
-    from exo_rt.loop.config import ConfigError, load_config
+@dataclass
+class _CtlConfig:
+    """The parts of the daemon config ctl needs; read without loading the model (an operator tool
+    started next to a running 1 kHz loop must not compete with it for seconds of CPU)."""
+
+    device_id: str
+    dbc_paths: tuple[Path, ...]
+    buses: list[Any]  # (BusConfig, dbc_bus) pairs as .bus / .dbc_bus
+    telemetry: Any
+
+
+@dataclass
+class _Entry:
+    bus: BusConfig
+    dbc_bus: str | None
+
+
+def _load_daemon_config(path: Path) -> _CtlConfig:
+    import tomllib
+
+    from exo_rt.loop.config import DAEMON_BUS_KEYS
+    from exo_rt.telemetry.config import TelemetryConfig, TelemetryConfigError
+    from exo_rt.telemetry.zenoh_config import ZenohConfigError
 
     try:
-        return load_config(path)
-    except ConfigError as exc:
-        raise CtlError(str(exc)) from None
+        doc = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise CtlError(f"{path}: cannot read config: {exc.strerror or exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise CtlError(f"{path}: invalid TOML: {exc}") from None
+    device_id = doc.get("device_id", "exo7")
+    if not isinstance(device_id, str) or not device_id:
+        raise CtlError(f"{path}: device_id: must be a non-empty string, got {device_id!r}")
+    dbc = (doc.get("can") or {}).get("dbc") if isinstance(doc.get("can"), dict) else None
+    dbc = [dbc] if isinstance(dbc, str) else dbc
+    if not isinstance(dbc, list) or not dbc or not all(isinstance(x, str) for x in dbc):
+        raise CtlError(f"{path}: can.dbc: must be a non-empty list of paths, got {dbc!r}")
+    dbc_paths = tuple((path.resolve().parent / x).resolve() for x in dbc)
+    tables = doc.get("bus")
+    if not isinstance(tables, list) or not tables:
+        raise CtlError(f"{path}: bus: expected one or more [[bus]] tables")
+    entries = []
+    for i, t in enumerate(tables):
+        try:
+            bus = BusConfig.from_dict(t, f"bus[{i}]", extra_keys=DAEMON_BUS_KEYS)
+        except BusConfigError as exc:
+            raise CtlError(f"{path}: {exc}") from None
+        entries.append(_Entry(bus, t.get("dbc_bus")))
+    try:
+        tel = TelemetryConfig.from_dict(doc.get("telemetry") or {})
+    except (TelemetryConfigError, ZenohConfigError) as exc:
+        raise CtlError(f"{path}: {exc}") from None
+    return _CtlConfig(device_id, dbc_paths, entries, tel)
 
 
 def _panel_dbc(paths: tuple[Path, ...]) -> tuple[Path, Any]:
     for p in paths:
-        db = load_dbc(p)
+        try:
+            db = load_dbc(p)
+        except DbcError as exc:
+            raise CtlError(f"--config: can.dbc: {exc}") from None
         try:
             return p, db.get_message_by_name("Panel")
         except KeyError:

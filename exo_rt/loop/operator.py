@@ -10,9 +10,12 @@ the first frame that arrives is the edge, the others repeat the level. Edge butt
 released with one all-zero frame so the next press is an edge again; an e-stop is never released
 by this module (the e-stop is reset with Reset, which is sent with EStop = 0).
 
-The counter continues from a panel already on the bus when one is heard (``last_counter``);
-otherwise it starts at a random value, so two ``ctl`` runs in a row do not start with the counter
-the daemon saw last (the E2E checker would take that frame as a repetition and ignore it).
+The receiver drops a frame only if its counter equals the last one accepted (a repetition). When
+a panel is already on the bus (``last_counter``), ctl's frames interleave with its heartbeat, so
+ctl jumps half the counter range ahead of it: the panel's next frames (c+1, c+2, ...) then never
+carry the counter of ctl's last frame, and every frame of both senders is accepted (a jump is
+"skipped", usable). Without a panel the counter starts at a random value, so two ``ctl`` runs in
+a row do not start with the counter the daemon saw last.
 """
 
 from __future__ import annotations
@@ -93,8 +96,9 @@ class PanelEncoder:
         return self.message.frame_id
 
     def continue_after(self, counter: int) -> None:
-        """Next frame gets ``counter + 1``: follow a panel that is already on the bus."""
-        self.protector.counter = (counter + 1) & self.profile.counter.mask
+        """Next frame jumps half the counter range past a live panel's ``counter`` (module doc)."""
+        mask = self.profile.counter.mask
+        self.protector.counter = (counter + 1 + mask // 2) & mask
 
     def payload(self, pressed: Iterable[Button] = ()) -> bytes:
         """One protected payload with ``pressed`` buttons at 1; advances the counter."""

@@ -1,0 +1,296 @@
+"""Offline replay of a recorded daemon session through the daemon's own code, bit for bit.
+
+A daemon run with ``[recording] can_log = "run.blf"`` writes one python-can log per bus
+(``run-left.blf``, ``run-right.blf``; Tx and Rx frames in the order the loop sent and read them).
+Replay builds the same ``Daemon`` from the same config, but with every bus replaced by a
+python-can ``virtual`` bus private to the replay, and runs the loop's cycle body offline:
+
+    for each recorded cycle k (delimited by the daemon's SYNC k on every bus):
+        write_sync(k)                     the daemon's SYNC encode path
+        feed the frames the daemon read in cycle k, in order, per bus
+        collect(k, now)                   the daemon's decode path, E2E checks, freshness
+        _cycle(k, meas)                   fault detection, lifecycle, ControlPipeline, gate, DriveCmd
+        write_state(...) every state_every cycles
+        compare every frame it sent in cycle k with the recorded Tx frames of cycle k
+
+The daemon's control math takes its time from the cycle number (t = k dt), not from a clock, so
+given the same frames per cycle it must produce the same bytes. Frames the daemon read after its
+collect deadline are recorded in the next cycle, which is where they were used.
+
+The only input that is not on the bus is the stop request (SIGTERM, ``--max-cycles``). It is
+inferred: (1) in RUNNING, the first cycle whose recorded DriveCmd frames start the safe ramp while
+no fault and no operator disable explains it; (2) outside RUNNING/SAFE_STOP, STOP_DISABLED_CYCLES
+before the end of the log (the loop exits that many cycles after reaching STOPPED; with cycles
+skipped by overruns the earliest cycle that fits is taken, ``_quiet_stop_cycle``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+import uuid
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+
+from exo_rt.can.bus import BusConfig
+from exo_rt.can.codec import Codec
+from exo_rt.can.recording import RecordingError, read_log
+from exo_rt.loop.config import DaemonConfig
+
+__all__ = ["CycleFrames", "Mismatch", "ReplayError", "ReplayResult", "load_cycles", "offline_config",
+           "replay", "resolve_logs"]
+
+log = logging.getLogger("exo_rt.replay")
+SYNC_MESSAGE = "SYNC"
+
+
+class ReplayError(ValueError):
+    """A log that cannot be replayed (missing file, no SYNC, buses that do not match the config)."""
+
+
+@dataclass
+class CycleFrames:
+    """What one bus carried in one cycle: frames the daemon read, frames it sent (SYNC first)."""
+
+    rx: list[can.Message] = field(default_factory=list)
+    tx: list[can.Message] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class Mismatch:
+    cycle: int
+    bus: str
+    index: int  # position among the cycle's sent frames on that bus
+    expected_id: int | None
+    expected: bytes | None  # None: the replay sent a frame the log does not have
+    got_id: int | None
+    got: bytes | None  # None: the log has a frame the replay did not send
+
+    def __str__(self) -> str:
+        def f(i: int | None, d: bytes | None) -> str:
+            return "(none)" if d is None else f"0x{i:03x} {d.hex()}"
+        return f"cycle {self.cycle} bus {self.bus} frame #{self.index}: expected {f(self.expected_id, self.expected)}, got {f(self.got_id, self.got)}"
+
+
+@dataclass
+class ReplayResult:
+    cycles: int = 0
+    frames_compared: int = 0
+    mismatches: list[Mismatch] = field(default_factory=list)
+    mismatch_cycles: int = 0
+    shutdown_cycle: int | None = None
+    transitions: list[tuple[int, str, str, str]] = field(default_factory=list)
+
+
+# ---- reading the log --------------------------------------------------------------------------
+
+def resolve_logs(logs: Sequence[Path], bus_names: Sequence[str]) -> dict[str, Path]:
+    """Map each bus to its log file.
+
+    Accepts the config's ``can_log`` path itself (the daemon writes ``<stem>-<bus><suffix>``),
+    the per-bus files, or one file for a one-bus config.
+    """
+    out: dict[str, Path] = {}
+    for p in logs:
+        if p.is_file():
+            bus = next((b for b in bus_names if p.stem.endswith(f"-{b}")), None)
+            if bus is None:
+                if len(bus_names) == 1 and len(logs) == 1:
+                    bus = bus_names[0]
+                else:
+                    raise ReplayError(f"{p}: cannot tell which bus it is (expected a name ending in "
+                                      f"{['-' + b for b in bus_names]}, as the daemon writes them)")
+            if bus in out:
+                raise ReplayError(f"{p}: bus {bus!r} given twice ({out[bus]})")
+            out[bus] = p
+            continue
+        siblings = {b: p.with_name(f"{p.stem}-{b}{p.suffix}") for b in bus_names}
+        found = {b: s for b, s in siblings.items() if s.is_file()}
+        if not found:
+            raise ReplayError(f"{p}: no such log, nor the per-bus files {[str(s) for s in siblings.values()]}")
+        out.update(found)
+    missing = [b for b in bus_names if b not in out]
+    if missing:
+        raise ReplayError(f"no log for bus(es) {missing} (config buses {list(bus_names)}; got {[str(p) for p in logs]})")
+    return out
+
+
+def _sync_cycles(frames: Iterator[can.Message], sync_id: int, sync_codec: Codec, where: str
+                 ) -> Iterator[tuple[int, CycleFrames]]:
+    """Split one bus's log at the daemon's SYNC frames; the 16-bit cycle is unwrapped."""
+    cur: CycleFrames | None = None
+    k = -1
+    full = 0
+    for msg in frames:
+        if msg.is_rx is False and msg.arbitration_id == sync_id and not msg.is_error_frame:
+            raw = int(sync_codec.decode(bytes(msg.data))["Cycle"])
+            full = raw if k < 0 else full + ((raw - full) & 0xFFFF)
+            if cur is not None:
+                yield k, cur
+            if k >= 0 and full <= k:
+                raise ReplayError(f"{where}: SYNC cycle went back from {k} to {full}")
+            k, cur = full, CycleFrames()
+            cur.tx.append(msg)
+        elif cur is None:
+            continue  # before the first SYNC: the loop had not started
+        elif msg.is_rx is False:
+            cur.tx.append(msg)
+        else:
+            cur.rx.append(msg)
+    if cur is not None:
+        yield k, cur
+
+
+def load_cycles(files: Mapping[str, Path], sync_message: Any) -> dict[int, dict[str, CycleFrames]]:
+    """cycle -> bus -> frames, for every cycle some bus has a SYNC for."""
+    sync_codec = Codec(sync_message)
+    out: dict[int, dict[str, CycleFrames]] = {}
+    for bus, path in files.items():
+        n = 0
+        try:
+            for k, frames in _sync_cycles(read_log(path), sync_message.frame_id, sync_codec, str(path)):
+                out.setdefault(k, {})[bus] = frames
+                n += 1
+        except RecordingError as exc:
+            raise ReplayError(str(exc)) from None
+        except Exception as exc:  # python-can's readers raise various types on a damaged file
+            raise ReplayError(f"{path}: cannot read CAN log: {type(exc).__name__}: {exc}") from None
+        if n == 0:
+            raise ReplayError(f"{path}: no SYNC frame sent by the daemon (id 0x{sync_message.frame_id:x}); "
+                              "is this a daemon recording?")
+    return dict(sorted(out.items()))
+
+
+# ---- running the daemon offline ---------------------------------------------------------------
+
+def offline_config(cfg: DaemonConfig, tag: str) -> DaemonConfig:
+    """The same config on private ``virtual`` buses, no recording, no telemetry."""
+    from exo_rt.telemetry.config import TelemetryConfig
+
+    buses = tuple(dataclasses.replace(
+        e, bus=BusConfig(e.bus.name, "virtual", f"exo-rt-replay-{tag}-{e.bus.name}", e.bus.bitrate,
+                         e.bus.data_bitrate, e.bus.fd, {})) for e in cfg.buses)
+    return dataclasses.replace(cfg, buses=buses, recording=None,
+                               telemetry=TelemetryConfig(enabled=False))
+
+
+def _to_bus(msg: can.Message) -> can.Message:
+    return can.Message(arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
+                       is_error_frame=msg.is_error_frame, is_remote_frame=msg.is_remote_frame,
+                       data=bytes(msg.data), dlc=msg.dlc, is_fd=msg.is_fd,
+                       bitrate_switch=msg.bitrate_switch, check=False)
+
+
+class _Cmd:
+    """Reads Mode from recorded DriveCmd frames (to find the stop request)."""
+
+    def __init__(self, messages: Mapping[str, Any]) -> None:
+        self.codecs = {m.frame_id: Codec(m) for n, m in messages.items() if n.startswith("DriveCmd_")}
+
+    def starts_safe_ramp(self, frames: Mapping[str, CycleFrames], safe_mode: int) -> bool:
+        for cf in frames.values():
+            for m in cf.tx:
+                c = self.codecs.get(m.arbitration_id)
+                if c is not None:
+                    try:
+                        return int(c.decode(bytes(m.data))["Mode"]) == safe_mode
+                    except Exception:
+                        return False
+        return False
+
+
+def _compare(k: int, bus: str, expected: Sequence[can.Message], got: Sequence[can.Message],
+             result: ReplayResult, max_report: int) -> bool:
+    bad = False
+    for i in range(max(len(expected), len(got))):
+        e = expected[i] if i < len(expected) else None
+        g = got[i] if i < len(got) else None
+        ed = bytes(e.data) if e is not None else None
+        gd = bytes(g.data) if g is not None else None
+        same = (e is not None and g is not None and e.arbitration_id == g.arbitration_id and ed == gd)
+        result.frames_compared += 1
+        if not same:
+            bad = True
+            if len(result.mismatches) < max_report:
+                result.mismatches.append(Mismatch(k, bus, i, e.arbitration_id if e else None, ed,
+                                                  g.arbitration_id if g else None, gd))
+    return bad
+
+
+def _quiet_stop_cycle(keys: Sequence[int], after: int) -> int | None:
+    """The cycle a stop request outside RUNNING must have arrived in for the loop to end at the
+    last recorded cycle: the loop leaves at the first cycle >= s + ``after``. Cycles skipped by
+    overruns leave a range; the earliest candidate is taken (they differ only in a CtrlState)."""
+    if len(keys) < 2:
+        return None
+    lo, hi = keys[-2] - (after - 1), keys[-1] - after
+    return next((k for k in keys if lo <= k <= hi), None)
+
+
+def replay(cfg: DaemonConfig, logs: Sequence[Path], max_report: int = 100) -> ReplayResult:
+    """Replay the logs through a Daemon built from ``cfg``; see the module docstring."""
+    from exo_rt.loop.daemon import STOP_DISABLED_CYCLES, Daemon
+    from exo_rt.loop.hardware import MODE_SAFE_STOP
+    from exo_rt.loop.lifecycle import Fault, State
+    from exo_rt.loop.systemd import Notifier
+
+    names = [e.bus.name for e in cfg.buses]
+    files = resolve_logs(list(logs), names)
+    offline = offline_config(cfg, uuid.uuid4().hex[:12])
+    daemon = Daemon(offline)
+    hw = daemon.hw
+    messages = hw._messages
+    if SYNC_MESSAGE not in messages:
+        raise ReplayError(f"config {cfg.path}: the DBC has no {SYNC_MESSAGE} message")
+    cycles = load_cycles(files, messages[SYNC_MESSAGE])
+    if not cycles:
+        raise ReplayError(f"{[str(p) for p in files.values()]}: no cycles")
+    cmd = _Cmd(messages)
+    stop_k = _quiet_stop_cycle(list(cycles), STOP_DISABLED_CYCLES)
+    notifier = Notifier()  # no socket: the replay reports to nobody
+    result = ReplayResult()
+    daemon._open_telemetry()  # disabled: a no-op publisher the transition hook can call
+    peers = {e.bus.name: can.Bus(interface="virtual", channel=e.bus.channel) for e in offline.buses}
+    hw.open()
+    try:
+        for k, frames in cycles.items():
+            hw.write_sync(k)
+            for bus, cf in frames.items():
+                for m in cf.rx:
+                    peers[bus].send(_to_bus(m))
+            meas = hw.collect(k, time.monotonic_ns())  # everything is queued already: no waiting
+            if daemon.lifecycle.state is State.RUNNING and not daemon._stop and not meas.disable_edge \
+                    and cmd.starts_safe_ramp(frames, MODE_SAFE_STOP):
+                pending = daemon._pending_fault
+                fault = daemon._detect(k, meas)  # pure but for the pending fault, restored below
+                daemon._pending_fault = pending
+                if fault is Fault.NONE:
+                    daemon._stop, result.shutdown_cycle = True, k
+            elif (k == stop_k and not daemon._stop
+                  and daemon.lifecycle.state not in (State.RUNNING, State.SAFE_STOP, State.STOPPED)):
+                daemon._stop, result.shutdown_cycle = True, k
+            act = daemon._cycle(k, meas)
+            if act.transition is not None:
+                daemon._on_transition(k, act, notifier, daemon.telemetry)
+            if k % hw.state_every == 0:
+                hw.write_state(int(act.state), daemon.lifecycle.fault.bus_code, 0x7F if act.drive_enable else 0)
+            bad = False
+            for bus in names:
+                got = [m for m in iter(lambda b=bus: peers[b].recv(0.0), None)]
+                expected = frames[bus].tx if bus in frames else []
+                bad = _compare(k, bus, expected, got, result, max_report) or bad
+            result.mismatch_cycles += bad
+            result.cycles += 1
+    finally:
+        hw.close()
+        for p in peers.values():
+            p.shutdown()
+        if daemon.telemetry is not None:
+            daemon.telemetry.close()
+    result.transitions = list(daemon.transitions)
+    return result
