@@ -37,6 +37,7 @@ class ActuatorDynamics:
         self.actuators = acts
         self.n = len(acts)
         self.limit = np.array([a.limit for a in acts], dtype=np.float64)
+        self._neg_limit = -self.limit
         self.rate_limit = np.array([a.rate_limit for a in acts], dtype=np.float64)
         self.omega = np.array([2.0 * math.pi * a.bandwidth_hz for a in acts], dtype=np.float64)
         self.is_cylinder = np.array([a.kind == "cylinder" for a in acts], dtype=bool)
@@ -48,6 +49,7 @@ class ActuatorDynamics:
         self._max_step = np.zeros(self.n)
         self._dy = np.zeros(self.n)
         self._abs = np.zeros(self.n)
+        self._within = np.zeros(self.n, dtype=bool)
         self._hS = (math.nan, 0)
         self._E = np.zeros((0, self.n))
         self._cyl_idx = tuple(int(i) for i in np.flatnonzero(self.is_cylinder))
@@ -64,7 +66,9 @@ class ActuatorDynamics:
     def set_setpoint(self, u: FloatArray) -> FloatArray:
         """Clamp and hold the commanded setpoints; returns the held (clamped) setpoints."""
         self._check(u, "setpoint")
-        np.clip(u, -self.limit, self.limit, out=self.u)
+        # = np.clip(u, -limit, limit) for the finite u _check lets through, minus clip's wrapper
+        np.maximum(u, self._neg_limit, out=self.u)
+        np.minimum(self.u, self.limit, out=self.u)
         return self.u
 
     def advance(self, h: float) -> None:
@@ -94,7 +98,8 @@ class ActuatorDynamics:
         np.subtract(self.u, self.y, out=dy)
         np.abs(dy, out=self._abs)
         self._abs *= self._gain
-        if np.all(self._abs <= self._max_step):
+        np.less_equal(self._abs, self._max_step, out=self._within)
+        if np.logical_and.reduce(self._within):  # = np.all(...), without its wrapper
             np.multiply(self._E, dy, out=Y)
             np.subtract(self.u, Y, out=Y)
             self.y[:] = Y[S - 1]

@@ -192,9 +192,10 @@ class Plant:
         self._q = np.zeros(n)
         self._v = np.zeros(n)
         self._a = np.zeros(n)
-        self._q0 = np.zeros(n)
-        self._v0 = np.zeros(n)
-        self._a0 = np.zeros(n)
+        # The user's motion [q0 | q̇0 | q̈0] adjacent, like the rows of the per-substep array,
+        # so the end-of-period sample is one copy.
+        self._qva0 = np.zeros(3 * n)
+        self._q0, self._v0, self._a0 = self._qva0[:n], self._qva0[n:2 * n], self._qva0[2 * n:]
         self._f = np.zeros(m)
         self._tau_act = np.zeros(n)
         self._tau = np.zeros(n)
@@ -454,8 +455,6 @@ class Plant:
             q += tmp
         self._a[:] = a
         self.t += dt
-        self._q0[:] = self._Q0[S]
-        self._v0[:] = self._V0[S]
-        self._a0[:] = self._A0[S]
+        np.copyto(self._qva0, self._QVA[S])
         self._cuff(S)
         self.sensors.sample(q, v, self._f, self._q0, self._v0, self._a0)
