@@ -21,7 +21,7 @@ from __future__ import annotations
 import collections
 import errno
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any, Iterable, Mapping
 
 import can
 
@@ -236,6 +236,24 @@ class CanPort:
                 break
             out.append(msg)
         return out
+
+    def accept_only(self, ids: Iterable[int]) -> bool:
+        """Receive only these standard ids (and error frames), dropped in the kernel; True if
+        applied. udp_multicast: a BPF socket filter (``exo_rt.can.rxfilter``); socketcan: its
+        CAN_RAW_FILTER; other interfaces keep receiving everything (False)."""
+        ids = sorted(set(ids))
+        if self.config.interface == "udp_multicast":
+            from exo_rt.can.rxfilter import attach_filter, udp_multicast_filter
+
+            sock = getattr(getattr(self.bus, "_multicast", None), "_socket", None)
+            if sock is None:
+                return False
+            attach_filter(sock, udp_multicast_filter(ids))
+            return True
+        if self.config.interface == "socketcan":
+            self.bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids])
+            return True
+        return False
 
     def shutdown(self) -> None:
         if not self._closed:
