@@ -20,7 +20,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from exo_rt.control.estimation import EstimatorSettings, StateEstimator
+from exo_rt.control.estimation import (EstimatorSettings, StateEstimator, UserMotionFilter,
+                                      UserMotionSettings)
 from exo_rt.control.limits import CommandLimiter, LimitFlags, LimiterSettings
 from exo_rt.control.types import ControlInput, ControlOutput, FloatArray
 from exo_rt.model.actuators import setpoints_from_torques
@@ -61,7 +62,8 @@ class ControlPipeline:
     """
 
     def __init__(self, robot: Any, law: Any, estimator: EstimatorSettings | None = None,
-                 limiter: LimiterSettings | None = None):
+                 limiter: LimiterSettings | None = None,
+                 user_motion: UserMotionSettings | None = None):
         dt = getattr(law, "dt", None)
         if not (isinstance(dt, float) and math.isfinite(dt) and dt > 0):
             raise ValueError(f"ControlPipeline: the law must have a finite dt > 0, got {dt!r}")
@@ -71,6 +73,9 @@ class ControlPipeline:
         n, m = robot.nv, len(robot.link_names)
         self.n, self.m = n, m
         self.estimator = StateEstimator(n, dt, estimator)
+        # None (or enabled=False): the IMU samples go to the law as measured.
+        self.user_filter = (UserMotionFilter(n, dt, user_motion)
+                            if user_motion is not None and user_motion.enabled else None)
         self.limiter = CommandLimiter(robot, dt, limiter)
         self._acts = tuple(robot.actuators)
         self._inp = ControlInput.zeros(n, m)
@@ -82,6 +87,8 @@ class ControlPipeline:
     def reset(self, u0: FloatArray | None = None) -> None:
         """Re-arm the estimator, the law (δ = 0, p̂ = p̂(0)) and the limiter (u_prev = u0)."""
         self.estimator.reset()
+        if self.user_filter is not None:
+            self.user_filter.reset()
         self.law.reset()
         self.limiter.reset(u0)
 
@@ -93,9 +100,15 @@ class ControlPipeline:
         inp.q[:] = meas.q
         inp.v[:] = v_est
         inp.a[:] = a_est
-        inp.q0[:] = meas.q0
-        inp.v0[:] = meas.v0
-        inp.a0[:] = meas.a0
+        if self.user_filter is None:
+            inp.q0[:] = meas.q0
+            inp.v0[:] = meas.v0
+            inp.a0[:] = meas.a0
+        else:
+            q0, v0, a0 = self.user_filter.step(meas.q0, meas.v0, meas.a0)
+            inp.q0[:] = q0
+            inp.v0[:] = v0
+            inp.a0[:] = a0
         inp.f[:] = meas.f
         ctrl = self.law.step(inp)
         if np.all(np.isfinite(ctrl.tau)):

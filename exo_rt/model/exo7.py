@@ -72,7 +72,7 @@ _KNEE_A, _KNEE_B = (-0.0207, 0.0773), (-0.1033, -0.2494)
 CYLINDER_LIMIT_N = 3000.0
 CYLINDER_RATE_N_S = 60000.0
 CYLINDER_BANDWIDTH_HZ = 30.0
-MOTOR_BANDWIDTH_HZ = 80.0
+MOTOR_BANDWIDTH_HZ = 300.0  # torque motors behind a current loop; 80 Hz was measured too slow for eq. 7 (docs/tuning.md)
 
 
 def exo7_actuators() -> tuple[Actuator, ...]:

@@ -4,8 +4,19 @@
 `scenario.make_robot()`, `scenario.make_plant(robot, seed)`, `scenario.make_law(law, robot)`.
 
 Project choices common to the exo7 scenarios (documented in summary.md):
-- impedance: the paper's eq. 36 (M_d = 0.1 I, C_d = 10 I, K_d = 100 I), adaptation eq. 37
+- impedance: the paper's eq. 36 C_d = 10 I, K_d = 100 I, but M_d per joint
+  (torso 1.0, hips 0.3, knees 0.1, ankles 0.03 kg m²) instead of 0.1 I: eq. 7 scales the cuff
+  feedback by M M_d⁻¹, and with the torso's M ≈ 11.4 kg m² the paper's 0.1 gives a 114× gain whose
+  closed-loop cuff mode (≈ (C_d + c_cuff)/M_d = 500 rad/s) no real actuator with 1-3 ms of
+  sensor and actuation delay can follow: every controlled exo7 run diverged (docs/tuning.md).
+  The per-joint values keep M_ii/M_d,i ≤ 12 and make no link heavier than it is (ankle
+  M ≈ 0.022 > 0.03 would be 1.4×; 0.03 is the measured compromise). Adaptation eq. 37
   (H(0) = 200 I, k_c = 50, p̂(0) = [60, 0.6, 10, 5.1], filter a = 5, λ1 = 7, λ2 = 12);
+- state estimation: drive velocity as measured, acceleration by backward difference (the
+  adaptation's eq. 34 filter does the smoothing), the user motion through the IMU Kalman filter
+  predicting one period ahead (IMU latency 2 − encoder latency 1), see exo_rt.control.estimation;
+- the user's trunk pitch: 5 deg forward ± 3 deg at twice the stride frequency (the gait table
+  has no trunk; ±3 deg is within normal walking and is what excites j_l + h_g² m_l);
 - sensors: the plant's realistic encoders / IMUs / cuff sensors, except that the cuff sensors are
   tared (per-link bias 0): an untared bias b yields a true interface moment ≈ b k_cuff/(K_d + k_cuff)
   through eq. 8 and would dominate the ≤ 10 % interface criterion;
@@ -66,6 +77,8 @@ class Scenario:
     load_changes: tuple[tuple[float, tuple[float, ...]], ...] = ()
     plot_joints: tuple[str, ...] = ()
     warm_start: bool = True
+    estimator: Any = None      # EstimatorSettings (None: the pipeline's default)
+    user_motion: Any = None    # UserMotionSettings (None: IMU samples used as measured)
 
     def make_robot(self) -> Any:
         from exo_rt.model import load_exo7, load_onedof
@@ -80,6 +93,14 @@ class Scenario:
         kwargs = {k: (v() if callable(v) else v) for k, v in self.plant.items()}
         return Plant(robot, PlantConfig(**kwargs), seed=seed)
 
+    def make_pipeline(self, robot: Any, law: Any) -> Any:
+        """The ControlPipeline (estimator, user-motion filter, law, limiter) of this scenario:
+        the daemon builds the same one from its config."""
+        from exo_rt.control.pipeline import ControlPipeline
+        est = self.estimator() if callable(self.estimator) else self.estimator
+        um = self.user_motion() if callable(self.user_motion) else self.user_motion
+        return ControlPipeline(robot, law, est, None, um)
+
     def make_law(self, law: str, robot: Any) -> Any:
         if law not in self.laws:
             raise ValueError(f"scenario {self.name!r}: law {law!r} is not compared here; "
@@ -90,6 +111,40 @@ class Scenario:
 
 
 _EXO7_LAWS = ("ls_safeguarded", "ls_paper", "lu_meng", "proposed", "no_control")
+
+#: Project impedance for exo7 (module docstring): eq. 36's C_d and K_d, M_d per joint.
+EXO7_IMPEDANCE: dict[str, Any] = {"Md": (1.0, 0.3, 0.1, 0.03, 0.3, 0.1, 0.03),
+                                  "Cd": 10.0, "Kd": 100.0}
+EXO7_TORSO_SWING_DEG = 3.0
+
+
+def _exo7_gait() -> Any:
+    from plant_emulator.physics.gait import GaitReference
+    return GaitReference(torso_swing_deg=EXO7_TORSO_SWING_DEG)
+
+
+def _exo7_estimator() -> Any:
+    from exo_rt.control.estimation import EstimatorSettings
+    return EstimatorSettings(mode="difference")
+
+
+def _exo7_user_motion() -> Any:
+    from exo_rt.control.estimation import UserMotionSettings
+    from plant_emulator.physics.sensors import SensorConfig
+    s = SensorConfig()
+    return UserMotionSettings(angle_noise=s.imu_angle_noise, rate_noise=s.imu_rate_noise,
+                              accel_noise=s.imu_accel_noise,
+                              predict_samples=s.imu_latency - s.encoder_latency)
+
+
+def _exo7(**fields: Any) -> dict[str, Any]:
+    """The settings every controlled exo7 scenario shares (module docstring)."""
+    plant = {"sensors": _sensors, "profile": _exo7_gait}
+    plant.update(fields.pop("plant", {}))
+    common = {"impedance": EXO7_IMPEDANCE}
+    common.update(fields.pop("common_settings", {}))
+    return dict(plant=plant, common_settings=common, estimator=_exo7_estimator,
+                user_motion=_exo7_user_motion, plot_joints=_EXO7_PLOT, **fields)
 _EXO7_PLOT = ("knee_l", "hip_r", "torso")
 
 SCENARIOS: dict[str, Scenario] = {}
@@ -118,16 +173,14 @@ _register(Scenario(
     description=("Figs. 8, 9: walking with the 50 kg backpack, known model, proposed law (eq. 7) "
                  "against the common law (eq. 3) and no control."),
     robot="exo7", seconds=12.0, laws=("proposed", "common", "no_control"),
-    figures=("tracking", "interface", "actuators"),
-    plant={"sensors": _sensors}, plot_joints=_EXO7_PLOT))
+    figures=("tracking", "interface", "actuators"), **_exo7()))
 
 _register(Scenario(
     name="exo7-adaptive",
     description=("Figs. 10-13: walking with the 50 kg backpack, unknown load, p̂(0) = [60, 0.6, "
                  "10, 5.1]; safeguarded LS, paper LS (eq. 27), Lu-Meng and the known-model law."),
     robot="exo7", seconds=12.0, laws=_EXO7_LAWS,
-    figures=("tracking", "interface", "actuators", "p_hat"),
-    plant={"sensors": _sensors}, plot_joints=_EXO7_PLOT))
+    figures=("tracking", "interface", "actuators", "p_hat"), **_exo7()))
 
 _register(Scenario(
     name="exo7-singular",
@@ -140,8 +193,8 @@ _register(Scenario(
                  "physical loads, the paper one has no inverse to blow up)."),
     robot="exo7", seconds=10.0, laws=("lu_meng", "ls_paper", "ls_safeguarded"),
     figures=("tracking", "p_hat", "cond"),
-    plant={"sensors": _sensors}, load_changes=((2.0, (0.0, 0.0, 0.0, 0.0)),),
-    law_settings={"lu_meng": {"gamma": 2000.0}}, plot_joints=_EXO7_PLOT))
+    load_changes=((2.0, (0.0, 0.0, 0.0, 0.0)),),
+    law_settings={"lu_meng": {"gamma": 2000.0}}, **_exo7()))
 
 _register(Scenario(
     name="exo7-load-change",
@@ -151,14 +204,14 @@ _register(Scenario(
                  "identified combination stays within 5 % of the new truth to the end."),
     robot="exo7", seconds=12.0, laws=("ls_safeguarded", "ls_paper"),
     figures=("p_hat", "interface"),
-    plant={"sensors": _sensors}, load_changes=((6.0, EXO7_20KG),), plot_joints=_EXO7_PLOT))
+    load_changes=((6.0, EXO7_20KG),), **_exo7()))
 
 _register(Scenario(
     name="exo7-no-control",
     description="The unpowered robot dragged by the user (τ = 0): the reference interface moments.",
     robot="exo7", seconds=12.0, laws=("no_control",),
     figures=("tracking", "interface"),
-    plant={"sensors": _sensors}, plot_joints=_EXO7_PLOT, warm_start=False))
+    plant={"sensors": _sensors, "profile": _exo7_gait}, plot_joints=_EXO7_PLOT, warm_start=False))
 
 
 def names() -> list[str]:
