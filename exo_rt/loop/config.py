@@ -130,11 +130,19 @@ class EstimationSettings:
     velocity: str = "drive"  # "drive" (the drive's own rate) or "differentiate" (from position)
     cutoff_hz: float = 40.0
     zeta: float = 0.7
+    mode: str = "difference"  # "difference" or "filter" (docs/tuning.md)
+    user_motion: Mapping[str, Any] = field(default_factory=dict)  # UserMotionSettings fields
 
     def build(self) -> Any:
         from exo_rt.control.estimation import EstimatorSettings
 
-        return EstimatorSettings(self.cutoff_hz, self.zeta, self.velocity == "drive")
+        return EstimatorSettings(self.cutoff_hz, self.zeta, self.velocity == "drive", self.mode)
+
+    def build_user_motion(self) -> Any:
+        """UserMotionSettings for the IMU Kalman filter (enabled unless `enabled = false`)."""
+        from exo_rt.control.estimation import UserMotionSettings
+
+        return UserMotionSettings(**dict(self.user_motion))
 
 
 @dataclass(frozen=True)
@@ -396,11 +404,22 @@ def _controller(t: _T, robot: Any, rate_hz: float) -> ControllerSettings:
     return ControllerSettings(law, q0, dict(imp), adapt, p)
 
 
+_USER_MOTION_KEYS = ("enabled", "angle_noise", "rate_noise", "accel_noise", "jerk",
+                     "predict_samples")
+
+
 def _estimation(t: _T, rate_hz: float) -> EstimationSettings:
     vel = t.str("velocity", "drive", choices=("drive", "differentiate"))
     nyq = rate_hz / 2.0
+    mode = t.str("mode", "difference", choices=("difference", "filter"))
+    u = t.sub("user_motion", _USER_MOTION_KEYS)
+    um: dict[str, Any] = {"enabled": u.bool("enabled", True)}
+    for k, default in (("angle_noise", 5e-3), ("rate_noise", 1e-2), ("accel_noise", 0.5),
+                       ("jerk", 300.0)):
+        um[k] = u.num(k, default, lo=0.0, lo_open=True)
+    um["predict_samples"] = u.int("predict_samples", 1, lo=0, hi=50)
     return EstimationSettings(vel, t.num("cutoff_hz", 40.0, lo=0.0, hi=nyq, lo_open=True),
-                              t.num("zeta", 0.7, lo=0.0, hi=10.0, lo_open=True))
+                              t.num("zeta", 0.7, lo=0.0, hi=10.0, lo_open=True), mode, um)
 
 
 def _limits(t: _T, robot: Any, rate_hz: float) -> LimitSettings:
