@@ -18,8 +18,11 @@ Bus input never raises out of ``on_frame``: bad frames are counted (``stats``).
 
 from __future__ import annotations
 
+import collections
+import gc
 import heapq
 import queue
+import select
 import signal
 import threading
 import time
@@ -52,7 +55,12 @@ class EmulatorStats:
     steps: int = 0
     sync_steps: int = 0
     free_steps: int = 0
-    syncs_bad: int = 0  # SYNC frames failing E2E or repeated (the second bus's copy counts here)
+    syncs_bad: int = 0  # SYNC frames failing E2E or repeating a counter on their own bus
+    syncs_copies: int = 0  # the same cycle's SYNC on another bus (expected: SYNC goes on both)
+    syncs_old: int = 0  # a cycle not newer than the last stepped one (reordered or late copy)
+    syncs_partial: int = 0  # steps made after sync_wait without every bus's SYNC (a copy lost)
+    # per SYNC step: how many drives latched a fresh command since the previous step (index 0..n)
+    fresh_cmds_hist: list[int] = field(default_factory=list)
     cmds_ok: int = 0
     cmds_bad_e2e: int = 0
     cmds_invalid: int = 0
@@ -89,39 +97,87 @@ class _NodeRt:
 
 
 class _Inbox:
-    """Frames from all ports in arrival order; blocks in ``recv`` (no polling)."""
+    """Frames of all ports, each port's in its arrival order, tagged with the port index.
+
+    With file descriptors (udp_multicast, socketcan) one thread selects on all of them: two
+    receive threads would hand SYNC copies of different buses over out of order and fight the
+    main thread for the GIL. Ports without a descriptor (``virtual``) get a receive thread each.
+    """
 
     def __init__(self, ports: Sequence[CanPort]) -> None:
         self.ports = list(ports)
-        self._q: queue.SimpleQueue[can.Message] | None = None
+        self._ready: collections.deque[tuple[int, can.Message]] = collections.deque()
+        self._fds = _filenos(self.ports)
+        self._q: queue.SimpleQueue[tuple[int, can.Message]] | None = None
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
-        if len(self.ports) > 1:
+        if self._fds is None and len(self.ports) > 1:
             self._q = queue.SimpleQueue()
-            for p in self.ports:
-                th = threading.Thread(target=self._pump, args=(p,), daemon=True, name=f"rx-{p.config.name}")
+            for i, p in enumerate(self.ports):
+                th = threading.Thread(target=self._pump, args=(i, p), daemon=True, name=f"rx-{p.config.name}")
                 th.start()
                 self._threads.append(th)
 
-    def _pump(self, port: CanPort) -> None:
+    def _pump(self, i: int, port: CanPort) -> None:
         assert self._q is not None
         while not self._stop.is_set():
             msg = port.recv(0.05)
             if msg is not None:
-                self._q.put(msg)
+                self._q.put((i, msg))
 
-    def get(self, timeout: float) -> can.Message | None:
+    def get(self, timeout: float) -> tuple[int, can.Message] | None:
+        if self._ready:
+            return self._ready.popleft()
+        if self._fds is not None:
+            return self._select(timeout)
         if self._q is None:
-            return self.ports[0].recv(timeout)
+            msg = self.ports[0].recv(timeout)
+            return None if msg is None else (0, msg)
         try:
             return self._q.get(timeout=timeout) if timeout > 0 else self._q.get_nowait()
         except queue.Empty:
             return None
 
+    def _select(self, timeout: float) -> tuple[int, can.Message] | None:
+        assert self._fds is not None
+        try:
+            ready, _, _ = select.select(self._fds, (), (), max(timeout, 0.0))
+        except (OSError, ValueError):  # a port closed under us: nothing to read
+            return None
+        batch = [(self._fds.index(fd), msg) for fd in ready for msg in self.ports[self._fds.index(fd)].drain()]
+        if len(ready) > 1:
+            # the kernel's receive stamps restore the arrival order across buses: a backlog must
+            # not hand over one bus's SYNCs k, k+1, ... before the other bus's SYNC k
+            batch.sort(key=_stamp)
+        self._ready.extend(batch)
+        return self._ready.popleft() if self._ready else None
+
     def close(self) -> None:
         self._stop.set()
         for th in self._threads:
             th.join(timeout=1.0)
+
+
+def _stamp(item: tuple[int, can.Message]) -> float:
+    return item[1].timestamp
+
+
+def _filenos(ports: Sequence[CanPort]) -> list[int] | None:
+    fds = []
+    for p in ports:
+        try:
+            fd = p.bus.fileno()
+        except (NotImplementedError, AttributeError, OSError):
+            return None
+        if not isinstance(fd, int) or fd < 0:
+            return None
+        fds.append(fd)
+    return fds
+
+
+def _newer16(c: int, last: int) -> bool:
+    """SYNC's 16-bit cycle ``c`` is after ``last`` (half-range compare: wraps at 65536)."""
+    return 0 < ((c - last) & 0xFFFF) < 0x8000
 
 
 def _carries(bus_attr: str | None, port_bus: str | None) -> bool:
@@ -156,11 +212,23 @@ class Emulator:
         unknown = sorted(set(cfg.drive_limits) - set(r.joint_names))
         if unknown:
             raise FaultError(f"{cfg.source} [drives] limits: unknown joint(s) {unknown}; joints: {list(r.joint_names)}")
-        self._cmd: dict[int, tuple[Drive, Any, list[float], E2EChecker]] = {}
+        self._cmd: dict[int, tuple[Drive, Any, list[float], E2EChecker, int]] = {}
         for ds, d in zip(self.layout.drives, self.drives):
-            self._cmd[ds.cmd.frame_id] = (d, ds, [0.0] * len(ds.cmd.names), E2EChecker([ds.cmd_profile]))
+            self._cmd[ds.cmd.frame_id] = (d, ds, [0.0] * len(ds.cmd.names), E2EChecker([ds.cmd_profile]),
+                                          len(self._cmd))
         self._sync_id = self.layout.sync.frame_id
-        self._sync_chk = E2EChecker([self.layout.sync_profile])
+        # one checker per bus: each bus's SYNC is its own counter sequence
+        self._sync_chk = [E2EChecker([self.layout.sync_profile]) for _ in self.ports]
+        self._sync_ports = frozenset(i for i, b in enumerate(cfg.dbc_bus) if _carries("both", b)) or frozenset({0})
+        self._pending = -1  # cycle whose SYNC arrived on some but not yet every SYNC bus
+        self._pending_from: set[int] = set()
+        self._pending_since = 0.0
+        # Copies of one SYNC on several buses arrive microseconds apart; a lost copy must not
+        # stall the step for longer than a small part of the period.
+        self.sync_wait = 0.2 * self.dt
+        self._accept_any_cycle = True  # after free-running: a (re)started controller counts anew
+        self._fresh = [False] * len(self.drives)
+        self.stats.fresh_cmds_hist = [0] * (len(self.drives) + 1)
         self._sync_buf = [0.0] * len(self.layout.sync.names)
         self._i_cycle = self.layout.sync.index["Cycle"]
         self.last_cycle = -1
@@ -189,6 +257,9 @@ class Emulator:
         self.truth = None if tp is None else TruthRecorder(
             tp, n, m, int(self.plant.truth.p.size), cfg.truth.decimation, cfg.truth.max_rows)
         self._refresh_sources()
+        # the drives' acceptance filter: SYNC and commands only, never our own feedback
+        for port in self.ports:
+            port.accept_only([self._sync_id, *self._cmd])
 
     # ---- construction ---------------------------------------------------------------------
     def _node_rt(self, spec: NodeSpec) -> _NodeRt:
@@ -319,34 +390,27 @@ class Emulator:
                         self.stats.garbage_sent += 1
 
     # ---- receive --------------------------------------------------------------------------
-    def on_frame(self, msg: can.Message) -> bool:
-        """Handle one received frame; True if it was a valid SYNC (a step was made). Never raises."""
+    def on_frame(self, msg: can.Message, port: int = 0) -> bool:
+        """Handle one frame received on port index ``port``; True if a step was made. Never raises."""
         try:
-            return self._on_frame(msg)
+            return self._on_frame(msg, port)
         except Exception as exc:  # bus input must never kill the bench
             self.stats.rx_exceptions += 1
             self.stats.last_rx_exception = f"id 0x{msg.arbitration_id:X}: {type(exc).__name__}: {exc}"
             return False
 
-    def _on_frame(self, msg: can.Message) -> bool:
+    def _on_frame(self, msg: can.Message, port: int = 0) -> bool:
         if msg.is_error_frame or msg.is_remote_frame:
             return False
         fid = msg.arbitration_id
         data = msg.data
         if fid == self._sync_id and not msg.is_extended_id:
-            if not self._sync_chk.check(fid, data, self.k).usable:
-                self.stats.syncs_bad += 1
-                return False
-            self.layout.sync.decode_into(data, self._sync_buf)
-            self.last_cycle = int(self._sync_buf[self._i_cycle])
-            self.free_running = False
-            self.step(self.last_cycle)
-            return True
+            return self._on_sync(data, port)
         entry = self._cmd.get(fid)
         if entry is None or msg.is_extended_id:
             self.stats.unknown_frames += 1
             return False
-        drive, ds, buf, chk = entry
+        drive, ds, buf, chk, j = entry
         st = chk.check(fid, data, self.k)
         if not st.usable:
             self.stats.cmds_bad_e2e += 1
@@ -358,9 +422,59 @@ class Emulator:
         ds.cmd.decode_into(data, buf)
         if drive.command(buf[ds.i_mode], buf[ds.i_enable], buf[ds.i_setpoint], self.k):
             self.stats.cmds_ok += 1
+            self._fresh[j] = True
         else:
             self.stats.cmds_invalid += 1
         return False
+
+    def _on_sync(self, data: bytes | bytearray, port: int) -> bool:
+        """Step once per cycle: when every SYNC bus delivered it, so each bus's commands, sent
+        before its SYNC, are latched (the order the offline simulator uses)."""
+        chk = self._sync_chk[port] if port < len(self._sync_chk) else self._sync_chk[0]
+        if not chk.check(self._sync_id, data, self.k).usable:
+            self.stats.syncs_bad += 1
+            return False
+        self.layout.sync.decode_into(data, self._sync_buf)
+        c = int(self._sync_buf[self._i_cycle])
+        stepped = False
+        if c == self._pending:
+            self._pending_from.add(port)
+        elif not self._accept_any_cycle and not _newer16(c, self.last_cycle):
+            if c == self.last_cycle:
+                self.stats.syncs_copies += 1
+            else:
+                self.stats.syncs_old += 1
+            return False
+        else:
+            if self._pending >= 0:  # the previous cycle's other copy never came
+                self.stats.syncs_partial += 1
+                self._step_sync(self._pending)
+                stepped = True
+            self._pending, self._pending_from = c, {port}
+            self._pending_since = time.monotonic()
+        if self._sync_ports <= self._pending_from:
+            self._step_sync(self._pending)
+            return True
+        return stepped
+
+    def sync_overdue(self, now: float) -> bool:
+        """A pending cycle waited ``sync_wait`` for its other copies: step it (counted partial)."""
+        if self._pending >= 0 and now - self._pending_since >= self.sync_wait:
+            self.stats.syncs_partial += 1
+            self._step_sync(self._pending)
+            return True
+        return False
+
+    def _step_sync(self, cycle: int) -> None:
+        self._pending, self._pending_from = -1, set()
+        self._accept_any_cycle = False
+        self.last_cycle = cycle
+        self.free_running = False
+        fresh = self._fresh
+        self.stats.fresh_cmds_hist[sum(fresh)] += 1
+        for j in range(len(fresh)):
+            fresh[j] = False
+        self.step(cycle)
 
     # ---- step -----------------------------------------------------------------------------
     def step(self, cycle: int | None) -> None:
@@ -500,6 +614,8 @@ class Emulator:
     def run(self, on_step: Callable[[], None] | None = None) -> None:
         """Serve the bus until ``stop_requested`` or ``max_steps``; sleeps to deadlines."""
         inbox = _Inbox(self.ports)
+        gc.collect()
+        gc.freeze()  # the model and plant are long-lived: later collections skip them (no ms pauses)
         dt = self.dt
         wait_sync = self.cfg.free_run_after_periods * dt
         stream_dt = 1.0 / self.cfg.stream_hz
@@ -515,15 +631,20 @@ class Emulator:
                     deadline = self._delayed[0][0]
                 if self._stream and next_stream < deadline:
                     deadline = next_stream
-                msg = inbox.get(min(max(deadline - now, 0.0), 0.05))
+                if self._pending >= 0 and self._pending_since + self.sync_wait < deadline:
+                    deadline = self._pending_since + self.sync_wait
+                got = inbox.get(min(max(deadline - now, 0.0), 0.05))
                 stepped = False
-                if msg is not None:
-                    stepped = self.on_frame(msg)
+                if got is not None:
+                    stepped = self.on_frame(got[1], got[0])
                 now = time.monotonic()
+                if not stepped:
+                    stepped = self.sync_overdue(now)
                 if stepped:
                     next_free = now + wait_sync
                 elif now >= next_free:
                     self.free_running = True
+                    self._accept_any_cycle = True
                     self.step(None)
                     stepped = True
                     next_free += dt

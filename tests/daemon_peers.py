@@ -47,6 +47,8 @@ def main(argv: list[str]) -> int:
     prot = E2EProtector(E2EProfile.from_codec(panel))
     watched = {m.frame_id: Codec(m) for n, m in msgs.items()
                if n.startswith("DriveCmd_") or n in ("SYNC", "CtrlState")}
+    for p in ports:
+        p.accept_only(watched)  # the drives' feedback is not ours to check: keep it in the kernel
     checker = E2EChecker([E2EProfile.from_codec(c) for c in watched.values()], 1000)
     stop = False
 

@@ -63,6 +63,8 @@ def write_stats(daemon: object, path: str) -> None:
         "e2e_errors": d.hw.counters.e2e_errors.tolist(),  # type: ignore[attr-defined]
         "stop_signal_ns": d.stop_signal_ns,  # type: ignore[attr-defined]
         "last_fault": d.last_fault.name.lower(),  # type: ignore[attr-defined]
+        "last_disabled_ns": d.last_disabled_ns,  # type: ignore[attr-defined]
+        "bus": d.hw.cycle_report(),  # type: ignore[attr-defined]
     }
     with open(path, "w") as fh:
         json.dump(out, fh)

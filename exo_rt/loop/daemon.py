@@ -37,7 +37,10 @@ from exo_rt.loop.scheduler import CycleClock, TimingStats
 log = logging.getLogger("exo_rt.daemon")
 
 STOP_DISABLED_CYCLES = 3  # disabled commands after the ramp, so every drive sees one
-DRIVE_RESET_GRACE = 3  # cycles after a drive reset in which a still-reported fault is expected
+# A drive reset (Mode off + Enable 1) is repeated until every drive reports a non-fault status,
+# at most this long: one frame can be lost, and the feedback that shows the cleared state comes
+# back through the bus one or more cycles later (many under load on the bench).
+DRIVE_RESET_HOLD_S = 0.05
 
 
 class _DaemonMeasurement:
@@ -63,7 +66,8 @@ class Daemon:
         c = cfg.controller
         law = make_law(c.law, self.robot, self.dt, impedance=dict(c.impedance) or None,
                        adaptation=dict(c.adaptation) or None, p=c.p, check_inputs=False)
-        self.pipeline = ControlPipeline(self.robot, law, cfg.estimation.build(), cfg.limits.build())
+        self.pipeline = ControlPipeline(self.robot, law, cfg.estimation.build(), cfg.limits.build(),
+                                        cfg.estimation.build_user_motion())
         self.gate = SetpointGate(self.robot, cfg.limits, self._dbc_setpoint_range(),
                                  cfg.lifecycle.joint_limit_margin_rad)
         self.safe = SafeOutput(self.robot, cfg.safe_state)
@@ -79,7 +83,8 @@ class Daemon:
         self.flags = CycleFlags()
         self._stop = False
         self._pending_fault = Fault.NONE
-        self._reset_grace = 0
+        self._resetting = 0  # cycles left of the drive reset hold
+        self._reset_hold = max(3, round(DRIVE_RESET_HOLD_S * cfg.loop.rate_hz))
         self._m_lo, self._m_hi = self._measurement_ranges()
         self.faults_seen = 0
         self.last_fault = Fault.NONE
@@ -195,7 +200,9 @@ class Daemon:
             k = clock.k
             start = clock.wait()
             hw.write_sync(k)
-            meas = hw.collect(k, start + collect_ns)
+            # the window is the schedule's, not the wake-up's: a late wake-up must not push the
+            # commands past the next deadline
+            meas = hw.collect(k, clock.deadline + collect_ns)
             t_c = time.monotonic_ns()
             act = self._cycle(k, meas)
             t_s = time.monotonic_ns()
@@ -244,7 +251,7 @@ class Daemon:
             return Fault.BUS_TIMEOUT
         if hw.e2e_errors_in_window() > lcs.e2e_max_errors:
             return Fault.E2E
-        if self._reset_grace == 0 and np.any(meas.drive_status == STATUS_FAULT):
+        if self._resetting == 0 and np.any(meas.drive_status == STATUS_FAULT):
             return Fault.DRIVE_FAULT
         b = self._mbuf
         n, m = self.n, self.m
@@ -259,14 +266,18 @@ class Daemon:
     def _cycle(self, k: int, meas: Any) -> Actions:
         fl = self.flags
         fault = self._detect(k, meas)
-        if self._reset_grace:
-            self._reset_grace -= 1
+        if self._resetting:
+            cleared = not np.any(meas.drive_status == STATUS_FAULT)
+            self._resetting = 0 if cleared else self._resetting - 1
         if (fault is Fault.DRIVE_FAULT and meas.reset_edge
                 and self.lifecycle.state is State.FAULT):
             fault = Fault.NONE  # the reset this cycle is what clears the drives' fault
         fl.fault = fault
         fl.nodes_alive = self.hw.silent_nodes(k, self.cfg.lifecycle.heartbeat_timeout_cycles) == 0
-        fl.enable = meas.enable_edge
+        # enabling a drive that has not yet left its fault would only fault again
+        fl.enable = meas.enable_edge and self._resetting == 0
+        if meas.enable_edge and self._resetting:
+            log.warning("cycle %d: enable ignored, drives still resetting", k)
         fl.disable = meas.disable_edge
         fl.reset = meas.reset_edge
         fl.estop = bool(meas.panel[3] > 0.5)
@@ -275,7 +286,7 @@ class Daemon:
             self.last_fault = fault
         act = self.lifecycle.step(fl)
         if act.drive_reset:
-            self._reset_grace = DRIVE_RESET_GRACE
+            self._resetting = self._reset_hold
         self._fill_measurement(k, meas)
         u = self.u_cmd
         mode = MODE_OFF
@@ -299,7 +310,8 @@ class Daemon:
             u.fill(0.0)
             self.u_desired.fill(0.0)
         self.gate.check(u)
-        failed = self.hw.write_commands(u, mode, act.drive_enable, act.drive_reset)
+        reset = act.drive_reset or (self._resetting > 0 and not act.drive_enable)
+        failed = self.hw.write_commands(u, mode, act.drive_enable, reset)
         if failed:
             self.send_failures = getattr(self, "send_failures", 0) + failed
         np.copyto(self.u_last, u)

@@ -194,6 +194,16 @@ class HardwareInterface:
             cycle_ms[msg.frame_id] = msg.cycle_time or self.period_ms
         self.n_expected = slots
         self._seen = np.full(max(slots, 1), -1, dtype=np.int64)
+        # per-cycle accounting (reported, never used for decisions): frames of the cycle that
+        # arrived within its window, per slot the cycles it missed / its frames that came late
+        self.frames_hist = np.zeros(slots + 2, dtype=np.int64)
+        self.slot_missing = np.zeros(max(slots, 1), dtype=np.int64)
+        self.slot_late = np.zeros(max(slots, 1), dtype=np.int64)
+        self.slot_names = [""] * max(slots, 1)
+        for fid, rx in self._rx.items():
+            if rx.slot >= 0:
+                self.slot_names[rx.slot] = rx.codec.name
+        self.late_frames = 0
         budgets = budgets_from_cycle_times(cycle_ms, self.period_ms)
         self.checker = E2EChecker(profiles, budgets)
         nn = len(self.node_ids)
@@ -224,6 +234,9 @@ class HardwareInterface:
         self._i_state, self._i_sfault, self._i_jen = s.index["State"], s.index["Fault"], s.index["JointsEnabled"]
         self._fds = self._filenos()
         self._last_err = [0] * len(self.ports)
+        # Like a CAN controller's acceptance filter: on udp_multicast every process would
+        # otherwise receive (and pay Python time for) its own SYNC/commands too.
+        self.filtered = [p.accept_only(self._rx) for p in self.ports]
 
     def _target(self, msg: str, sig: str, jidx: dict[str, int], lidx: dict[str, int]) -> tuple[int, int] | None:
         if msg.startswith("DriveFb_"):
@@ -269,12 +282,29 @@ class HardwareInterface:
 
     # ---- per cycle --------------------------------------------------------------------------
     def write_sync(self, k: int) -> bool:
+        """SYNC k on every bus, then takes in what is already queued: late answers to earlier
+        cycles, because the nodes answer SYNC k only after a physics step (hundreds of us).
+        Taken after the sends so that a CAN log records them in cycle k, where they are used."""
         ok = True
         for tx in self._sync:
             tx.vals[self._i_cycle] = k & 0xFFFF
             tx.prot.counter = k & tx.prot.profile.counter.mask  # the cycle is SYNC's counter
             ok = tx.send() and ok
+        self._take_late(k)
         return ok
+
+    def _take_late(self, k: int) -> None:
+        win = self._e2e_window[k % len(self._e2e_window)]
+        win.fill(0)
+        n = 0
+        for p in self.ports:
+            while True:
+                msg = p.recv(0.0)
+                if msg is None:
+                    break
+                if self._on_frame(msg, k - 1, win, late=True) >= 0:
+                    n += 1
+        self.late_frames += n
 
     def collect(self, k: int, deadline_ns: int) -> Measurement:
         """Receive until every per-cycle frame of cycle ``k`` arrived or ``deadline_ns``."""
@@ -286,14 +316,13 @@ class HardwareInterface:
         ports = self.ports
         np_ = len(ports)
         win = self._e2e_window[k % len(self._e2e_window)]
-        win.fill(0)
         while True:
             for p in ports:
                 while True:
                     msg = p.recv(0.0)
                     if msg is None:
                         break
-                    got += self._on_frame(msg, k, win)
+                    got += self._on_frame(msg, k, win) > 0
             if got >= need:
                 break
             now = time.monotonic_ns()
@@ -305,34 +334,43 @@ class HardwareInterface:
             elif np_ == 1:
                 msg = ports[0].recv(left * 1e-9)
                 if msg is not None:
-                    got += self._on_frame(msg, k, win)
+                    got += self._on_frame(msg, k, win) > 0
             else:
                 time.sleep(min(left * 1e-9, 100e-6))
         ms.complete = got >= need
+        self.frames_hist[min(got, len(self.frames_hist) - 1)] += 1
+        if not ms.complete:
+            self.slot_missing += self._seen != k
         self._panel_edges()
         self._bus_events()
         return ms
 
-    def _on_frame(self, msg: can.Message, k: int, win: np.ndarray) -> int:
+    def _on_frame(self, msg: can.Message, k: int, win: np.ndarray, late: bool = False) -> int:
+        """1 if the frame completes one more per-cycle slot of cycle ``k``, 0 if usable otherwise,
+        -1 if not usable. ``late``: stored (newest data) but counts for no cycle's completeness."""
         fid = msg.arbitration_id
         rx = self._rx.get(fid)
         if rx is None:
-            return 0
+            return -1
         data = msg.data
         st = self.checker.check(fid, data, k)
         if not st.usable:
             if st is not E2EStatus.UNKNOWN_ID:
                 win[rx.node_idx] += 1
                 self.counters.e2e_errors[rx.node_idx] += 1
-            return 0
+            return -1
         if rx.codec.decode_into(data, rx.vals) != DecodeStatus.OK:  # may be a plain int
             win[rx.node_idx] += 1
             self.counters.e2e_errors[rx.node_idx] += 1
-            return 0
-        self.meas.frames += 1
+            return -1
         self._store(rx)
         self.node_last[rx.node_idx] = k
         self.node_seen[rx.node_idx] = True
+        if late:
+            if rx.slot >= 0:
+                self.slot_late[rx.slot] += 1
+            return 0
+        self.meas.frames += 1
         if rx.slot >= 0 and self._seen[rx.slot] != k:
             self._seen[rx.slot] = k
             return 1
@@ -364,6 +402,20 @@ class HardwareInterface:
             c.send_failed += p.stats.send_failed
             ef += p.stats.error_frames
         c.error_frames = ef
+
+    def cycle_report(self) -> dict[str, Any]:
+        """Per-cycle receive accounting and port counters, for --stats-json (off the loop)."""
+        return {
+            "frames_per_cycle_hist": self.frames_hist.tolist(),
+            "expected_per_cycle": self.n_expected,
+            "late_frames": self.late_frames,
+            "missing_per_slot": dict(zip(self.slot_names, self.slot_missing.tolist())),
+            "late_per_slot": dict(zip(self.slot_names, self.slot_late.tolist())),
+            "kernel_filter": self.filtered,
+            "ports": {p.config.name: {"sent": p.stats.sent, "received": p.stats.received,
+                                      "send_failed": p.stats.send_failed,
+                                      "error_frames": p.stats.error_frames} for p in self.ports},
+        }
 
     def pop_events(self) -> list[Any]:
         """Bus events of every port (call off the hot path, e.g. when counters changed)."""

@@ -2,8 +2,10 @@
 
 Deadlines are ``t0 + k * period`` on ``time.monotonic_ns``: a late cycle never shifts the ones after
 it (no drift). The sleep is the kernel's (``time.sleep`` is ``clock_nanosleep`` on Linux); no
-busy wait. A cycle that starts after the next cycle's deadline is an overrun: it is counted and
-the skipped deadlines are dropped (we never run cycles back to back to catch up).
+busy wait. A cycle that ends after the next cycle's deadline is an overrun: it is counted, the
+deadlines already passed are dropped and the loop waits for the next one still ahead (we never
+run cycles back to back to catch up, and never start a cycle late: a late start would leave it
+less than its collection window and the overrun would repeat every cycle).
 
 ``TimingStats`` keeps the last ``window`` samples per cycle in preallocated arrays (ns):
 period (start to start), jitter (start − deadline), compute (collect end to commands sent),
@@ -49,11 +51,10 @@ class CycleClock:
         now = time.monotonic_ns()
         if now > nxt:
             self.overruns += 1
-            behind = (now - nxt) // self.period_ns
-            if behind:
-                self.skipped += behind
-                self.k += behind
-                nxt = self.t0 + self.k * self.period_ns
+            behind = (now - nxt) // self.period_ns + 1
+            self.skipped += behind
+            self.k += behind
+            nxt = self.t0 + self.k * self.period_ns
         self.deadline = nxt
 
 
