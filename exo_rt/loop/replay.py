@@ -6,8 +6,9 @@ Replay builds the same ``Daemon`` from the same config, but with every bus repla
 python-can ``virtual`` bus private to the replay, and runs the loop's cycle body offline:
 
     for each recorded cycle k (delimited by the daemon's SYNC k on every bus):
+        feed the frames the daemon read before sending SYNC k (late answers), per bus
         write_sync(k)                     the daemon's SYNC encode path
-        feed the frames the daemon read in cycle k, in order, per bus
+        feed the frames the daemon read after it in cycle k, in order, per bus
         collect(k, now)                   the daemon's decode path, E2E checks, freshness
         _cycle(k, meas)                   fault detection, lifecycle, ControlPipeline, gate, DriveCmd
         write_state(...) every state_every cycles
@@ -55,8 +56,10 @@ class ReplayError(ValueError):
 
 @dataclass
 class CycleFrames:
-    """What one bus carried in one cycle: frames the daemon read, frames it sent (SYNC first)."""
+    """What one bus carried in one cycle: frames the daemon read before sending SYNC k (late
+    answers to earlier cycles), frames it read after, and the frames it sent (SYNC first)."""
 
+    early: list[can.Message] = field(default_factory=list)
     rx: list[can.Message] = field(default_factory=list)
     tx: list[can.Message] = field(default_factory=list)
 
@@ -122,8 +125,13 @@ def resolve_logs(logs: Sequence[Path], bus_names: Sequence[str]) -> dict[str, Pa
 
 def _sync_cycles(frames: Iterator[can.Message], sync_id: int, sync_codec: Codec, where: str
                  ) -> Iterator[tuple[int, CycleFrames]]:
-    """Split one bus's log at the daemon's SYNC frames; the 16-bit cycle is unwrapped."""
+    """Split one bus's log at the daemon's SYNC frames; the 16-bit cycle is unwrapped.
+
+    Frames read after a cycle's last sent frame were read before the next SYNC was sent (the
+    loop reads nothing between its commands and the next cycle), so they open the next cycle.
+    """
     cur: CycleFrames | None = None
+    after_tx: list[can.Message] = []
     k = -1
     full = 0
     for msg in frames:
@@ -134,15 +142,20 @@ def _sync_cycles(frames: Iterator[can.Message], sync_id: int, sync_codec: Codec,
                 yield k, cur
             if k >= 0 and full <= k:
                 raise ReplayError(f"{where}: SYNC cycle went back from {k} to {full}")
-            k, cur = full, CycleFrames()
+            k, cur = full, CycleFrames(early=after_tx)
+            after_tx = []
             cur.tx.append(msg)
         elif cur is None:
-            continue  # before the first SYNC: the loop had not started
+            if msg.is_rx is not False:
+                after_tx.append(msg)  # read before the first SYNC: taken in by write_sync(0)
         elif msg.is_rx is False:
+            cur.rx.extend(after_tx)  # read between two sent frames of the same cycle
+            after_tx = []
             cur.tx.append(msg)
         else:
-            cur.rx.append(msg)
+            after_tx.append(msg)
     if cur is not None:
+        cur.rx.extend(after_tx)
         yield k, cur
 
 
@@ -259,7 +272,10 @@ def replay(cfg: DaemonConfig, logs: Sequence[Path], max_report: int = 100) -> Re
     hw.open()
     try:
         for k, frames in cycles.items():
-            hw.write_sync(k)
+            for bus, cf in frames.items():
+                for m in cf.early:
+                    peers[bus].send(_to_bus(m))
+            hw.write_sync(k)  # the daemon takes in what is queued before it sends SYNC k
             for bus, cf in frames.items():
                 for m in cf.rx:
                     peers[bus].send(_to_bus(m))
