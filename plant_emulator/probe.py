@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import select
 import sys
 import time
 from collections import Counter, defaultdict
@@ -48,11 +49,11 @@ def listen(config: str, seconds: float) -> dict[str, Any]:
     try:
         print("READY", flush=True)
         end = time.monotonic() + seconds
+        fds = [p.bus.fileno() for p in ports]
         while time.monotonic() < end:
-            for p in ports:
-                msg = p.recv(0.01)
-                if msg is None:
-                    continue
+            # one frame per port per turn would fall behind two 1 kHz buses: drain what is queued
+            select.select(fds, [], [], 0.01)
+            for msg in (m for p in ports for m in p.drain()):
                 fid = msg.arbitration_id
                 c = codecs.get(fid)
                 if c is None:

@@ -3,6 +3,7 @@ listener in the same private namespace sees no frame from `exo-rt run`."""
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 import tomllib
@@ -34,7 +35,7 @@ BAD = [
     ("bus_dup_name", lambda s: s.replace('name = "right"', 'name = "left"'), "used more than once"),
     ("bus_bitrate", lambda s: s.replace("bitrate = 1000000\ndata_bitrate", "bitrate = 0\ndata_bitrate", 1), "bitrate"),
     ("bus_load", lambda s: s.replace("data_bitrate = 5000000", "data_bitrate = 2000000"), "bus load over budget"),
-    ("heartbeat", lambda s: s.replace("heartbeat_timeout_cycles = 20", "heartbeat_timeout_cycles = 0"), "lifecycle.heartbeat_timeout_cycles"),
+    ("heartbeat", lambda s: re.sub(r"heartbeat_timeout_cycles = \d+", "heartbeat_timeout_cycles = 0", s), "lifecycle.heartbeat_timeout_cycles"),
     ("e2e_max", lambda s: s.replace("e2e_max_errors = 10", "e2e_max_errors = -1"), "lifecycle.e2e_max_errors"),
     ("law", lambda s: s.replace('law = "ls_safeguarded"', 'law = "magic"'), "controller.law"),
     ("q0_source", lambda s: s.replace('q0_source = "imu"', 'q0_source = "camera"'), "controller.q0_source"),

@@ -346,6 +346,10 @@ class Daemon:
                 hm = self.hw.meas
                 log.warning("drive status %s fault codes %s", hm.drive_status.tolist(),
                             hm.drive_fault.tolist())
+            elif fault is Fault.BUS_TIMEOUT:
+                log.warning("silent nodes %s (last heard cycles %s)",
+                            self.hw.silent_node_ids(k, self.cfg.lifecycle.heartbeat_timeout_cycles),
+                            dict(zip(self.hw.node_ids, self.hw.node_last.tolist())))
             tel.event("fault", cycle=k, fault=fault.name.lower(), state=new.name.lower())
         tel.event("transition", cycle=k, old=old.name.lower(), new=new.name.lower(), reason=act.reason)
         notifier.status(f"{new.name.lower()} ({act.reason})")

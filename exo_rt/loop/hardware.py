@@ -210,6 +210,9 @@ class HardwareInterface:
         self.node_budget = np.ones(nn, dtype=np.int64)
         for fid, rx in self._rx.items():
             self.node_budget[rx.node_idx] = max(self.node_budget[rx.node_idx], budgets[fid])
+        # Heartbeat ages count the SYNCs actually sent, not the cycle number: a stalled daemon
+        # (its cycle number jumps over skipped deadlines) asked nothing of the nodes meanwhile.
+        self.n_sent = 0
         self.node_last = np.full(nn, -(10**9), dtype=np.int64)
         self.node_seen = np.zeros(nn, dtype=bool)
         self.panel_idx = self.node_ids.index(PANEL_NODE) if PANEL_NODE in self.node_ids else -1
@@ -290,6 +293,7 @@ class HardwareInterface:
             tx.vals[self._i_cycle] = k & 0xFFFF
             tx.prot.counter = k & tx.prot.profile.counter.mask  # the cycle is SYNC's counter
             ok = tx.send() and ok
+        self.n_sent += 1
         self._take_late(k)
         return ok
 
@@ -364,7 +368,7 @@ class HardwareInterface:
             self.counters.e2e_errors[rx.node_idx] += 1
             return -1
         self._store(rx)
-        self.node_last[rx.node_idx] = k
+        self.node_last[rx.node_idx] = self.n_sent
         self.node_seen[rx.node_idx] = True
         if late:
             if rx.slot >= 0:
@@ -426,18 +430,19 @@ class HardwareInterface:
 
     # ---- node health -------------------------------------------------------------------------
     def silent_nodes(self, k: int, timeout_cycles: int) -> int:
-        """Number of nodes without a usable frame for more than timeout × their budget cycles."""
-        late = (k - self.node_last) > timeout_cycles * self.node_budget
+        """Nodes without a usable frame for more than timeout × their budget SYNCs sent
+        (``k`` is kept for the callers; ages count SYNCs, see ``n_sent``)."""
+        late = (self.n_sent - self.node_last) > timeout_cycles * self.node_budget
         return int(np.count_nonzero(late))
 
     def silent_node_ids(self, k: int, timeout_cycles: int) -> list[int]:
-        late = (k - self.node_last) > timeout_cycles * self.node_budget
+        late = (self.n_sent - self.node_last) > timeout_cycles * self.node_budget
         return [self.node_ids[i] for i in np.flatnonzero(late)]
 
     def panel_silent(self, k: int, timeout_cycles: int) -> bool:
         if self.panel_idx < 0:
             return True
-        return bool(k - self.node_last[self.panel_idx] > timeout_cycles * self.node_budget[self.panel_idx])
+        return bool(self.n_sent - self.node_last[self.panel_idx] > timeout_cycles * self.node_budget[self.panel_idx])
 
     def e2e_errors_in_window(self) -> int:
         """Largest per-node E2E error count over the last e2e_window_cycles."""
