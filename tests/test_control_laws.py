@@ -255,7 +255,8 @@ def lu_meng_run(exo7, p_hat0, t_end=1.0):
     """Lu-Meng on the gait; returns (max cond(M̂) seen, finished without blowing up)."""
     user = exo7_user()
     plant = Plant(exo7, exo7.p_true, user, 80.0, 2.0, substeps=1)
-    law = make_law("lu_meng", exo7, DT, adaptation=AdaptationSettings(p_hat0=p_hat0))
+    # Γ = 2000 I as measured on this ideal plant (no sensors or delays); the scenarios use 600.
+    law = make_law("lu_meng", exo7, DT, adaptation=AdaptationSettings(p_hat0=p_hat0), gamma=2000.0)
     q, v, _ = user.state(0.0)
     inp, tau_prev, conds = ControlInput.zeros(7), np.zeros(7), []
     for k in range(int(t_end / DT)):
@@ -277,7 +278,8 @@ def lu_meng_run(exo7, p_hat0, t_end=1.0):
 def test_lu_meng_works_when_M_hat_is_well_conditioned_and_fails_when_singular(exo7):
     cond_ok, ok = lu_meng_run(exo7, (60.0, 0.6, 10.0, 5.1))
     assert ok and cond_ok < 1e4
-    # j_l + h_g² m_l = −5.1 nearly cancels the torso's own inertia: M̂ close to singular
+    # j_l + h_g² m_l = −5.1 is past −0.55 (the robot torso's own inertia about the hip axis,
+    # exo_rt.sim.metrics.singular_inertia_value): M̂ indefinite, passing through singular
     cond_bad, ok_bad = lu_meng_run(exo7, (60.0, -2.5, 10.0, -2.6))
     assert not ok_bad
     assert cond_bad > 10 * cond_ok  # measured 3.6e4 vs 9.5e2

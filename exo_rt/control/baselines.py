@@ -14,7 +14,7 @@ Each step really solves with M̂ and reports cond(M̂) in diagnostics["cond_M_ha
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -25,19 +25,35 @@ from exo_rt.control.types import ControlInput, ControlOutput, FloatArray, Impeda
 
 
 class LuMengAdaptation:
-    """p̂̇ = −Γ Φ_fᵀ z_f with Γ = γ I, explicit Euler at dt, on the a/Λ(D)-filtered pair."""
+    """p̂̇ = −Γ Φ_fᵀ z_f, Γ = diag(γ) (a scalar γ: γ I), explicit Euler at dt, on the
+    a/Λ(D)-filtered pair (eqs. 34, 35). No projection, no guard: the inverse-inertia law as is.
 
-    def __init__(self, settings: AdaptationSettings, dt: float, n: int, gamma: float):
-        if not (np.isfinite(gamma) and gamma > 0):
-            raise ValueError(f"LuMengLaw: gamma must be finite and > 0, got {gamma!r}")
+    filter_form follows AdaptationSettings (same reason as the LS law): "eq34" filters z and Φ
+    and pairs them as if p̃ were constant; "swapped" filters the p̂-free part u = z − Φ p̂ = −Φ p
+    and forms z_f = Φ_f p̂ + u_f with the current p̂ (identical when p̂ is constant). Φ still
+    contains M̂⁻¹ = M(q, p̂)⁻¹ of every step, so the inverse the paper avoids is always used.
+    """
+
+    def __init__(self, settings: AdaptationSettings, dt: float, n: int,
+                 gamma: float | Sequence[float]):
+        self.n_p = len(settings.p_hat0)
+        g = np.asarray(gamma, dtype=np.float64)
+        if g.ndim == 0:
+            g = np.full(self.n_p, float(g))
+        if g.shape != (self.n_p,) or not (np.all(np.isfinite(g)) and np.all(g > 0)):
+            raise ValueError(f"LuMengLaw: gamma must be a finite number > 0 or {self.n_p} of "
+                             f"them, got {gamma!r}")
         self.settings = settings
         self.dt = dt
-        self.gamma = float(gamma)
-        self.n_p = len(settings.p_hat0)
+        self.gamma = g
+        self._gdt = g * dt
+        self._swapped = settings.filter_form == "swapped"
         self.filter = (RegressorFilter(settings.filter, dt, n, self.n_p)
                        if settings.filter is not None else None)
         self.p_hat = np.zeros(self.n_p)
         self._g = np.zeros(self.n_p)
+        self._u = np.zeros(n)
+        self._zf = np.zeros(n)
         self.frozen, self.frozen_count, self.projected, self.diverged = False, 0, False, False
         self.reset()
 
@@ -49,9 +65,17 @@ class LuMengAdaptation:
 
     def step(self, z: FloatArray, phi: FloatArray) -> FloatArray:
         if self.filter is not None:
-            z, phi = self.filter.step(z, phi)
+            if self._swapped:
+                np.dot(phi, self.p_hat, out=self._u)
+                np.subtract(z, self._u, out=self._u)
+                u_f, phi = self.filter.step(self._u, phi)
+                np.dot(phi, self.p_hat, out=self._zf)
+                self._zf += u_f
+                z = self._zf
+            else:
+                z, phi = self.filter.step(z, phi)
         np.dot(phi.T, z, out=self._g)
-        self._g *= self.gamma * self.dt
+        self._g *= self._gdt
         self.p_hat -= self._g
         self.diverged = bool(not np.all(np.isfinite(self.p_hat))
                              or np.max(np.abs(self.p_hat)) > self.settings.p_bound)
@@ -61,14 +85,20 @@ class LuMengAdaptation:
 class LuMengLaw(AdaptiveLaw):
     """Eq. 12 control with the Lu-Meng inverse-inertia adaptation (module docstring).
 
-    gamma: the adaptation gain Γ = γ I (the gradient law has no covariance to shrink).
+    gamma: the adaptation gain Γ = diag(γ) (scalar: γ I; the gradient law has no covariance to
+    shrink). Default 600, measured on exo7 (exo_rt.sim.scenarios, 12 s, realistic sensors): the
+    law's effective gain is Γ Φᵀ Φ with Φ ∝ M̂⁻¹, so γ is chosen on the nonsingular case. γ = 2000
+    diverged in exo7-adaptive (p̂ grew until the torques saturated, cond(M̂) ≤ 1e5: not a
+    singularity); γ = 20-200 converged slowly (h_g m_l 13.3-16.0 at 12 s, j_l + h_g² m_l up to 6 %
+    off); γ = 600 converges (both combinations within 1 % at 12 s).
     Diagnostics: cond_M_hat (float, every step), singular (solve failed), diverged.
     """
 
     name = "lu_meng"
 
     def __init__(self, robot: Any, dt: float, impedance: ImpedanceParams | None = None,
-                 settings: AdaptationSettings | None = None, gamma: float = 2000.0,
+                 settings: AdaptationSettings | None = None,
+                 gamma: float | Sequence[float] = 600.0,
                  check_inputs: bool = True):
         self._gamma = gamma
         super().__init__(robot, dt, impedance, settings, check_inputs)
@@ -99,11 +129,13 @@ class LuMengLaw(AdaptiveLaw):
         n_p = self.adaptation.n_p
         self._rhs[:, :n_p] = W
         np.multiply(self._kc, self.out.e, out=self._rhs[:, n_p])
-        d["cond_M_hat"] = float(np.linalg.cond(self._M))
         try:
+            d["cond_M_hat"] = float(np.linalg.cond(self._M))
             x = np.linalg.solve(self._M, self._rhs)  # the inverse inertia the paper avoids
             d["singular"] = False
         except np.linalg.LinAlgError:
+            # Exactly singular (solve) or so far gone that the SVD does not converge (cond).
+            d["cond_M_hat"] = float("inf")
             x = np.full_like(self._rhs, np.nan)
             d["singular"] = True
         np.multiply(self._md[:, None], x[:, :n_p], out=self._phi)

@@ -67,13 +67,18 @@ def actuators(results: Sequence[Any], path: Path) -> Path:
 
 
 def p_hat(results: Sequence[Any], path: Path) -> Path:
-    """Fig. 11: the four estimates over time with the truth (dashed)."""
+    """Fig. 11: the four estimates over time with the truth (dashed). The last panel is the
+    identified inertia combination j_l + h_g² m_l with the value at which M̂ is singular
+    (−I_torso_robot, metrics.singular_inertia_value). Axes are zoomed on the truth: a diverging
+    estimate leaves the panel (its blow-up time is in metrics.json)."""
+    from exo_rt.sim.metrics import singular_inertia_value
     plt = _plt()
-    names = ("m_l", "j_l", "h_g m_l", "h_g² m_l", "j_l + h_g² m_l")
+    names = ("m_l (kg)", "j_l (kg m²)", "h_g m_l (kg m)", "h_g² m_l (kg m²)",
+             "j_l + h_g² m_l (kg m²)")
     fig, axes = plt.subplots(5, 1, figsize=(8, 10), sharex=True)
     for r in results:
         tr = r.trace
-        ph, pt = tr.view("p_hat"), tr.p_true[: tr.k]
+        ph = tr.view("p_hat")
         if np.all(np.isnan(ph)):
             continue
         for i in range(4):
@@ -83,25 +88,42 @@ def p_hat(results: Sequence[Any], path: Path) -> Path:
     pt = tr.p_true[: tr.k]
     for i in range(4):
         axes[i].plot(tr.view("t"), pt[:, i], "k--", lw=1, label="truth")
-        axes[i].set_ylabel(names[i])
-    axes[4].plot(tr.view("t"), pt[:, 1] + pt[:, 3], "k--", lw=1, label="truth")
-    axes[4].set_ylabel(names[4])
-    for ax in axes:
-        lo, hi = np.nanmin(pt) - 20, np.nanmax(pt) + 30
-        ax.set_ylim(lo, hi)
+        axes[i].set_ylabel(names[i], fontsize=8)
+        lo, hi = float(np.min(pt[:, i])), float(np.max(pt[:, i]))
+        span = max(hi - lo, 0.5 * max(abs(hi), 1.0))
+        axes[i].set_ylim(lo - 0.8 * span, hi + 0.8 * span)
+    js = pt[:, 1] + pt[:, 3]
+    axes[4].plot(tr.view("t"), js, "k--", lw=1, label="truth")
+    sing = singular_inertia_value(results[0].robot)
+    lo = float(np.min(js))
+    if sing is not None:
+        axes[4].axhline(sing, color="r", ls=":", lw=1.2, label=f"M̂ singular ({sing:.2f})")
+        lo = min(lo, sing)
+    hi = float(np.max(js))
+    axes[4].set_ylim(lo - 0.5 * (hi - lo + 1), hi + 0.5 * (hi - lo + 1))
+    axes[4].set_ylabel(names[4], fontsize=8)
     axes[0].legend(fontsize=7, loc="upper right")
+    axes[4].legend(fontsize=7, loc="upper right")
     axes[-1].set_xlabel("t (s)")
     return _save(fig, path)
 
 
 def cond(results: Sequence[Any], path: Path) -> Path:
-    """Fig. 14 companion: cond(M̂) over time (log scale)."""
+    """Fig. 14 companion: cond(M̂) over time (log scale; Lu-Meng every step, LS laws every 10th;
+    a non-finite value is drawn at 1e17). Dotted verticals: when that law's ĵ_l + ĥ_g² m̂_l
+    crossed the singular value (M̂ indefinite from then on)."""
+    from exo_rt.sim.metrics import singular_report
     plt = _plt()
     fig, ax = plt.subplots(figsize=(8, 3))
     for r in results:
         c = r.trace.view("cond_M_hat")
         ok = ~np.isnan(c)
-        ax.semilogy(r.trace.view("t")[ok], np.where(np.isfinite(c[ok]), c[ok], 1e17), lw=1, label=r.law)
+        (line,) = ax.semilogy(r.trace.view("t")[ok], np.where(np.isfinite(c[ok]), c[ok], 1e17),
+                              lw=1, label=r.law)
+        rep = singular_report(r.trace, r.robot)
+        if rep and rep["crossing_seconds"] is not None:
+            ax.axvline(rep["crossing_seconds"], color=line.get_color(), ls=":", lw=1.2,
+                       label=f"{r.law}: ĵ+ĥ²m̂ crosses {rep['singular_value']:.2f}")
     ax.set_ylabel("cond(M̂)")
     ax.set_xlabel("t (s)")
     ax.legend(fontsize=7)

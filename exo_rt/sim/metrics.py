@@ -12,6 +12,15 @@ warm start does not dominate; the whole run is plotted):
 - cond_M_hat: min/max of cond(M(q, p̂)) (sampled; Lu-Meng every step);
 - stable: everything finite, q within the joint range ± 0.1 rad, desired setpoints within
   2 × the actuator limits, and the run not stopped early;
+- singular (robots with a load joint, e.g. exo7): M(q, p) depends on p only through
+  ĵ_l + ĥ_g² m̂_l on the load joint's diagonal, M(p) = M(0) + (j_l + h_g² m_l) e eᵀ, so
+  det M̂ = det M(q, 0) (1 + (ĵ_l + ĥ_g² m̂_l) [M(q, 0)⁻¹]_ee) and M̂ is singular exactly where that
+  estimate reaches −I_load = −1/[M(q, 0)⁻¹]_ee (exo7: −0.55 kg m², the robot torso's own inertia
+  about the hip axis). Reported: the value −I_load, the first time the estimate is at or below
+  it (M̂ indefinite from then on; the 1 kHz samples step across det M̂ = 0, so cond(M̂) at the
+  crossing sample itself stays moderate) and the first time sampled cond(M̂) ≥ COND_SINGULAR;
+- tracking_unit: "deg" for revolute joints (tracking_*_deg in degrees); for the 1-DOF prismatic
+  model the same fields hold millimetres and tracking_unit says "mm";
 - reconverge_seconds (load change at t_c): time after t_c until every identified combination is
   within 5 % of the new truth and stays there to the end (null if it never does).
 """
@@ -29,6 +38,7 @@ PARAM_NAMES = ("m_l", "j_l", "h_g m_l", "h_g^2 m_l")
 RANGE_MARGIN_RAD = 0.1
 EFFORT_FACTOR = 2.0
 RECONVERGE_TOL = 0.05
+COND_SINGULAR = 1e6
 
 
 def rref(a: np.ndarray, tol: float = 1e-9) -> np.ndarray:
@@ -131,7 +141,6 @@ def compute(trace: Trace, robot: Any, law_name: str, *, stopped_early: bool = Fa
     with np.errstate(invalid="ignore"):
         bounded_effort = bool(np.all(np.abs(u_d) <= EFFORT_FACTOR * limits))
     stable = finite and in_range and bounded_effort and not stopped_early
-    r_arms = np.array([1.0] * len(acts))
     deliv = trace.view("tau_act")
     from exo_rt.model.actuators import moment_arms
     out = np.zeros(len(acts))
@@ -141,7 +150,8 @@ def compute(trace: Trace, robot: Any, law_name: str, *, stopped_early: bool = Fa
             moment_arms(acts, q[k], out)
             with np.errstate(invalid="ignore", divide="ignore"):
                 peaks_out = np.fmax(peaks_out, np.abs(deliv[k] / out))
-    del r_arms
+    prismatic = _prismatic(robot)
+    unit, scale = ("mm", 1e3) if prismatic else ("deg", 180.0 / math.pi)
     res: dict[str, Any] = {
         "law": law_name,
         "stable": stable,
@@ -152,9 +162,10 @@ def compute(trace: Trace, robot: Any, law_name: str, *, stopped_early: bool = Fa
         "links": list(robot.link_names),
         "interface_moment_rms": _rms(trace.f_true[sl]),
         "interface_moment_peak": _peak(trace.f_true[sl]),
-        "tracking_rms_deg": _rms(np.degrees(e[sl])),
-        "tracking_peak_deg": _peak(np.degrees(e[sl])),
-        "user_deviation_rms_deg": _rms(np.degrees(q[sl] - trace.q_user[sl])),
+        "tracking_unit": unit,
+        "tracking_rms_deg": _rms(scale * e[sl]),
+        "tracking_peak_deg": _peak(scale * e[sl]),
+        "user_deviation_rms_deg": _rms(scale * (q[sl] - trace.q_user[sl])),
         "actuators": [a.name for a in acts],
         "actuator_units": [a.unit for a in acts],
         "actuator_peak": [float(v) for v in peaks_out],
@@ -182,13 +193,60 @@ def compute(trace: Trace, robot: Any, law_name: str, *, stopped_early: bool = Fa
     good = cond[~np.isnan(cond)]
     res["cond_M_hat"] = ({"min": float(np.min(good)), "max": float(np.max(good)) if np.all(np.isfinite(good)) else None}
                          if good.size else None)
-    res["blow_up_seconds"] = _blow_up_time(trace) if not stable else None
+    res["blow_up_seconds"] = _blow_up_time(trace, limits, jl) if not stable else None
+    res["singular"] = singular_report(trace, robot)
     return res
 
 
-def _blow_up_time(trace: Trace) -> float | None:
-    """First time the desired setpoints or p̂ turned non-finite, or the run stopped."""
-    bad = ~np.all(np.isfinite(trace.view("u_desired")), axis=1)
+def _prismatic(robot: Any) -> bool:
+    """True when every joint is prismatic (the section 2.2 mass: metres, not radians)."""
+    try:
+        return all(robot.model.joints[i].shortname().startswith("JointModelP")
+                   for i in range(1, robot.model.njoints))
+    except Exception:  # a model without Pinocchio joints: treat as revolute
+        return False
+
+
+def singular_inertia_value(robot: Any, q: np.ndarray | None = None) -> float | None:
+    """−I_load = −1/[M(q, 0)⁻¹]_ee: the value of ĵ_l + ĥ_g² m̂_l at which M̂ is singular
+    (module docstring). None for robots without a load joint."""
+    lj = getattr(robot, "load_joint_id", None)
+    if robot.n_load_params != 4 or lj is None:
+        return None
+    data = robot.create_data()
+    q = np.zeros(robot.nv) if q is None else q
+    M0 = np.array(robot.mass_matrix(data, q, None))
+    iv = robot.model.joints[lj].idx_v
+    return float(-1.0 / np.linalg.inv(M0)[iv, iv])
+
+
+def singular_report(trace: Trace, robot: Any) -> dict[str, Any] | None:
+    """Where p̂ makes M̂ singular and when sampled cond(M̂) exceeds COND_SINGULAR."""
+    value = singular_inertia_value(robot)
+    if value is None or trace.k == 0:
+        return None
+    ph = trace.view("p_hat")
+    js = ph[:, 1] + ph[:, 3]
+    t = trace.view("t")
+    with np.errstate(invalid="ignore"):
+        below = np.flatnonzero(js <= value)
+        c = trace.view("cond_M_hat")
+        big = np.flatnonzero(~np.isnan(c) & ~(c < COND_SINGULAR))
+    return {"combination": "j_l + h_g^2 m_l", "singular_value": value,
+            "min_estimate": float(np.nanmin(js)) if np.any(np.isfinite(js)) else None,
+            "crossing_seconds": float(t[below[0]]) if below.size else None,
+            "cond_threshold": COND_SINGULAR,
+            "cond_above_seconds": float(t[big[0]]) if big.size else None}
+
+
+def _blow_up_time(trace: Trace, limits: np.ndarray, jl: np.ndarray) -> float | None:
+    """First time the run broke one of the `stable` conditions: desired setpoints or p̂
+    non-finite, a desired setpoint beyond EFFORT_FACTOR × its limit, or q outside the joint
+    range ± RANGE_MARGIN_RAD; else the end of the (stopped) run."""
+    u_d, q = trace.view("u_desired"), trace.view("q")
+    with np.errstate(invalid="ignore"):
+        bad = ~np.all(np.isfinite(u_d) & (np.abs(u_d) <= EFFORT_FACTOR * limits), axis=1)
+        bad |= ~np.all((q >= jl[:, 0] - RANGE_MARGIN_RAD) & (q <= jl[:, 1] + RANGE_MARGIN_RAD), axis=1)
     if trace.n_p:
         ph = trace.view("p_hat")
         bad |= ~np.all(np.isfinite(ph) | np.isnan(ph).all(axis=1, keepdims=True), axis=1)

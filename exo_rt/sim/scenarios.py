@@ -116,6 +116,9 @@ _EXO7_LAWS = ("ls_safeguarded", "ls_paper", "lu_meng", "proposed", "no_control")
 EXO7_IMPEDANCE: dict[str, Any] = {"Md": (1.0, 0.3, 0.1, 0.03, 0.3, 0.1, 0.03),
                                   "Cd": 10.0, "Kd": 100.0}
 EXO7_TORSO_SWING_DEG = 3.0
+#: Lu-Meng gradient gain Γ = 600 I, the same in exo7-adaptive and exo7-singular (measured:
+#: exo_rt.control.baselines.LuMengLaw docstring; 2000 diverged even with M̂ well conditioned).
+LU_MENG_GAMMA = 600.0
 
 
 def _exo7_gait() -> Any:
@@ -180,29 +183,40 @@ _register(Scenario(
     description=("Figs. 10-13: walking with the 50 kg backpack, unknown load, p̂(0) = [60, 0.6, "
                  "10, 5.1]; safeguarded LS, paper LS (eq. 27), Lu-Meng and the known-model law."),
     robot="exo7", seconds=12.0, laws=_EXO7_LAWS,
-    figures=("tracking", "interface", "actuators", "p_hat"), **_exo7()))
+    figures=("tracking", "interface", "actuators", "p_hat", "cond"),
+    law_settings={"lu_meng": {"gamma": LU_MENG_GAMMA}}, **_exo7()))
 
 _register(Scenario(
     name="exo7-singular",
     description=("Fig. 14: the backpack is taken off at t = 2 s (true load → 0) while walking "
-                 "continues. For exo7 det M̂ = det(legs) (I_torso + ĵ_l + ĥ_g² m̂_l), so M̂ is "
-                 "singular exactly where the estimate of j_l + h_g² m_l reaches −I_torso_robot. "
-                 "The unprojected Lu-Meng estimate, driven toward the new truth 0 with the "
-                 "momentum of its gradient law, crosses that value and its M̂⁻¹ W regressor "
-                 "blows up; the LS laws run the same scenario (the safeguarded one projects p̂ onto "
-                 "physical loads, the paper one has no inverse to blow up)."),
+                 "continues; Lu-Meng with the same Γ = 600 I that converges in exo7-adaptive. "
+                 "q are relative angles with the legs hanging from the torso joint, and the load "
+                 "enters M only through j_l + h_g² m_l on the torso diagonal, so det M̂ = "
+                 "det M(q, 0)·(1 + (ĵ_l + ĥ_g² m̂_l)[M(q, 0)⁻¹]_00): M̂ is singular exactly where "
+                 "that estimate reaches −I_torso_robot = −0.55 kg m² (the robot torso's own "
+                 "inertia about the hip axis), only 0.55 below the new truth 0. As the estimate "
+                 "falls toward 0, the torso row of Φ = M_d M̂⁻¹ W grows like 1/(0.55 + ĵ + ĥ²m̂) "
+                 "and the gradient step with it, the estimate overshoots through −0.55, M̂ turns "
+                 "indefinite and the run diverges (metrics: singular.crossing_seconds, "
+                 "cond_above_seconds). The LS laws run the same scenario (no inverse; the "
+                 "safeguarded one also projects p̂ onto physical loads)."),
     robot="exo7", seconds=10.0, laws=("lu_meng", "ls_paper", "ls_safeguarded"),
     figures=("tracking", "p_hat", "cond"),
     load_changes=((2.0, (0.0, 0.0, 0.0, 0.0)),),
-    law_settings={"lu_meng": {"gamma": 2000.0}}, **_exo7()))
+    law_settings={"lu_meng": {"gamma": LU_MENG_GAMMA}}, **_exo7()))
 
 _register(Scenario(
     name="exo7-load-change",
     description=("50 kg → 20 kg backpack (same h_g) at t = 6 s via Plant.set_load; the "
                  "safeguarded LS (forgetting) re-converges, the paper's LS (H shrinks forever) "
                  "is shown too. reconverge_seconds: time after the change until every "
-                 "identified combination stays within 5 % of the new truth to the end."),
-    robot="exo7", seconds=12.0, laws=("ls_safeguarded", "ls_paper"),
+                 "identified combination stays within 5 % of the new truth to the end. 14 s run. "
+                 "Forgetting β measured (14 s, seed 0): 0.5/s and 1/s too slow (j_l + h_g² m_l "
+                 "22 % / 7 % off at 14 s); 3/s: j_l + h_g² m_l settles within 1 s but with a "
+                 "+5-6 % mean bias; 4-12/s: wander ±4-11 %; reconverge_seconds ≈ 7.9 s (no β "
+                 "meets ≤ 3 s). The bias is ≈ 0.13 kg m² in absolute terms, the same as the 50 kg "
+                 "case's 2 %: a model/estimation bias, not memory; β stays 2/s."),
+    robot="exo7", seconds=14.0, laws=("ls_safeguarded", "ls_paper"),
     figures=("p_hat", "interface"),
     load_changes=((6.0, EXO7_20KG),), **_exo7()))
 
