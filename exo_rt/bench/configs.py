@@ -1,0 +1,84 @@
+"""The daemon's and the emulator's configs for one bench run, derived from the shipped ones.
+
+The shipped files (configs/exo7-bench-fd.toml, configs/plant-bench.toml) stay the single source of
+the controller and plant settings; the bench only replaces what the run decides: the buses (the
+chosen transport), telemetry (on, loopback endpoint, rates), CAN logs into the output folder, the
+emulator's seed and truth recording. Relative paths are made absolute because the derived files
+live in the output folder.
+"""
+
+from __future__ import annotations
+
+import copy
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from exo_rt.bench.tomlwrite import dumps
+from exo_rt.bench.transport import Transport
+
+ROOT = Path(__file__).resolve().parents[2]
+DAEMON_BASE = ROOT / "configs" / "exo7-bench-fd.toml"
+PLANT_BASE = ROOT / "configs" / "plant-bench.toml"
+
+
+@dataclass(frozen=True)
+class RunConfigs:
+    daemon: Path
+    plant: Path
+    device_id: str
+    law: str
+    can_log_stem: Path
+
+
+def _load(path: Path) -> dict[str, Any]:
+    try:
+        return tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: invalid TOML: {exc}") from None
+
+
+def daemon_doc(base: dict[str, Any], base_dir: Path, t: Transport, can_log: Path | None,
+               state_hz: int) -> dict[str, Any]:
+    doc = copy.deepcopy(base)
+    can = doc.setdefault("can", {})
+    dbc = can.get("dbc", [])
+    can["dbc"] = [str((base_dir / p).resolve()) for p in ([dbc] if isinstance(dbc, str) else dbc)]
+    doc["bus"] = [copy.deepcopy(b) for b in t.buses]
+    doc["telemetry"] = {
+        "enabled": True,
+        # state below the control rate: a full-rate JSON recording would take a core the loop needs
+        "rates": {"state": state_hz, "adapt": 100, "timing": 100, "bus": 10, "health": 2},
+        "zenoh": {"mode": "peer", "listen": [f"tcp/127.0.0.1:{t.zenoh_port}"], "connect": [],
+                  "multicast_scouting": False},
+    }
+    doc.pop("recording", None)  # CAN logs come from the bench's tap process (exo_rt.bench.canlog)
+    return doc
+
+
+def plant_doc(base: dict[str, Any], t: Transport, seed: int) -> dict[str, Any]:
+    doc = copy.deepcopy(base)
+    doc.setdefault("emulator", {})["seed"] = seed
+    doc["truth"] = {"decimation": 1}  # metrics need every cycle (RMS over the run)
+    doc["bus"] = [copy.deepcopy(b) for b in t.buses]
+    for b in doc["bus"]:
+        b.pop("bitrate", None)
+        b.pop("data_bitrate", None)
+    return doc
+
+
+def write_run_configs(out: Path, t: Transport, seed: int, state_hz: int, can_log_on: bool = True,
+                      daemon_base: Path = DAEMON_BASE, plant_base: Path = PLANT_BASE) -> RunConfigs:
+    base = _load(daemon_base)
+    can_log = out / "can" / "bus.blf"
+    can_log.parent.mkdir(parents=True, exist_ok=True)
+    ddoc = daemon_doc(base, daemon_base.parent, t, None, state_hz)
+    pdoc = plant_doc(_load(plant_base), t, seed)
+    dpath, ppath = out / "daemon.toml", out / "plant.toml"
+    dpath.write_text(f"# written by exo-rt bench from {daemon_base}\n" + dumps(ddoc))
+    ppath.write_text(f"# written by exo-rt bench from {plant_base}\n" + dumps(pdoc))
+    law = str(ddoc.get("controller", {}).get("law", "ls_safeguarded"))
+    return RunConfigs(dpath, ppath, str(ddoc.get("device_id", "exo7")), law, can_log)

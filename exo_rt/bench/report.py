@@ -1,0 +1,352 @@
+"""report.json from the files a bench run wrote: the emulator's truth, the telemetry MCAP, the
+daemon's --stats-json and CAN logs, plus the offline simulator's run of the same scenario.
+
+metrics: ``exo_rt.sim.metrics.compute`` on a Trace built from the truth (q, q0, true cuff
+moments, delivered torque, true load) and the daemon's telemetry (q_d, e, desired/applied
+command, p̂), over the cycles the controller was running; time 0 is the enable, so the
+``settle_seconds`` the offline metrics skip after the start are skipped after the enable here.
+The state key is published below the control rate (configs.py), so the trace holds the cycles
+with a state sample; RMS values are over those cycles.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+TIMING_KEYS = {"rate_hz": "rate_hz", "period_jitter_p99_us": "jitter_p99_us",
+               "compute_p50_us": "compute_p50_us", "compute_p99_us": "compute_p99_us",
+               "overrun_ratio": "overrun_rate"}
+# Two senders share the panel counter on purpose (ctl jumps ahead of the heartbeat:
+# exo_rt.loop.operator), so its counter gaps are not losses.
+NOT_COUNTED_FOR_LOSS = ("Panel",)
+
+
+def _json_load(path: Path | None) -> dict[str, Any] | None:
+    if path is None or not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def running_window(transitions: list[list[Any]]) -> tuple[int, int | None] | None:
+    """(first cycle, end cycle or None) of the last stretch in lifecycle state running."""
+    start = end = None
+    for k, _old, new, _why in transitions:
+        if new == "running":
+            start, end = int(k), None
+        elif start is not None and end is None:
+            end = int(k)
+    return None if start is None else (start, end)
+
+
+def unwrap_cycles(sync: np.ndarray) -> np.ndarray:
+    """SYNC carries the cycle modulo 2^16; the truth rows are in time order, so unwrap."""
+    s = sync.astype(np.int64)
+    valid = s >= 0
+    out = np.full_like(s, -1)
+    v = s[valid]
+    if v.size:
+        jumps = np.concatenate([[0], np.cumsum(np.diff(v) < -32768)])
+        out[valid] = v + 65536 * jumps
+    return out
+
+
+def _ffill_index(seq: np.ndarray, cycles: np.ndarray) -> np.ndarray:
+    """Index of the latest sample with seq <= cycle (-1 before the first)."""
+    return np.searchsorted(seq, cycles, side="right") - 1
+
+
+def bench_trace(truth: dict[str, np.ndarray], state: np.ndarray, adapt: np.ndarray | None,
+                window: tuple[int, int | None], n_p: int) -> Any:
+    """The Trace of the running cycles that have a telemetry state sample (module docstring)."""
+    from exo_rt.sim.trace import Trace
+
+    cyc = unwrap_cycles(truth["sync"])
+    k0, k1 = window
+    k1 = int(cyc.max()) + 1 if k1 is None else k1
+    # one truth row per cycle: the first step of each SYNC cycle
+    rows = np.flatnonzero((cyc >= k0) & (cyc < k1))
+    if rows.size:
+        _, first = np.unique(cyc[rows], return_index=True)
+        rows = rows[first]
+    seq = state["seq"].astype(np.int64)
+    order = np.argsort(seq, kind="stable")
+    state, seq = state[order], seq[order]
+    pos = np.searchsorted(seq, cyc[rows])
+    hit = (pos < seq.size) & (seq[np.minimum(pos, seq.size - 1)] == cyc[rows])
+    rows, pos = rows[hit], pos[hit]
+    n, m = truth["q"].shape[1], truth["f_true"].shape[1]
+    tr = Trace(max(1, rows.size), n, m, n_p)
+    if rows.size == 0:
+        return tr
+    t_all = truth["t"]
+    a_all = np.gradient(truth["v"], t_all, axis=0) if t_all.size > 1 else np.zeros_like(truth["v"])
+    k = rows.size
+    t_enable = t_all[rows[0]]
+    tr.t[:k] = t_all[rows] - t_enable
+    tr.q[:k], tr.v[:k], tr.a_est[:k] = truth["q"][rows], truth["v"][rows], a_all[rows]
+    tr.q_user[:k], tr.f_true[:k], tr.tau_act[:k] = truth["q_user"][rows], truth["f_true"][rows], truth["tau_act"][rows]
+    st = state[pos]
+    tr.q_d[:k], tr.e[:k], tr.f_meas[:k] = st["q_d"], st["e"], st["f"]
+    tr.u_desired[:k], tr.u_applied[:k] = st["u_desired"], st["u_applied"]
+    tr.limited[:k] = np.any(np.abs(st["u_desired"] - st["u_applied"]) > 1e-9, axis=1)
+    if n_p:
+        tr.p_true[:k] = truth["p_true"][rows]
+        if adapt is not None and len(adapt):
+            aseq = adapt["seq"].astype(np.int64)
+            ao = np.argsort(aseq, kind="stable")
+            idx = _ffill_index(aseq[ao], cyc[rows])
+            ok = idx >= 0
+            tr.p_hat[:k][ok] = adapt["p_hat"][ao][idx[ok]]
+    tr.k = k
+    return tr
+
+
+def metrics_from_files(truth_path: Path, mcap: Path, window: tuple[int, int | None],
+                        law: str) -> dict[str, Any]:
+    from exo_rt.model import load_exo7
+    from exo_rt.sim.metrics import compute
+    from exo_rt.telemetry.recorder import read_arrays
+    from plant_emulator.truth import load_truth
+
+    robot = load_exo7()
+    truth = load_truth(truth_path)
+    _device, arrays = read_arrays(mcap)
+    if "state" not in arrays:
+        raise ValueError(f"{mcap}: no state samples")
+    tr = bench_trace(truth, arrays["state"], arrays.get("adapt"), window, robot.n_load_params)
+    if tr.k == 0:
+        raise ValueError("no cycle of the running stretch has both truth and telemetry")
+    out = compute(tr, robot, law)
+    out["cycles_in_trace"] = int(tr.k)
+    return out
+
+
+def offline_metrics(scenario: str, law: str, seconds: float, seed: int) -> dict[str, Any]:
+    from exo_rt.sim.metrics import compute
+    from exo_rt.sim.scenarios import get
+    from exo_rt.sim.simulator import run_law
+
+    res = run_law(get(scenario), law, seconds, seed, progress=None)
+    out = compute(res.trace, res.robot, law, stopped_early=res.stopped_early)
+    out["scenario"], out["seed"], out["wall_seconds"] = scenario, seed, res.wall_seconds
+    return out
+
+
+def compare(bench: dict[str, Any], offline: dict[str, Any], tol: float = 0.10) -> dict[str, Any]:
+    """Per-link/joint ratios bench / offline of the interface-moment and tracking RMS."""
+    out: dict[str, Any] = {"tolerance": tol}
+    ok = True
+    for key in ("interface_moment_rms", "tracking_rms_deg"):
+        b, o = bench.get(key) or [], offline.get(key) or []
+        ratios = [bv / ov if ov else None for bv, ov in zip(b, o)]
+        out[f"{key}_ratio"] = [None if r is None else round(r, 4) for r in ratios]
+        worst = max((abs(r - 1) for r in ratios if r is not None), default=None)
+        out[f"{key}_max_rel_diff"] = None if worst is None else round(worst, 4)
+        ok = ok and worst is not None and worst <= tol
+    out["within_tolerance"] = ok
+    return out
+
+
+def timing_from_stats(stats: dict[str, Any] | None) -> dict[str, Any]:
+    if not stats:
+        return {k: None for k in TIMING_KEYS}
+    t = stats.get("timing", {})
+    out = {k: t.get(src) for k, src in TIMING_KEYS.items()}
+    out["cycles"], out["overruns"] = t.get("cycles"), t.get("overruns")
+    return out
+
+
+def _e2e_checkers(dbc_paths: list[Path]) -> tuple[dict[int, Any], dict[int, str]]:
+    from exo_rt.can.codec import Codec
+    from exo_rt.can.dbcload import load_dbc
+    from exo_rt.can.e2e import E2EError, E2EProfile
+
+    profiles, names = {}, {}
+    for p in dbc_paths:
+        for msg in load_dbc(p).messages:
+            names[msg.frame_id] = msg.name
+            try:
+                profiles[msg.frame_id] = E2EProfile.from_codec(Codec(msg))
+            except E2EError:
+                continue  # DriveDiag carries no E2E
+    return profiles, names
+
+
+def bus_from_logs(logs: dict[str, Path], dbc_paths: list[Path], loads: dict[str, float],
+                  plant_done: dict[str, Any] | None, stats: dict[str, Any] | None) -> dict[str, Any]:
+    """Per bus: the daemon's sent/received counters (--stats-json), the load and the frames lost
+    as the bench's CAN tap saw them (E2E counter gaps per frame id, every sender), and the
+    commands lost toward the emulator (DriveCmd frames on the bus minus those it counted)."""
+    from exo_rt.can.e2e import E2EChecker
+    from exo_rt.can.recording import read_log
+
+    profiles, names = _e2e_checkers(dbc_paths)
+    ports = ((stats or {}).get("bus") or {}).get("ports") or {}
+    out: dict[str, Any] = {"per_bus": {}}
+    total = {"frames_sent": 0, "frames_received": 0, "frames_lost": 0, "e2e_errors": 0}
+    drivecmd = 0
+    for bus, path in logs.items():
+        chk = E2EChecker([p for fid, p in profiles.items() if names[fid] not in NOT_COUNTED_FOR_LOSS],
+                         age_budget=1_000_000)
+        seen = 0
+        for i, msg in enumerate(read_log(path)):
+            if msg.is_error_frame:
+                continue
+            seen += 1
+            chk.check(msg.arbitration_id, bytes(msg.data), i)
+            if names.get(msg.arbitration_id, "").startswith("DriveCmd_"):
+                drivecmd += 1
+        lost = sum(c.lost for c in chk.counters.values())
+        e2e = sum(c.corrupted for c in chk.counters.values())
+        port = ports.get(bus) or {}
+        row = {"load": loads.get(bus), "frames_sent": port.get("sent"), "frames_received": port.get("received"),
+               "frames_on_bus_seen": seen, "frames_lost": lost, "e2e_errors": e2e,
+               "send_failed": port.get("send_failed"), "error_frames": port.get("error_frames"), "log": str(path)}
+        out["per_bus"][bus] = row
+        for k in total:
+            total[k] += int(row[k] or 0)
+    cmds_rx = None
+    if plant_done is not None:
+        cmds_rx = sum(int(plant_done.get(k, 0)) for k in ("cmds_ok", "cmds_bad_e2e", "cmds_invalid"))
+    cmds_lost = None if cmds_rx is None else max(0, drivecmd - cmds_rx)
+    out["commands_to_emulator"] = {"on_bus": drivecmd, "received": cmds_rx, "lost": cmds_lost}
+    out.update(total)
+    out["frames_lost"] += cmds_lost or 0
+    out["load"] = {b: v["load"] for b, v in out["per_bus"].items()}
+    return out
+
+
+def measured_loads(logs: dict[str, Path], fd: bool, bitrate: int, data_bitrate: int) -> dict[str, float]:
+    """Bus time of every logged frame (worst-case stuffing, exo_rt.can.busload) over the log span."""
+    from exo_rt.can.busload import FrameSpec, frame_bits_and_time
+    from exo_rt.can.recording import read_log
+
+    out = {}
+    for bus, path in logs.items():
+        busy, t0, t1 = 0.0, math.inf, -math.inf
+        cache: dict[int, float] = {}
+        for msg in read_log(path):
+            if msg.is_error_frame:
+                continue
+            t0, t1 = min(t0, msg.timestamp), max(t1, msg.timestamp)
+            n = len(msg.data)
+            if n not in cache:
+                spec = FrameSpec(name="", id=msg.arbitration_id, length=n, extended=msg.is_extended_id,
+                                 fd=fd, brs=fd, per_second=0.0)
+                cache[n] = frame_bits_and_time(spec, bitrate, data_bitrate)[1]
+            busy += cache[n]
+        out[bus] = round(busy / (t1 - t0), 4) if t1 > t0 else None
+    return out
+
+
+def _file_list(out: Path) -> dict[str, Any]:
+    files: dict[str, Any] = {}
+    for name, pattern in (("report", "report.json"), ("daemon_config", "daemon.toml"),
+                          ("plant_config", "plant.toml"), ("truth", "truth.npz"),
+                          ("telemetry", "telemetry.mcap"), ("daemon_stats", "daemon-stats.json")):
+        p = out / pattern
+        if p.exists() or name == "report":
+            files[name] = str(p)
+    files["can_logs"] = sorted(str(p) for p in (out / "can").glob("*.blf"))
+    files["figures"] = sorted(str(p) for p in (out / "figures").glob("*.png"))
+    files["logs"] = sorted(str(p) for p in (out / "logs").glob("*"))
+    return files
+
+
+def _guard(errors: list[str], what: str, fn: Any, *args: Any) -> Any:
+    """Run one part of the report; a partial run (Ctrl+C) may lack its inputs, so record why."""
+    try:
+        return fn(*args)
+    except Exception as exc:  # the report must still be written with what is there
+        errors.append(f"{what}: {type(exc).__name__}: {exc}")
+        return None
+
+
+def build(rec: Any, opts: Any, *, offline: bool = True, figures: bool = True) -> dict[str, Any]:
+    """report.json (module docstring) from a RunRecord; writes it and the figures into opts.out."""
+    out: Path = opts.out
+    errors: list[str] = []
+    stats = _json_load(rec.stats_json)
+    transitions = (stats or {}).get("transitions") or [
+        [t.get("cycle"), t.get("old"), t.get("new"), t.get("reason")]
+        for t in ((rec.monitor_done or {}).get("transitions_seen") or [])]
+    window = running_window(transitions)
+    metrics = None
+    if window is None:
+        errors.append("metrics: the controller never reached running")
+    elif rec.truth is not None and rec.mcap is not None:
+        metrics = _guard(errors, "metrics", metrics_from_files, rec.truth, rec.mcap, window, rec.configs.law)
+    walked = round(float(rec.walk_seconds), 3)
+    off = None
+    if offline and walked > 0:
+        off = _guard(errors, "offline", offline_metrics, opts.scenario, rec.configs.law,
+                     max(walked, 1.5), opts.seed)
+    logs = {p.stem.split("-", 1)[1]: p for p in sorted((out / "can").glob("bus-*.blf"))}
+    from exo_rt.bench.configs import _load
+    dbcs = [Path(p) for p in _load(rec.configs.daemon).get("can", {}).get("dbc", [])]
+    loads = _guard(errors, "bus load", measured_loads, logs, True, 1_000_000, 5_000_000) or {}
+    bus = _guard(errors, "bus", bus_from_logs, logs, dbcs, loads, rec.plant_done, stats) if logs else None
+    if bus is not None and stats:
+        bus["daemon_e2e_errors"] = int(sum(stats.get("e2e_errors") or []))
+        bus["daemon_missing_per_slot"] = (stats.get("bus") or {}).get("missing_per_slot")
+        bus["daemon_late_frames"] = (stats.get("bus") or {}).get("late_frames")
+    if figures and rec.mcap is not None and rec.mcap.is_file():
+        from exo_rt.telemetry.plot import plot_recording
+        _guard(errors, "figures", plot_recording, rec.mcap, out / "figures")
+    # faults while or after the controller ran; those before the first enable are the drives'
+    # watchdog latched while no controller ran, cleared by the bench's operator reset
+    first_run = next((k for k, _a, b, _w in transitions if b == "running"), None)
+    faults = [{"cycle": k, "from": a, "to": b, "reason": why} for k, a, b, why in transitions
+              if b in ("safe_stop", "fault") and not (a == "safe_stop" and b == "fault")
+              and first_run is not None and k >= first_run]
+    report: dict[str, Any] = {
+        "transport": {**rec.transport.to_report(), **rec.launcher_identity},
+        "seconds": {"requested": opts.seconds, "walked": walked},
+        "scenario": opts.scenario, "seed": opts.seed, "law": rec.configs.law,
+        "complete": rec.phase == "done" and not rec.failures and not errors and not faults,
+        "phase_reached": rec.phase, "stopped_by": rec.stopped_by,
+        "metrics": metrics, "offline": off,
+        "comparison": compare(metrics, off) if metrics and off else None,
+        "timing": timing_from_stats(stats),
+        "bus": bus,
+        "faults": faults,
+        "transitions": transitions,
+        "failures": rec.failures, "report_errors": errors,
+        "exit_codes": rec.exit_codes,
+        "emulator": rec.plant_done, "can_tap": rec.canlog_done, "telemetry": {k: v for k, v in (rec.monitor_done or {}).items()
+                                                  if k != "transitions_seen"},
+        "progress": rec.progress,
+    }
+    report["files"] = _file_list(out)
+    (out / "report.json").write_text(json.dumps(_clean(report), indent=1, default=_jsonable,
+                                                allow_nan=False))
+    return report
+
+
+def _jsonable(o: Any) -> Any:
+    if isinstance(o, Path):
+        return str(o)
+    if hasattr(o, "tolist"):
+        return o.tolist()
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return str(o)
+
+
+def _clean(o: Any) -> Any:
+    """NaN/inf -> null: strict JSON readers reject them (same rule as the telemetry JSON)."""
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: _clean(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_clean(v) for v in o]
+    return o

@@ -1,0 +1,224 @@
+"""Where the bench's buses live, and how its processes are started there.
+
+The bench FD layout needs two buses (one per leg). With SocketCAN virtual links ``vcan0`` and
+``vcan1`` present (CAN FD: mtu 72), the processes run in the machine's namespace on them. Without
+them (this kernel has no CAN driver at all), they run inside one private network namespace
+(``exo_rt.can.netns.NetnsSession``) on two udp_multicast groups, and the namespace disappears
+with the processes. Either way Zenoh runs on tcp/127.0.0.1 with scouting off.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import socket
+import subprocess
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol, Sequence
+
+VCAN_CHANNELS = ("vcan0", "vcan1")
+CANFD_MTU = 72
+MULTICAST_GROUPS = ("239.74.163.2", "239.74.163.3")
+MULTICAST_PORTS = (43113, 43114)
+NETNS_ZENOH_PORT = 7447  # the namespace's loopback is private: the default port cannot collide
+
+
+@dataclass(frozen=True)
+class Transport:
+    """The bench bus: python-can tables for the two buses and the Zenoh endpoint."""
+
+    kind: str  # "socketcan" (vcan) or "udp_multicast" (inside a private namespace)
+    buses: tuple[dict[str, Any], ...]
+    zenoh_port: int
+    detail: str
+
+    def to_report(self) -> dict[str, Any]:
+        return {"kind": self.kind, "detail": self.detail, "zenoh": f"tcp/127.0.0.1:{self.zenoh_port}",
+                "buses": [{k: v for k, v in b.items() if k != "dbc_bus"} for b in self.buses]}
+
+
+def vcan_fd_ready(sys_class_net: Path = Path("/sys/class/net")) -> tuple[bool, str]:
+    """(usable, why) for the vcan path: both links exist, are up and carry FD frames."""
+    for ch in VCAN_CHANNELS:
+        d = sys_class_net / ch
+        if not d.exists():
+            return False, f"no {ch} (/sys/class/net/{ch} missing)"
+        try:
+            mtu = int((d / "mtu").read_text())
+            up = int((d / "flags").read_text(), 16) & 0x1
+        except (OSError, ValueError) as exc:
+            return False, f"{ch}: cannot read its state: {exc}"
+        if mtu < CANFD_MTU:
+            return False, f"{ch}: mtu {mtu} carries no CAN FD frames (ip link set {ch} mtu 72)"
+        if not up:
+            return False, f"{ch}: link is down (ip link set {ch} up)"
+    return _socketcan_opens(VCAN_CHANNELS[0])
+
+
+def _socketcan_opens(channel: str) -> tuple[bool, str]:
+    # /sys can list a link the process may not open (no CAN_RAW in the kernel, seccomp, ...)
+    try:
+        s = socket.socket(socket.PF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+    except (AttributeError, OSError) as exc:
+        return False, f"no SocketCAN raw sockets: {exc}"
+    try:
+        s.bind((channel,))
+    except OSError as exc:
+        return False, f"cannot bind a CAN_RAW socket to {channel}: {exc}"
+    finally:
+        s.close()
+    return True, f"{', '.join(VCAN_CHANNELS)} present (SocketCAN, CAN FD)"
+
+
+def _fd_bus(name: str, extra: dict[str, Any]) -> dict[str, Any]:
+    return {"name": name, "dbc_bus": name, "fd": True, "bitrate": 1000000, "data_bitrate": 5000000,
+            **extra}
+
+
+def vcan_transport() -> Transport:
+    buses = tuple(_fd_bus(n, {"interface": "socketcan", "channel": ch})
+                  for n, ch in zip(("left", "right"), VCAN_CHANNELS))
+    return Transport("socketcan", buses, free_tcp_port(), "vcan0 (left), vcan1 (right)")
+
+
+def netns_transport() -> Transport:
+    buses = tuple(_fd_bus(n, {"interface": "udp_multicast", "channel": g, "options": {"port": p}})
+                  for n, g, p in zip(("left", "right"), MULTICAST_GROUPS, MULTICAST_PORTS))
+    return Transport("udp_multicast", buses, NETNS_ZENOH_PORT,
+                     "udp_multicast inside a private network namespace (created and removed by the bench)")
+
+
+def choose(requested: str) -> Transport:
+    """``auto``: vcan if usable, else udp_multicast in a namespace; ``vcan``/``netns``: forced."""
+    if requested == "netns":
+        return netns_transport()
+    ok, why = vcan_fd_ready()
+    if requested == "vcan" and not ok:
+        raise TransportError(f"--transport vcan: {why}")
+    if ok:
+        return vcan_transport()
+    t = netns_transport()
+    return Transport(t.kind, t.buses, t.zenoh_port, f"{t.detail}; {why}")
+
+
+class TransportError(RuntimeError):
+    """The requested bus cannot be used (the message says why)."""
+
+
+def free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+# ---- launchers ----------------------------------------------------------------------------------
+
+class Child(Protocol):
+    name: str
+    pid: int
+    stdout_path: Path
+    stderr_path: Path
+
+    def output(self) -> str: ...
+    def errors(self) -> str: ...
+    def poll(self) -> int | None: ...
+    def wait(self, timeout: float) -> int: ...
+
+
+class Launcher(Protocol):
+    def spawn(self, argv: Sequence[str], name: str | None = None,
+              env: dict[str, str] | None = None, cwd: str | None = None) -> Child: ...
+    def close(self) -> None: ...
+    def identity(self) -> dict[str, Any]: ...
+
+
+class NetnsLauncher:
+    """Children inside one private namespace (``NetnsSession``); close() removes it."""
+
+    def __init__(self) -> None:
+        from exo_rt.can.netns import NetnsSession
+
+        self.session = NetnsSession()
+
+    def spawn(self, argv: Sequence[str], name: str | None = None,
+              env: dict[str, str] | None = None, cwd: str | None = None) -> Child:
+        return self.session.spawn(argv, name=name, env=env, cwd=cwd)
+
+    def close(self) -> None:
+        self.session.close()
+
+    def identity(self) -> dict[str, Any]:
+        return {"netns_inode": self.session.netns_inode, "supervisor_pid": self.session._proc.pid}
+
+
+def _pdeathsig() -> None:
+    # a SIGKILLed bench must not leave a 1 kHz loop behind
+    ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL, 0, 0, 0)
+
+
+@dataclass
+class LocalChild:
+    name: str
+    proc: subprocess.Popen
+    stdout_path: Path
+    stderr_path: Path
+    pid: int = 0
+
+    def __post_init__(self) -> None:
+        self.pid = self.proc.pid
+
+    def output(self) -> str:
+        return self.stdout_path.read_text(errors="replace")
+
+    def errors(self) -> str:
+        return self.stderr_path.read_text(errors="replace")
+
+    def poll(self) -> int | None:
+        return self.proc.poll()
+
+    def wait(self, timeout: float) -> int:
+        return self.proc.wait(timeout=timeout)
+
+
+@dataclass
+class LocalLauncher:
+    """Children in the machine's namespace (vcan path), each in its own session so a terminal's
+    Ctrl+C reaches only the bench, which then stops them in order."""
+
+    dir: Path = field(default_factory=lambda: Path(tempfile.mkdtemp(prefix="exo-rt-bench-")))
+    children: list[LocalChild] = field(default_factory=list)
+
+    def spawn(self, argv: Sequence[str], name: str | None = None,
+              env: dict[str, str] | None = None, cwd: str | None = None) -> Child:
+        name = name or Path(argv[0]).name
+        idx = len(self.children)
+        out, err = self.dir / f"{idx}-{name}.out", self.dir / f"{idx}-{name}.err"
+        full_env = {**os.environ, **(env or {})}
+        with out.open("w") as fo, err.open("w") as fe:
+            proc = subprocess.Popen(list(argv), stdin=subprocess.DEVNULL, stdout=fo, stderr=fe,
+                                    env=full_env, cwd=cwd, start_new_session=True,
+                                    preexec_fn=_pdeathsig)
+        child = LocalChild(name, proc, out, err)
+        self.children.append(child)
+        return child
+
+    def close(self) -> None:
+        for c in self.children:
+            if c.proc.poll() is None:
+                c.proc.terminate()
+        for c in self.children:
+            try:
+                c.proc.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                os.killpg(c.proc.pid, signal.SIGKILL)
+                c.proc.wait()
+
+    def identity(self) -> dict[str, Any]:
+        return {"netns_inode": None, "supervisor_pid": None}
+
+
+def launcher_for(t: Transport) -> Launcher:
+    return NetnsLauncher() if t.kind == "udp_multicast" else LocalLauncher()
