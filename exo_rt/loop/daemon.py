@@ -78,6 +78,7 @@ class Daemon:
         self.u_cmd = np.zeros(self.n)
         self.u_desired = np.zeros(self.n)
         self.u_last = np.zeros(self.n)
+        self._u0 = np.zeros(self.n)
         self._zero = np.zeros(self.n)
         self._nan_mask = np.zeros(self.n, dtype=bool)
         self.flags = CycleFlags()
@@ -292,7 +293,7 @@ class Daemon:
         mode = MODE_OFF
         if act.output is Output.CONTROL:
             if act.rearm:
-                self.pipeline.reset(None)  # from the measured state: δ = 0, filters restart, u_prev = 0
+                self._arm()
             out = self.pipeline.step(self.meas)
             np.copyto(self.u_desired, out.u_desired)
             np.copyto(u, out.u_applied)
@@ -316,6 +317,18 @@ class Daemon:
             self.send_failures = getattr(self, "send_failures", 0) + failed
         np.copyto(self.u_last, u)
         return act
+
+    def _arm(self) -> None:
+        """Re-arm like the offline simulator's warm start (exo_rt.sim.simulator.run_law): δ = 0,
+        filters restart, and the limiter starts at the command the controller wants for the
+        measured state (holding the robot against gravity) instead of ramping from zero while
+        the robot sags onto its user."""
+        self.pipeline.reset(None)
+        first = self.pipeline.step(self.meas)
+        u0 = self._u0
+        np.copyto(u0, first.u_desired)
+        self.gate.check(u0)  # finite and within the actuator and DBC limits
+        self.pipeline.reset(u0)
 
     def _fill_measurement(self, k: int, hwm: Any) -> None:
         dm = self.meas
