@@ -1,0 +1,188 @@
+"""exo-rt bench: argument errors, its helpers, a short real run and Ctrl+C in the middle.
+
+The real runs start the emulator, a CAN tap, the daemon, the telemetry monitor and the panel
+inside a private network namespace (this kernel has no vcan), so they are marked netns/slow. They
+assert what the bench must guarantee whatever the shared machine's load does to the 1 kHz loop:
+the report's fields, the recordings, and that no process and no namespace is left behind.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from exo_rt.bench import report as rp
+from exo_rt.bench.tomlwrite import dumps
+from exo_rt.bench.transport import vcan_fd_ready
+
+ROOT = Path(__file__).resolve().parents[1]
+EXO_RT = [sys.executable, "-m", "exo_rt.cli"]
+
+
+def _bench(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([*EXO_RT, "bench", *args], capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+
+
+# ---- arguments ----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("args, needle", [
+    (["--seconds", "-3"], "--seconds: must be finite and >= 2"),
+    (["--seconds", "abc"], "--seconds: 'abc' is not a number"),
+    (["--seconds", "nan"], "--seconds: must be finite"),
+    (["--state-hz", "300"], "--state-hz: must divide the 1000 Hz control rate"),
+    (["--scenario", "nope"], "--scenario: unknown scenario 'nope'"),
+    (["--scenario", "exo7-known"], "does not run the daemon's law 'ls_safeguarded'"),
+    (["--transport", "tcp"], "invalid choice: 'tcp'"),
+])
+def test_bad_arguments_are_named(tmp_path: Path, args: list[str], needle: str) -> None:
+    res = _bench("--out", str(tmp_path / "o"), *args)
+    assert res.returncode == 2, res
+    assert needle in res.stderr, res.stderr
+
+
+def test_out_must_be_a_folder_and_out_is_required(tmp_path: Path) -> None:
+    f = tmp_path / "file"
+    f.write_text("x")
+    res = _bench("--out", str(f))
+    assert res.returncode == 2 and "exists and is not a folder" in res.stderr
+    res = _bench("--seconds", "5")
+    assert res.returncode == 2 and "--out" in res.stderr
+
+
+@pytest.mark.skipif(vcan_fd_ready()[0], reason="this machine has vcan0/vcan1")
+def test_forced_vcan_without_vcan_is_refused(tmp_path: Path) -> None:
+    res = _bench("--out", str(tmp_path / "o"), "--transport", "vcan")
+    assert res.returncode == 2 and "--transport vcan: no vcan0" in res.stderr, res.stderr
+
+
+# ---- helpers ----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", ["exo7-bench-fd.toml", "plant-bench.toml", "exo7-classic.toml"])
+def test_toml_writer_round_trips_shipped_configs(name: str) -> None:
+    doc = tomllib.loads((ROOT / "configs" / name).read_text())
+    assert tomllib.loads(dumps(doc)) == doc
+
+
+def test_vcan_detection_reads_the_links(tmp_path: Path) -> None:
+    assert vcan_fd_ready(tmp_path)[1].startswith("no vcan0")
+    for ch, mtu in (("vcan0", 72), ("vcan1", 16)):
+        (tmp_path / ch).mkdir()
+        (tmp_path / ch / "mtu").write_text(f"{mtu}\n")
+        (tmp_path / ch / "flags").write_text("0x1\n")
+    ok, why = vcan_fd_ready(tmp_path)
+    assert not ok and "vcan1: mtu 16 carries no CAN FD" in why
+
+
+def test_cycle_unwrap_and_running_window() -> None:
+    sync = np.array([-1, -1, 65534, 65535, 0, 1, 1, 2])
+    assert rp.unwrap_cycles(sync).tolist() == [-1, -1, 65534, 65535, 65536, 65537, 65537, 65538]
+    tr = [[0, "configuring", "waiting", ""], [10, "waiting", "ready", ""], [20, "ready", "running", ""],
+          [90, "running", "safe_stop", "fault"], [95, "safe_stop", "fault", ""], [120, "ready", "running", ""]]
+    assert rp.running_window(tr) == (120, None)
+    assert rp.running_window(tr[:5]) == (20, 90)
+    assert rp.running_window(tr[:2]) is None
+
+
+def test_compare_flags_a_link_outside_the_tolerance() -> None:
+    off = {"interface_moment_rms": [1.0, 2.0], "tracking_rms_deg": [0.1, 0.2]}
+    ok = rp.compare({"interface_moment_rms": [1.05, 1.9], "tracking_rms_deg": [0.1, 0.21]}, off)
+    bad = rp.compare({"interface_moment_rms": [1.05, 2.5], "tracking_rms_deg": [0.1, 0.21]}, off)
+    assert ok["within_tolerance"] and not bad["within_tolerance"]
+    assert bad["interface_moment_rms_max_rel_diff"] == 0.25
+
+
+# ---- real runs ----------------------------------------------------------------------------------
+
+def _leftovers(out: Path, rep: dict) -> list[str]:
+    """Processes whose command line names the run's folder, the supervisor, and any process still
+    in the run's network namespace."""
+    found = []
+    ino = rep["transport"].get("netns_inode")
+    sup = rep["transport"].get("supervisor_pid")
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit() or int(d.name) == os.getpid():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            if str(out) in cmd:
+                found.append(f"{d.name}: {cmd}")
+            if ino is not None and os.stat(d / "ns" / "net").st_ino == ino:
+                found.append(f"{d.name} in the bench namespace: {cmd}")
+        except OSError:
+            continue
+        if sup is not None and int(d.name) == sup:
+            found.append(f"supervisor {sup} alive")
+    return found
+
+
+@pytest.mark.netns
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_short_bench_run_writes_the_report_and_leaves_nothing(tmp_path: Path) -> None:
+    out = tmp_path / "bench"
+    res = _bench("--seconds", "6", "--out", str(out), timeout=280)
+    assert res.returncode in (0, 1), res.stderr[-3000:]
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["transport"]["kind"] == "udp_multicast" and rep["transport"]["netns_inode"]
+    assert rep["seconds"]["requested"] == 6.0
+    for key in ("rate_hz", "period_jitter_p99_us", "compute_p50_us", "compute_p99_us", "overrun_ratio"):
+        assert key in rep["timing"]
+    assert rep["timing"]["rate_hz"] and rep["timing"]["rate_hz"] > 0
+    bus = rep["bus"]
+    for key in ("load", "frames_sent", "frames_received", "frames_lost", "e2e_errors"):
+        assert key in bus
+    assert set(bus["per_bus"]) == {"left", "right"} and bus["frames_sent"] > 1000
+    assert isinstance(rep["faults"], list)
+    files = rep["files"]
+    assert Path(files["truth"]).is_file() and Path(files["telemetry"]).is_file()
+    assert len(files["can_logs"]) == 2 and all(Path(p).stat().st_size > 0 for p in files["can_logs"])
+    assert rep["exit_codes"]["daemon"] == 0, rep["failures"]  # SIGTERM: ramp, disable, clean exit
+    if rep["phase_reached"] == "done":  # the controller ran: metrics of the same shape as offline
+        assert rep["metrics"]["law"] == rep["offline"]["law"] == "ls_safeguarded"
+        assert len(rep["metrics"]["interface_moment_rms"]) == len(rep["offline"]["interface_moment_rms"]) == 7
+        assert files["figures"]
+        assert "  t " in res.stdout  # one progress line a second
+    else:
+        assert rep["failures"], rep
+    assert _leftovers(out, rep) == []
+
+
+@pytest.mark.netns
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_sigint_in_the_middle_stops_everything_and_writes_a_partial_report(tmp_path: Path) -> None:
+    out = tmp_path / "bench"
+    err_path = tmp_path / "bench.err"
+    with err_path.open("w") as err:
+        proc = subprocess.Popen([*EXO_RT, "bench", "--seconds", "60", "--out", str(out), "--no-offline"],
+                                stdout=subprocess.PIPE, stderr=err, text=True, cwd=ROOT,
+                                start_new_session=True)
+    try:
+        deadline = time.monotonic() + 180
+        while "daemon running its loop" not in err_path.read_text():
+            assert proc.poll() is None, err_path.read_text()[-3000:]
+            assert time.monotonic() < deadline, err_path.read_text()[-3000:]
+            time.sleep(0.1)
+        time.sleep(3.0)  # into arming or walking
+        os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl+C does
+        stdout, _ = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, err_path.read_text()[-3000:]
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["stopped_by"] and rep["stopped_by"].startswith("SIGINT") and not rep["complete"]
+    assert rep["exit_codes"]["daemon"] == 0 and rep["exit_codes"]["plant"] == 0
+    assert Path(rep["files"]["truth"]).is_file() and Path(rep["files"]["telemetry"]).is_file()
+    assert len(rep["files"]["can_logs"]) == 2
+    assert _leftovers(out, rep) == []
