@@ -253,6 +253,11 @@ class Emulator:
             self._check_fault(f, cfg.source)
             self.faults.append(f)
         self._fired: set[int] = set()
+        # first step each fault acted in (its SYNC cycle, -1 free-running): tests measure the
+        # controller's reaction in cycles from here
+        self.fault_log: list[dict[str, Any]] = []
+        self._logged: dict[int, Fault] = {}  # holds the faults, so that their ids stay unique
+        self._step_cycle = -1
         tp = truth_path or cfg.truth.path
         self.truth = None if tp is None else TruthRecorder(
             tp, n, m, int(self.plant.truth.p.size), cfg.truth.decimation, cfg.truth.max_rows)
@@ -316,7 +321,8 @@ class Emulator:
         return {
             "t": self.plant.t, "step": self.k, "cycle": self.last_cycle, "free_running": self.free_running,
             "drives": {d.name: {"status": d.status_name(), "fault": d.fault_name()} for d in self.drives},
-            "faults": [f.to_dict() for f in self.faults], "stats": dict(self.stats.__dict__)}
+            "faults": [f.to_dict() for f in self.faults], "fault_log": list(self.fault_log),
+            "stats": dict(self.stats.__dict__)}
 
     def _apply_requests(self) -> None:
         while True:
@@ -329,6 +335,12 @@ class Emulator:
             elif what == "clear":
                 self.faults = [f for f in self.faults if arg is not None and f.node != arg]
 
+    def _log_fault(self, f: Fault, t: float) -> None:
+        if id(f) not in self._logged:
+            self._logged[id(f)] = f
+            self.fault_log.append({"fault": f.kind.value, "node": f.node, "cycle": self._step_cycle,
+                                   "step": self.k, "t": t})
+
     def _update_faults(self, t: float) -> None:
         for nr in self.nodes:
             nr.clear()
@@ -338,6 +350,7 @@ class Emulator:
         for f in self.faults:
             if f.kind in ONE_SHOT:
                 if f.start <= t:
+                    self._log_fault(f, t)
                     self._fire(f)
                 else:
                     keep.append(f)
@@ -347,6 +360,7 @@ class Emulator:
             keep.append(f)
             if f.start > t:
                 continue
+            self._log_fault(f, t)
             nr = self._by_name[f.node]
             k = f.kind
             if k is FaultKind.SILENT:
@@ -480,6 +494,7 @@ class Emulator:
     def step(self, cycle: int | None) -> None:
         """One physics period with the held drive outputs, then this cycle's frames."""
         t = self.plant.t
+        self._step_cycle = -1 if cycle is None else cycle
         self._apply_requests()
         self._update_faults(t)
         u = self._u

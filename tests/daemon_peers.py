@@ -58,13 +58,14 @@ def main(argv: list[str]) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    out = open(a.out, "w")
+    out = open(a.out, "w", buffering=1 << 16)
     cmd_file = open(a.commands, "a+")
     cmd_file.seek(0)
     buttons = {"Enable": 0, "Disable": 0, "Reset": 0, "EStop": 0}
     release_at = 0.0
     next_panel = time.monotonic()
-    last_sync = -1
+    next_flush = next_panel
+    last_sync = [-1] * len(ports)  # per bus: a lagging drain must not label one bus's commands
     n_cmd = over = bad_e2e = 0
     print("READY", flush=True)
     fds = [p.bus.fileno() for p in ports]
@@ -73,6 +74,8 @@ def main(argv: list[str]) -> int:
         line = cmd_file.readline()
         if line.strip():
             word = line.strip()
+            # when the button was applied, in the last SYNC seen: tests count reaction cycles
+            out.write(json.dumps({"t": time.monotonic_ns(), "sync": max(last_sync), "press": word}) + "\n")
             if word in ("enable", "disable", "reset"):
                 buttons[word.capitalize()] = 1
                 release_at = now + 0.03
@@ -83,6 +86,9 @@ def main(argv: list[str]) -> int:
         if release_at and now >= release_at:
             buttons.update(Enable=0, Disable=0, Reset=0)
             release_at = 0.0
+        if now >= next_flush:  # tests read the file while we run: at most 0.1 s behind
+            out.flush()
+            next_flush = now + 0.1
         if now >= next_panel:
             vals = {"E2E_CRC": 0, "E2E_Counter": 0, **buttons}
             data = prot.protect(panel.encode(vals))
@@ -90,22 +96,22 @@ def main(argv: list[str]) -> int:
                                         data=data, is_fd=panel.is_fd, bitrate_switch=panel.is_fd))
             next_panel += 0.01
         select.select(fds, [], [], max(0.0, min(next_panel - time.monotonic(), 0.005)))
-        for p in ports:
+        for pi, p in enumerate(ports):
             for msg in p.drain():
                 codec = watched.get(msg.arbitration_id)
                 if codec is None:
                     continue
-                st = checker.check(msg.arbitration_id, msg.data, max(last_sync, 0))
+                st = checker.check(msg.arbitration_id, msg.data, max(last_sync[pi], 0))
                 try:
                     v = codec.decode(msg.data)
                 except Exception as exc:  # a frame the daemon sent that does not decode is a failure
                     out.write(json.dumps({"undecodable": codec.name, "error": str(exc)}) + "\n")
                     continue
                 if codec.name == "SYNC":
-                    last_sync = int(v["Cycle"])
+                    last_sync[pi] = int(v["Cycle"])
                     continue
                 if codec.name == "CtrlState":
-                    out.write(json.dumps({"t": time.monotonic_ns(), "sync": last_sync, "ctrl": int(v["State"]),
+                    out.write(json.dumps({"t": time.monotonic_ns(), "sync": last_sync[pi], "ctrl": int(v["State"]),
                                           "fault": int(v["Fault"])}) + "\n")
                     continue
                 joint = codec.name[len("DriveCmd_"):]
@@ -114,7 +120,7 @@ def main(argv: list[str]) -> int:
                     over += 1
                 if st.name not in ("OK",):
                     bad_e2e += 1
-                out.write(json.dumps({"t": time.monotonic_ns(), "sync": last_sync, "j": joint,
+                out.write(json.dumps({"t": time.monotonic_ns(), "sync": last_sync[pi], "j": joint,
                                       "mode": int(v["Mode"]), "en": int(v["Enable"]),
                                       "u": v["Setpoint"], "e2e": st.name}) + "\n")
     out.write(json.dumps({"summary": True, "commands": n_cmd, "over_limit": over,

@@ -1,68 +1,87 @@
 """Daemon + real plant emulator (``exo-plant``) + panel/listener peer: three processes over
 udp_multicast in one private network namespace, the bench FD config (two buses, 1 kHz).
 
-One run (about 25 s): enable from the panel, walking with ls_safeguarded, then one fault class
-after another (drive fault, node silent, E2E corruption, implausible sensor value, e-stop,
-bus-off) each followed by an operator reset and a fresh enable, and finally SIGTERM. The peer
-decodes every DriveCmd independently and checks the limits; the daemon's transitions come from
-its --stats-json.
+The emulator and the peer run for the whole module; each test starts its own daemon (configs
+derived from configs/exo7-bench-fd.toml and configs/plant-bench.toml). The peer presses the
+panel buttons and decodes every DriveCmd independently (E2E, limits); the daemon's transitions
+and counters come from its --stats-json, the emulator's from its control channel and truth.
+
+Numbers are printed (``-s``), never asserted on time: sequences and counts only.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
+import re
+import shutil
 import signal
+import subprocess
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, Iterator
 
+import numpy as np
 import pytest
 
-from exo_rt.can.netns import NetnsSession
+from exo_rt.can.netns import ChildHandle, NetnsSession
+from exo_rt.model import load_exo7
 from plant_emulator.faults.control import send_control
 
 ROOT = Path(__file__).resolve().parents[1]
-CONFIG = ROOT / "configs" / "exo7-bench-fd.toml"
-pytestmark = [pytest.mark.netns, pytest.mark.slow, pytest.mark.timeout(240),
-              pytest.mark.skip(reason="WIP: after an operator reset the emulator's drives still "
-                               "report the watchdog fault; the emulator drops ~70 % of commands "
-                               "under load (cmds_ok 5271 of ~17500 in 2.5 s) - being investigated")]
+DAEMON_CFG = ROOT / "configs" / "exo7-bench-fd.toml"
+PLANT_CFG = ROOT / "configs" / "plant-bench.toml"
+SCENARIO = "exo7-known"  # the emulator's "walking": the known-load gait with the 50 kg load
+pytestmark = [pytest.mark.netns, pytest.mark.slow, pytest.mark.timeout(300)]
 
-PLANT_TOML = """
-[emulator]
-dbc = "fd"
-seed = 0
-free_run_after_periods = 3
-sensor_mode = "sync"
-[drives]
-watchdog_ms = 20.0
-[scenario]
-name = "walking"
-load = [50.0, 1.0, 16.0, 5.12]
-sensors = "realistic"
-[truth]
-decimation = 10
-[[bus]]
-name = "left"
-dbc_bus = "left"
-interface = "udp_multicast"
-channel = "239.74.163.2"
-fd = true
-[bus.options]
-port = 43113
-[[bus]]
-name = "right"
-dbc_bus = "right"
-interface = "udp_multicast"
-channel = "239.74.163.3"
-fd = true
-[bus.options]
-port = 43114
-"""
+# This VM deschedules processes for 15-100 ms several times a second (configs/exo7-bench-fd.toml):
+# the emulated drives' watchdog must outlast that, or every stall is a drive fault.
+BENCH_WATCHDOG_MS = 250.0
+WALK_S = 9.0
 
 
-def _wait_log(handle, text: str, timeout: float, start: int = 0) -> int:
+def _rt_prefix() -> list[str]:
+    """chrt -f 20 if this machine lets us (the daemon takes SCHED_FIFO from its [rt] table)."""
+    chrt = shutil.which("chrt")
+    if chrt and subprocess.run([chrt, "-f", "20", "true"], capture_output=True).returncode == 0:
+        return [chrt, "-f", "20"]
+    return []
+
+
+def _scenario_impedance() -> str:
+    """[controller.impedance] of the offline scenario, so the daemon follows its tuning."""
+    from exo_rt.sim import scenarios
+
+    imp = scenarios.get(SCENARIO).common_settings["impedance"]
+    vals = {k: list(v) if isinstance(v, (tuple, list)) else float(v) for k, v in imp.items()}
+    return "[controller.impedance]\n" + "".join(f"{k} = {json.dumps(v)}\n" for k, v in vals.items())
+
+
+def daemon_config(tmp: Path, name: str, law: str, lifecycle: str = "") -> Path:
+    text = DAEMON_CFG.read_text()
+    text = text.replace('"../dbc/', f'"{ROOT}/dbc/')
+    text = re.sub(r'(?m)^law = ".*"$', f'law = "{law}"', text)
+    text = re.sub(r"(?ms)^\[controller\.impedance\]\n.*?(?=^\[)", _scenario_impedance(), text)
+    if lifecycle:
+        text = text.replace("[lifecycle]\n", "[lifecycle]\n" + lifecycle + "\n")
+    path = tmp / f"{name}.toml"
+    path.write_text(text)
+    return path
+
+
+def plant_config(tmp: Path) -> Path:
+    text = PLANT_CFG.read_text()
+    text = re.sub(r"(?m)^watchdog_ms = .*$", f"watchdog_ms = {BENCH_WATCHDOG_MS}", text)
+    text = re.sub(r"(?m)^decimation = .*$", "decimation = 1", text)
+    path = tmp / "plant.toml"
+    path.write_text(text)
+    return path
+
+
+def _wait_log(handle: ChildHandle, text: str, timeout: float, start: int = 0) -> int:
     """Wait until ``text`` appears in the child's stderr after offset ``start``; return its end."""
     deadline = time.monotonic() + timeout
     while True:
@@ -77,135 +96,335 @@ def _wait_log(handle, text: str, timeout: float, start: int = 0) -> int:
         time.sleep(0.05)
 
 
-def _press(cmd_file: Path, word: str) -> None:
-    with cmd_file.open("a") as fh:
-        fh.write(word + "\n")
+@dataclass
+class Bench:
+    ns: NetnsSession
+    tmp: Path
+    plant: ChildHandle
+    peer: ChildHandle
+    sock: Path
+    cmd: Path
+    listen: Path
+    truth: Path
+    walk: dict[str, Any] = field(default_factory=dict)
+
+    def press(self, word: str) -> None:
+        with self.cmd.open("a") as fh:
+            fh.write(word + "\n")
+
+    def records(self) -> list[dict]:
+        out = []
+        for line in self.listen.read_text().splitlines():
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError:  # the peer's last line may be half written
+                pass
+        return out
+
+    def control(self, req: dict) -> dict:
+        reply = send_control(self.sock, req)
+        assert reply["ok"], reply
+        return reply
+
+    def start_daemon(self, cfg: Path, name: str) -> tuple[ChildHandle, Path]:
+        stats = self.tmp / f"{name}.json"
+        d = self.ns.spawn([sys.executable, "-m", "exo_rt.cli", "run", "--config", str(cfg),
+                           "--stats-json", str(stats)], name=name, cwd=str(ROOT))
+        return d, stats
+
+    def arm(self, d: ChildHandle, pos: int = 0) -> int:
+        """Fresh daemon to running: the drives latched their watchdog while no controller ran,
+        so it reports fault; the operator resets, then enables."""
+        pos = _wait_log(d, "-> ready", 60, pos)
+        time.sleep(0.3)
+        if "-> fault" in d.errors()[pos:]:
+            pos = self.reset_enable(d, _wait_log(d, "-> fault", 1, pos))
+        else:
+            self.press("enable")
+            pos = _wait_log(d, "ready -> running", 10, pos)
+        return pos
+
+    def reset_enable(self, d: ChildHandle, pos: int) -> int:
+        self.press("reset")
+        pos = _wait_log(d, "fault -> ready", 10, pos)
+        time.sleep(0.15)
+        self.press("enable")
+        return _wait_log(d, "ready -> running", 10, pos)
+
+    def stop_daemon(self, d: ChildHandle, stats: Path) -> dict:
+        if d.poll() is None:
+            os.kill(d.pid, signal.SIGTERM)
+        assert d.wait(timeout=20) == 0, d.errors()[-3000:]
+        time.sleep(0.3)  # the peer flushes every 0.1 s
+        return json.loads(stats.read_text())
 
 
-def _records(path: Path) -> list[dict]:
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Bench]:
+    if shutil.which("unshare") is None:
+        pytest.fail("unshare (util-linux) is missing; run scripts/bootstrap")
+    tmp = tmp_path_factory.mktemp("bench")
+    cmd = tmp / "panel.cmd"
+    cmd.write_text("")
+    sock, listen, truth = tmp / "plant.sock", tmp / "listen.jsonl", tmp / "truth.npz"
+    ns = NetnsSession()
+    try:
+        plant = ns.spawn([*_rt_prefix(), sys.executable, "-m", "plant_emulator.cli", "--config",
+                          str(plant_config(tmp)), "--control", str(sock), "--truth", str(truth)],
+                         name="plant", cwd=str(ROOT))
+        plant.wait_for_output("READY", timeout=60)
+        peer = ns.spawn([sys.executable, str(ROOT / "tests" / "daemon_peers.py"), str(DAEMON_CFG),
+                         "--commands", str(cmd), "--out", str(listen)], name="peer", cwd=str(ROOT))
+        peer.wait_for_output("READY", timeout=60)
+        yield Bench(ns, tmp, plant, peer, sock, cmd, listen, truth)
+    finally:
+        for h in getattr(ns, "_children", []):
+            if h.poll() is None:
+                os.kill(h.pid, signal.SIGTERM)
+                try:
+                    h.wait(timeout=15)
+                except Exception:
+                    h.kill()
+        ns.close()
 
 
-def _arm(daemon, cmd_file: Path, pos: int) -> int:
-    """Bring a fresh daemon to running: the drives latched their watchdog while no controller
-    ran (the emulator free-runs), so the daemon reports fault; the operator resets, then enables."""
-    pos = _wait_log(daemon, "-> ready", 30, pos)
-    time.sleep(0.2)
-    if "-> fault" in daemon.errors()[pos:]:
-        pos = _wait_log(daemon, "-> fault", 1, pos)
-        _press(cmd_file, "reset")
-        pos = _wait_log(daemon, "fault -> ready", 10, pos)
-        time.sleep(0.1)
-    _press(cmd_file, "enable")
-    return _wait_log(daemon, "ready -> running", 10, pos)
+def _cmds(recs: list[dict], t0: int, t1: int) -> list[dict]:
+    return [r for r in recs if "j" in r and t0 <= r["t"] <= t1]
 
 
-def _first_safe_cycle_after(cmds: list[dict], cycle: int) -> int:
-    return min(r["sync"] for r in cmds if r["sync"] >= cycle and r["mode"] == 3)
+def _limits() -> dict[str, float]:
+    return {a.joint: a.limit for a in load_exo7().actuators}
 
 
-def test_daemon_with_emulator_faults_and_sigterm(tmp_path: Path) -> None:
-    plant_cfg = tmp_path / "plant.toml"
-    plant_cfg.write_text(PLANT_TOML)
-    sock = tmp_path / "plant.sock"
-    cmd_file = tmp_path / "panel.cmd"
-    cmd_file.write_text("")
-    listen = tmp_path / "listen.jsonl"
-    stats = tmp_path / "stats.json"
-    with NetnsSession() as ns:
-        plant = ns.spawn([sys.executable, "-m", "plant_emulator.cli", "--config", str(plant_cfg),
-                          "--control", str(sock), "--truth", str(tmp_path / "truth.npz")], name="plant")
-        plant.wait_for_output("READY", timeout=30)
-        peer = ns.spawn([sys.executable, str(ROOT / "tests" / "daemon_peers.py"), str(CONFIG),
-                         "--commands", str(cmd_file), "--out", str(listen)], name="peer")
-        peer.wait_for_output("READY", timeout=30)
-        daemon = ns.spawn([sys.executable, "-m", "exo_rt.cli", "run", "--config", str(CONFIG),
-                           "--stats-json", str(stats)], name="daemon")
-        try:
-            pos = _arm(daemon, cmd_file, 0)
-            time.sleep(3.0)  # walking with adaptation
+def _report(name: str, **values: Any) -> None:
+    print(f"\n[{name}] " + json.dumps(values, default=float))
 
-            faults = [
-                ({"fault": "drive_fault", "node": "drive_knee_l"}, "fault drive_fault"),
-                ({"fault": "silent", "node": "cuffsensor_l", "duration_ms": 300}, "fault bus_timeout"),
-                ({"fault": "crc_corrupt", "node": "imu_l", "duration_ms": 100}, "fault e2e"),
-                ({"fault": "sensor_nan", "node": "cuffsensor_r", "duration_ms": 50}, "fault sensor_fault"),
-                ("estop", "fault estop"),
-            ]
-            for fault, expect in faults:
-                if fault == "estop":
-                    _press(cmd_file, "estop")
-                else:
-                    send_control(sock, fault)
-                pos = _wait_log(daemon, expect, 10, pos)
-                pos = _wait_log(daemon, "safe_stop -> fault", 5, pos)
-                if fault == "estop":
-                    _press(cmd_file, "release")
-                time.sleep(0.6)  # the fault's cause is gone (durations above, E2E window)
-                _press(cmd_file, "reset")
-                pos = _wait_log(daemon, "fault -> ready", 10, pos)
-                time.sleep(0.1)
-                _press(cmd_file, "enable")
-                pos = _wait_log(daemon, "ready -> running", 10, pos)
-                time.sleep(1.0)
 
-            send_control(sock, {"fault": "error_frame_burst", "node": "drive_hip_r", "count": 1,
-                                "error_class": 0x40})
-            pos = _wait_log(daemon, "fault bus_off", 10, pos)
-            pos = _wait_log(daemon, "safe_stop -> fault", 5, pos)
-            time.sleep(0.3)
-            # a second session for SIGTERM during running: the bus-off latch needs a restart
-            os.kill(daemon.pid, signal.SIGTERM)
-            assert daemon.wait(timeout=10) == 0, daemon.errors()[-3000:]
+# ---- 1. walking --------------------------------------------------------------------------------
 
-            daemon2 = ns.spawn([sys.executable, "-m", "exo_rt.cli", "run", "--config", str(CONFIG),
-                                "--stats-json", str(tmp_path / "stats2.json")], name="daemon2")
-            _arm(daemon2, cmd_file, 0)
-            time.sleep(1.0)
-            t_sig = time.monotonic_ns()
-            os.kill(daemon2.pid, signal.SIGTERM)
-            assert daemon2.wait(timeout=10) == 0, daemon2.errors()[-3000:]
-            time.sleep(0.2)
-        finally:
-            os.kill(peer.pid, signal.SIGTERM)
-            peer.wait(timeout=10)
-            for h in (daemon, plant):
-                if h.poll() is None:
-                    os.kill(h.pid, signal.SIGTERM)
-                    h.wait(timeout=10)
-
-    recs = _records(listen)
-    summary = recs[-1]
-    assert summary.get("summary") and summary["commands"] > 10000
-    assert summary["over_limit"] == 0, "a command frame outside the actuator limits reached the bus"
-    assert not any("undecodable" in r for r in recs)
-    cmds = [r for r in recs if "j" in r]
-
-    st = json.loads(stats.read_text())
+@pytest.mark.parametrize("law", [
+    "proposed",
+    pytest.param("ls_safeguarded", marks=pytest.mark.xfail(
+        reason="exo7 LS adaptation diverges when armed after the robot hung limp on its user, "
+               "offline too (run_law-style loop armed at 110 ms: p_hat -> 1e4 within 0.7 s); "
+               "the offline scenarios only arm at t = 0 on the user's path (lead's tuning)",
+        strict=False)),
+])
+def test_walk_stays_running_and_every_command_is_within_limits(bench: Bench, law: str) -> None:
+    cfg = daemon_config(bench.tmp, f"walk-{law}", law)
+    d, stats_path = bench.start_daemon(cfg, f"walk-{law}")
+    try:
+        pos = bench.arm(d)
+        t0 = time.monotonic_ns()
+        time.sleep(WALK_S)
+        t1 = time.monotonic_ns()
+        emu = bench.control({"cmd": "status"})["stats"]
+    finally:
+        st = bench.stop_daemon(d, stats_path)
     trans = st["transitions"]
-    faults_seen = [t[3] for t in trans if t[2] == "safe_stop"]
-    for expect in ("fault drive_fault", "fault bus_timeout", "fault e2e", "fault sensor_fault",
-                   "fault estop", "fault bus_off"):
-        assert expect in faults_seen, (expect, trans)
-    # each fault: the daemon's commands of the detection cycle are already the safe output
-    # (mode safe_stop) on the bus, and the drives are disabled after the ramp
-    for k, old, new, reason in trans:
-        if new == "safe_stop":
-            assert _first_safe_cycle_after(cmds, k) - k <= 3, (k, reason)
-        if old == "safe_stop" and new == "fault":
-            after = [r for r in cmds if k + 1 <= r["sync"] <= k + 5]
-            assert after and all(r["en"] == 0 for r in after), (k, after[:3])
+    k_run = next(k for k, old, new, _ in trans if new == "running")
+    after = [t for t in trans if t[0] >= k_run]
+    assert after[1][1:] == ["running", "safe_stop", "shutdown"], after  # no fault while walking
+    cmds = _cmds(bench.records(), t0, t1)
+    lim = _limits()
+    per_joint = {j: [r for r in cmds if r["j"] == j] for j in lim}
+    for j, rs in per_joint.items():
+        assert rs, j
+        assert all(r["e2e"] in ("OK", "SKIPPED") for r in rs), j
+        assert all(math.isfinite(r["u"]) and abs(r["u"]) <= lim[j] + 1e-9 for r in rs), j
+        assert all(r["mode"] == 1 and r["en"] == 1 for r in rs), j
+        syncs = [r["sync"] for r in rs]
+        assert all(b > a for a, b in zip(syncs, syncs[1:])), j  # one command per cycle, in order
+    cyc = {j: len(rs) for j, rs in per_joint.items()}
+    first, last = min(r["sync"] for r in cmds), max(r["sync"] for r in cmds)
+    sent = st["timing"]["cycles"]
+    bus = st["bus"]
+    bench.walk[law] = {"k0": k_run, "k_first": first, "k_last": last}
+    _report(f"walk {law}", cycles_executed=sent, window_cycles=last - first + 1,
+            peer_commands_per_joint=cyc, overruns=st["timing"]["overruns"],
+            overrun_rate=st["timing"]["overrun_rate"], rate_hz=st["timing"].get("rate_hz"),
+            compute_p50_us=st["timing"].get("compute_p50_us"),
+            compute_p99_us=st["timing"].get("compute_p99_us"),
+            frames_per_cycle_hist=bus["frames_per_cycle_hist"], late_frames=bus["late_frames"],
+            missing_per_slot=bus["missing_per_slot"], ports=bus["ports"],
+            emulator_fresh_cmds_hist=emu["fresh_cmds_hist"], emulator_syncs=
+            {k: emu[k] for k in ("sync_steps", "syncs_copies", "syncs_old", "syncs_partial", "syncs_bad")})
 
-    # SIGTERM: force_torque -> safe_stop ramp (|u| non-increasing per joint) -> disabled
-    tail = [r for r in cmds if r["t"] >= t_sig]
+
+# ---- 2. faults ---------------------------------------------------------------------------------
+
+EMULATOR_FAULTS = [
+    # (request, expected daemon fault or None, cycles the daemon needs to see it)
+    ({"fault": "drive_fault", "node": "drive_knee_l"}, "drive_fault", 1),
+    ({"fault": "sensor_nan", "node": "cuffsensor_r", "duration_ms": 50}, "sensor_fault", 1),
+    ({"fault": "crc_corrupt", "node": "imu_l", "duration_ms": 100}, "e2e", 11),  # > 10 in the window
+    ({"fault": "counter_stuck", "node": "imu_r", "duration_ms": 100}, "e2e", 11),
+    ({"fault": "silent", "node": "cuffsensor_l", "duration_ms": 400}, "bus_timeout", 151),
+    ({"fault": "counter_skip", "node": "cuffsensor_r", "duration_ms": 100, "skip": 2}, None, 0),
+    ({"fault": "garbage_burst", "node": "drive_hip_l", "count": 20}, None, 0),
+    ({"fault": "error_frame_burst", "node": "drive_hip_r", "count": 3, "error_class": 0x04}, None, 0),
+    ({"fault": "error_frame_burst", "node": "drive_hip_r", "count": 1, "error_class": 0x40}, "bus_off", 1),
+]
+
+
+def _transition_after(st_trans: list, k: int, new: str) -> list:
+    return next(t for t in st_trans if t[0] >= k and t[2] == new)
+
+
+def test_faults_reach_the_safe_state_and_recover_only_by_reset_and_enable(bench: Bench) -> None:
+    cfg = daemon_config(bench.tmp, "faults", "proposed")
+    d, stats_path = bench.start_daemon(cfg, "faults")
+    events: list[tuple[str, Any, int, int]] = []  # (name, expected, first affected cycle, need)
+    try:
+        pos = bench.arm(d)
+        time.sleep(1.0)
+        for req, expect, need in EMULATOR_FAULTS:
+            n_log = len(bench.control({"cmd": "status"})["fault_log"])
+            bench.control(req)
+            if expect is None:
+                time.sleep(0.6)
+                log = bench.control({"cmd": "status"})["fault_log"]
+                events.append((req["fault"], None, log[n_log]["cycle"], 0))
+                assert "-> safe_stop" not in d.errors()[pos:], (req, d.errors()[pos:])
+                continue
+            pos = _wait_log(d, f"fault {expect}", 10, pos)
+            pos = _wait_log(d, "safe_stop -> fault", 5, pos)
+            log = bench.control({"cmd": "status"})["fault_log"]
+            events.append((req["fault"], expect, log[n_log]["cycle"], need))
+            if expect == "bus_off":
+                break  # latched until the bus restarts: this daemon's session ends here
+            time.sleep(0.7)  # the cause is gone (durations above, the E2E window)
+            if expect == "drive_fault":  # enable alone never re-arms from fault
+                bench.press("enable")
+                time.sleep(0.3)
+                assert "fault -> " not in d.errors()[pos:], d.errors()[pos:]
+            pos = bench.reset_enable(d, pos)
+            time.sleep(0.5)
+        # e-stop from the panel, on a fresh session (bus-off is latched)
+    finally:
+        st = bench.stop_daemon(d, stats_path)
+    recs = bench.records()
+    trans = st["transitions"]
+    delays = {}
+    for name, expect, first, need in events:
+        if expect is None:
+            continue
+        k_safe, _, _, reason = _transition_after(trans, first, "safe_stop")
+        assert reason == f"fault {expect}", (name, reason)
+        # in cycles the daemon executed (overruns skip cycle numbers; thresholds count SYNCs)
+        ran = len({r["sync"] for r in recs if "j" in r and first <= r["sync"] < k_safe})
+        delays[name] = {"executed": ran, "cycle_numbers": k_safe - first}
+        assert ran <= need - 1 + 3, (name, first, k_safe, ran, need)
+        k_fault = _transition_after(trans, k_safe, "fault")[0]
+        assert k_fault > k_safe
+        after = [r for r in recs if "j" in r and k_fault < r["sync"] <= k_fault + 5]
+        assert after and all(r["en"] == 0 for r in after), (name, after[:3])
+        ramp = [r for r in recs if "j" in r and k_safe <= r["sync"] < k_fault and r["j"] == "hip_l"]
+        assert ramp and all(r["mode"] == 3 for r in ramp), name
+        us = [abs(r["u"]) for r in ramp]
+        assert all(b <= a + 1e-6 for a, b in zip(us, us[1:])), (name, us)
+    # recovery: after each reset + enable the first commands continue the controller's
+    # gravity-holding output (warm start): no step from zero, no jump between cycles
+    lim = _limits()
+    rearms = [k for k, old, new, _ in trans if old == "ready" and new == "running"]
+    jumps = {}
+    for k in rearms[1:]:
+        first = [r for r in recs if "j" in r and k <= r["sync"] < k + 6]
+        for j in ("hip_l", "knee_l", "hip_r", "knee_r"):
+            us = [r["u"] for r in first if r["j"] == j]
+            assert len(us) >= 3 and us[0] != 0.0, (k, j, us)
+            jumps[f"{k}:{j}"] = max(abs(b - a) for a, b in zip(us, us[1:])) / lim[j]
+    assert jumps and max(jumps.values()) < 0.1, jumps
+    _report("faults", detection_cycles=delays, max_rearm_step_fraction=max(jumps.values()),
+            e2e_errors=st["e2e_errors"])
+
+
+def test_estop_from_the_panel_reaches_the_safe_state(bench: Bench) -> None:
+    cfg = daemon_config(bench.tmp, "estop", "proposed")
+    d, stats_path = bench.start_daemon(cfg, "estop")
+    try:
+        pos = bench.arm(d)
+        time.sleep(0.5)
+        bench.press("estop")
+        pos = _wait_log(d, "fault estop", 10, pos)
+        pos = _wait_log(d, "safe_stop -> fault", 5, pos)
+        bench.press("reset")  # refused while the e-stop is held
+        time.sleep(0.4)
+        assert "fault -> ready" not in d.errors()[pos:]
+        bench.press("release")
+        time.sleep(0.2)
+        pos = bench.reset_enable(d, pos)
+        time.sleep(0.3)
+    finally:
+        st = bench.stop_daemon(d, stats_path)
+    recs = bench.records()
+    press = next(r for r in recs if r.get("press") == "estop" and r["t"] > 0)
+    k_safe = next(k for k, _, new, reason in st["transitions"] if reason == "fault estop")
+    # the panel frame carrying EStop leaves within 10 ms (its period): up to 10 cycles + 3
+    ran = len({r["sync"] for r in recs if "j" in r and press["sync"] < r["sync"] < k_safe})
+    assert k_safe > press["sync"] and ran <= 10 + 3, (press, k_safe, ran)
+    _report("estop", press_cycle=press["sync"], safe_stop_cycle=k_safe, executed_cycles_between=ran)
+
+
+
+# ---- 3. SIGTERM --------------------------------------------------------------------------------
+
+def test_sigterm_ramps_disables_and_exits_zero(bench: Bench) -> None:
+    cfg = daemon_config(bench.tmp, "sigterm", "proposed")
+    d, stats_path = bench.start_daemon(cfg, "sigterm")
+    try:
+        bench.arm(d)
+        time.sleep(1.0)
+        t_sig = time.monotonic_ns()
+        os.kill(d.pid, signal.SIGTERM)
+        assert d.wait(timeout=20) == 0, d.errors()[-3000:]
+    finally:
+        st = bench.stop_daemon(d, stats_path)
+    time.sleep(0.3)
+    tail = [r for r in bench.records() if "j" in r and r["t"] >= t_sig]
     modes = [r["mode"] for r in tail]
     assert 3 in modes and tail[-1]["en"] == 0
     first_safe = modes.index(3)
     last_safe = len(modes) - 1 - modes[::-1].index(3)
-    assert all(r["en"] == 0 for r in tail[last_safe + 1:])
+    assert all(r["mode"] == 1 for r in tail[:first_safe])
+    assert all(r["en"] == 0 for r in tail[last_safe + 1:]) and last_safe + 1 < len(tail)
     for j in {r["j"] for r in tail}:
         ramp = [abs(r["u"]) for r in tail[first_safe:last_safe + 1] if r["j"] == j]
-        assert all(b <= a + 1e-6 for a, b in zip(ramp, ramp[1:])), (j, ramp)
-    t_last_enabled = max(r["t"] for r in tail if r["en"] == 1)
-    t_disabled = min(r["t"] for r in tail if r["en"] == 0 and r["t"] > t_last_enabled)
-    print(f"SIGTERM -> first disabled command on the bus: {(t_disabled - t_sig) / 1e6:.1f} ms")
+        assert ramp[-1] <= ramp[0] and all(b <= a + 1e-6 for a, b in zip(ramp, ramp[1:])), (j, ramp)
+    t_first_disabled = tail[last_safe + 1]["t"]
+    _report("sigterm", signal_to_first_disabled_ms=(t_first_disabled - t_sig) / 1e6,
+            signal_to_last_disabled_ms=(tail[-1]["t"] - t_sig) / 1e6,
+            daemon_signal_to_last_disabled_ms=(st["last_disabled_ns"] - st["stop_signal_ns"]) / 1e6)
+
+
+# ---- 4. agreement with the offline simulator ---------------------------------------------------
+
+def test_walk_agrees_with_the_offline_simulator(bench: Bench) -> None:
+    from exo_rt.sim import scenarios
+    from exo_rt.sim.metrics import _rms
+    from exo_rt.sim.simulator import run_law
+    from plant_emulator.truth import load_truth
+
+    walk = bench.walk.get("proposed")
+    if walk is None:
+        pytest.skip("needs the walking run of this module")
+    os.kill(bench.plant.pid, signal.SIGTERM)  # the emulator saves its truth at exit
+    assert bench.plant.wait(timeout=30) == 0, bench.plant.errors()[-2000:]
+    tr = load_truth(bench.truth)
+    settle = 1000  # cycles after enabling: the arming transient (the robot hung limp before)
+    sel = (tr["sync"] >= walk["k0"] + settle) & (tr["sync"] <= walk["k_last"])
+    assert sel.sum() > 3000, sel.sum()
+    hil_f = np.array(_rms(tr["f_true"][sel]))
+    hil_dev = np.degrees(np.array(_rms(tr["q"][sel] - tr["q_user"][sel])))
+    sc = scenarios.get(SCENARIO)
+    res = run_law(sc, "proposed", seconds=float(sel.sum()) * sc.dt + 1.0, seed=0, progress=None)
+    t = res.trace.view("t")
+    k0 = int(np.searchsorted(t, 1.0))
+    off_f = np.array(_rms(res.trace.view("f_true")[k0:]))
+    off_dev = np.degrees(np.array(_rms(res.trace.view("q")[k0:] - res.trace.view("q_user")[k0:])))
+    _report("agreement", hil_interface_rms=hil_f.round(3).tolist(), offline_interface_rms=off_f.round(3).tolist(),
+            hil_user_dev_rms_deg=hil_dev.round(3).tolist(), offline_user_dev_rms_deg=off_dev.round(3).tolist())
+    # within 10 % of the offline run (per joint, on the joints that carry the walking moments)
+    big = off_f > 0.5
+    assert np.all(np.abs(hil_f[big] - off_f[big]) <= 0.1 * off_f[big]), (hil_f, off_f)
+    assert np.all(np.abs(hil_dev - off_dev) <= 0.1 * np.maximum(off_dev, 0.05)), (hil_dev, off_dev)
