@@ -172,7 +172,11 @@ class Bench:
                                       f"tcp/127.0.0.1:{rec.transport.zenoh_port}",
                                       "--device", rec.configs.device_id, "--out", str(rec.mcap)])
         _wait_until(lambda: "READY" in mon.output(), mon, "READY", 60.0, self.stop)
-        self._spawn("panel", [PY, "-m", "exo_rt.cli", "ctl", "heartbeat", "--config", str(rec.configs.daemon)])
+        self.panel_cmds = o.out / "panel.cmd"
+        self.panel_cmds.write_text("")
+        panel = self._spawn("panel", [PY, "-m", "exo_rt.bench.panel", "--config", str(rec.configs.daemon),
+                                      "--commands", str(self.panel_cmds)])
+        _wait_until(lambda: "READY" in panel.output(), panel, "READY", 60.0, self.stop)
         self.say("telemetry monitor and panel heartbeat up")
 
     def arm(self) -> None:
@@ -190,15 +194,21 @@ class Bench:
                         daemon, "ready or fault", max(1.0, deadline - time.monotonic()), self.stop)
             time.sleep(0.3)  # let a fault that follows "ready" (watchdog-latched drives) show
             if self._state(daemon) == "fault":
-                self._ctl("reset")
-                time.sleep(0.3)
-            self._ctl("enable")
+                seen = daemon.errors().count("fault -> ready")
+                self._press("reset")
+                _wait_until(lambda: daemon.errors().count("fault -> ready") > seen, daemon,
+                            "fault -> ready after reset", 10.0, self.stop)
+            self._press("enable")
             t_end = time.monotonic() + 3.0
             while time.monotonic() < t_end and "-> running" not in daemon.errors():
                 if self.stop:
                     raise StopRequested("arming")
                 time.sleep(0.05)
         self.say("controller enabled (running)")
+
+    def _press(self, button: str) -> None:
+        with self.panel_cmds.open("a") as fh:
+            fh.write(button + "\n")
 
     @staticmethod
     def _state(daemon: Child) -> str | None:

@@ -219,7 +219,12 @@ def bus_from_logs(logs: dict[str, Path], dbc_paths: list[Path], loads: dict[str,
     cmds_lost = None if cmds_rx is None else max(0, drivecmd - cmds_rx)
     out["commands_to_emulator"] = {"on_bus": drivecmd, "received": cmds_rx, "lost": cmds_lost}
     out.update(total)
-    out["frames_lost"] += cmds_lost or 0
+    # the endpoints' view: commands the emulator did not count + feedback slots the daemon missed;
+    # the tap's own gaps stay apart (a starved tap loses frames the daemon got)
+    out["tap_frames_lost"] = out.pop("frames_lost")
+    missing = ((stats or {}).get("bus") or {}).get("missing_per_slot") or {}
+    out["feedback_missing_at_daemon"] = int(sum(missing.values()))
+    out["frames_lost"] = (cmds_lost or 0) + out["feedback_missing_at_daemon"]
     out["load"] = {b: v["load"] for b, v in out["per_bus"].items()}
     return out
 
