@@ -64,10 +64,9 @@ def test_singular_lu_meng_blows_up_where_M_hat_goes_singular(singular):
         assert r["cond_M_hat"]["max"] < 1e4
 
 
-@pytest.mark.xfail(strict=True, reason="measured 7.9 s: j_l + h_g^2 m_l of the 20 kg load has a "
-                   "+5 % bias / wander at every forgetting rate tried (exo7-load-change docstring)")
 def test_load_change_safeguarded_reconverges_within_3_s(tmp_path):
     r = run_scenario("exo7-load-change", tmp_path, progress=None, laws=["ls_safeguarded"],
                      make_figures=False)["runs"]["ls_safeguarded"]
     assert r["stable"]
+    # measured 2.02 s (seed 0): applied-torque ε, covariance-metric projection, reset on change
     assert r["reconverge_seconds"] is not None and r["reconverge_seconds"] <= 3.0

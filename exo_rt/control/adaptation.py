@@ -36,8 +36,27 @@ class AdaptationSettings:
         the motion never excites, e.g. m_l with a fixed hip axis) and keeps
         H ≥ (P0 + sup|W|²/β)⁻¹ (learning never stops, so a load picked up later is tracked with
         a memory of about 1/β seconds). With P ≥ P0 it still gives V̇ = −εᵀε − β p̃ᵀ(P−P0)p̃ ≤ 0.
-      - projection of p̂ onto physically consistent loads (see `project_physical`),
+      - projection of p̂ onto physically consistent loads (see `project_physical`); with
+        projection_metric "covariance" (default) the j_l ≥ 0 bound is enforced first in the metric
+        of P = H⁻¹, p̂ ← p̂ − H e_j ĵ_l / H_jj, then the cone part as before. That is the
+        projection under which V = p̃ᵀ P p̃ cannot grow (p lies in the set) and it moves p̂ along
+        the directions the data does not pin down: j_l and h_g² m_l only enter exo7 as their sum,
+        so the Euclidean clip of j_l (the "euclidean" option) raised j_l + h_g² m_l every step
+        when 50 kg → 20 kg drove ĵ_l below 0 (measured: ĵ_l pinned at 0 from 0.5 s after the
+        change, reconverge_seconds 5.09 s → 3.43 s with the covariance metric, docs/tuning.md),
       - freeze-and-revert on non-finite ε, W, p̂ or H (counted in `frozen_count`).
+      - covariance reset on a detected change (reset_ratio > 0): when the fast average of |ε_f|²
+        (time constant reset_fast_s) exceeds reset_ratio × its slow average (reset_slow_s) plus
+        reset_floor, P is reset to P0 (H = H0), at most once per reset_holdoff_s and not in the
+        first reset_holdoff_s. Forgetting alone trades memory against wander: the small forgetting
+        that keeps a 20 kg estimate within a few percent re-learns a new load in ~8 s, the large
+        one that re-learns in 2 s wanders by ±5 % (measured, docs/tuning.md). The reset gives
+        both: H0's fast convergence when the load changes, long memory while it does not.
+        Default reset_ratio = 10 (β = 2/s): exo7-load-change resets once, at 6.20 s, and
+        reconverges in 2.02 s (2.55 s without the reset); exo7-adaptive never resets. Also
+        measured and not adopted: clearing the eq. 34 filter at the reset (the transition data
+        it holds is not what limits: 2.09 s, slower in the first second), β = 1/s with the
+        reset (4.0 s, measured with the undelayed applied-torque ε).
     filter_form: eq. 34 filters ε and W and pairs them as if p̃ were constant; while p̂ moves
       (H0 = 200 makes it move fast) a/Λ(D)[W p̃] ≠ (a/Λ(D)[W]) p̃ and the estimate drifts (measured
       on exo7: h_g m_l → 26 instead of 16). "swapped" (default, both modes) filters the
@@ -45,17 +64,28 @@ class AdaptationSettings:
       the current p̂ (the usual filtered prediction error); identical to eq. 34 when p̂ is
       constant. "eq34" keeps the literal form.
     k_c: correction gain of F_c = −K_c e (NOTES.md sign), used by the law, not here.
+    eps_form: how the law forms ε (AdaptiveLaw docstring), used by the law, not here. "eq18":
+      the paper's ε = M̂(ë + C_n ė + K_n e) + K_c e; "applied": ε = M̂ q̈ + ĥ − τ_applied − B f
+      with the torque that acted; "auto" (default): "applied" in mode "safeguarded", "eq18" in
+      mode "paper" (the paper's law unchanged).
     """
 
     mode: Literal["paper", "safeguarded"] = "paper"
     H0: float | Sequence[float] = 200.0
     p_hat0: tuple[float, ...] = (60.0, 0.6, 10.0, 5.1)
     k_c: float = 50.0
+    eps_form: Literal["auto", "eq18", "applied"] = "auto"
     filter: FilterParams | None = field(default_factory=FilterParams)
     filter_form: Literal["swapped", "eq34"] = "swapped"
     forgetting: float = 2.0
     project: bool = True
     excitation_forgetting: float = 0.0
+    reset_ratio: float = 10.0
+    reset_fast_s: float = 0.1
+    reset_slow_s: float = 3.0
+    reset_holdoff_s: float = 2.0
+    reset_floor: float = 1e-4
+    projection_metric: Literal["covariance", "euclidean"] = "covariance"
     rank_rtol: float = 1e-6
     p_bound: float = 1e4
     eps_bound: float = 1e6
@@ -65,9 +95,15 @@ class AdaptationSettings:
         w = "AdaptationSettings"
         if self.filter_form not in ("swapped", "eq34"):
             raise ValueError(f"{w}.filter_form: must be 'swapped' or 'eq34', got {self.filter_form!r}")
+        if self.eps_form not in ("auto", "eq18", "applied"):
+            raise ValueError(f"{w}.eps_form: must be 'auto', 'eq18' or 'applied', "
+                             f"got {self.eps_form!r}")
+        if self.projection_metric not in ("covariance", "euclidean"):
+            raise ValueError(f"{w}.projection_metric: must be 'covariance' or 'euclidean', "
+                             f"got {self.projection_metric!r}")
         if self.mode not in ("paper", "safeguarded"):
             raise ValueError(f"{w}.mode: must be 'paper' or 'safeguarded', got {self.mode!r}")
-        for name in ("k_c", "forgetting", "excitation_forgetting"):
+        for name in ("k_c", "forgetting", "excitation_forgetting", "reset_ratio", "reset_floor"):
             val = getattr(self, name)
             if not (math.isfinite(val) and val >= 0):
                 raise ValueError(f"{w}.{name}: must be finite and >= 0, got {val!r}")
@@ -80,6 +116,12 @@ class AdaptationSettings:
         if len(self.param_names) != len(self.p_hat0):
             raise ValueError(f"{w}.param_names: {len(self.param_names)} names for "
                              f"{len(self.p_hat0)} parameters in p_hat0")
+
+    def resolved_eps_form(self) -> str:
+        """"eq18" or "applied" ("auto": applied when safeguarded, eq. 18 in the paper's mode)."""
+        if self.eps_form != "auto":
+            return self.eps_form
+        return "applied" if self.mode == "safeguarded" else "eq18"
 
     def h0_matrix(self) -> FloatArray:
         n_p = len(self.p_hat0)
@@ -241,6 +283,7 @@ class LSAdaptation:
         self._bP0 = beta_dt * self._P0
         self._info_keep = 1.0 - settings.excitation_forgetting * dt
         self._project = self._safeguarded and settings.project and n_p == 4
+        self._p_metric = settings.projection_metric == "covariance"
         self.filter = (RegressorFilter(settings.filter, dt, n, n_p)
                        if settings.filter is not None else None)
         self.p_hat = np.zeros(n_p)
@@ -262,6 +305,13 @@ class LSAdaptation:
         self.frozen_count = 0
         self.projected = False
         self.diverged = False
+        self._reset_on = self._safeguarded and settings.reset_ratio > 0.0
+        self._a_fast = min(1.0, dt / max(settings.reset_fast_s, dt))
+        self._a_slow = min(1.0, dt / max(settings.reset_slow_s, dt))
+        self._e2_fast = 0.0
+        self._e2_slow = 0.0
+        self._since_reset = 0.0
+        self.resets = 0
         self.reset()
 
     def reset(self, p_hat0: FloatArray | None = None) -> None:
@@ -274,6 +324,8 @@ class LSAdaptation:
         self.P[:] = self._P0
         self.info.fill(0.0)
         self._save_good()
+        self._e2_fast = self._e2_slow = self._since_reset = 0.0
+        self.resets = 0
         self.frozen = False
         self.frozen_count = 0
         self.projected = False
@@ -322,6 +374,8 @@ class LSAdaptation:
             self._revert()
             return self.p_hat
         wtw, P, H = self._wtw, self.P, self.H
+        if self._reset_on:
+            self._watch_for_change(eps_f)
         np.dot(W_f.T, W_f, out=wtw)
         wtw *= dt
         if s.excitation_forgetting > 0.0:
@@ -341,13 +395,33 @@ class LSAdaptation:
         self.p_hat -= self._dp
         if safeguarded:
             if self._project:
-                self.projected = project_physical(self.p_hat)
+                if self._p_metric and self.p_hat[1] < 0.0:
+                    # j_l ≥ 0 in the metric of P = H⁻¹: p̂ ← p̂ − H e_j ĵ/H_jj (see docstring).
+                    self.p_hat -= H[:, 1] * (self.p_hat[1] / H[1, 1])
+                    self.p_hat[1] = 0.0
+                    self.projected = True
+                self.projected = project_physical(self.p_hat) or self.projected
             if not _all_finite2(self.p_hat, H):
                 self._revert()
                 return self.p_hat
         self._save_good()
         self.diverged = _diverged(self.p_hat, eps_f, s.p_bound, s.eps_bound)
         return self.p_hat
+
+    def _watch_for_change(self, eps_f: FloatArray) -> bool:
+        """Covariance reset when the prediction error jumps (AdaptationSettings docstring)."""
+        s = self.settings
+        e2 = float(np.dot(eps_f, eps_f))
+        self._e2_fast += self._a_fast * (e2 - self._e2_fast)
+        self._e2_slow += self._a_slow * (e2 - self._e2_slow)
+        self._since_reset += self.dt
+        if (self._since_reset >= s.reset_holdoff_s
+                and self._e2_fast > s.reset_ratio * self._e2_slow + s.reset_floor):
+            self.P[:] = self._P0
+            self.resets += 1
+            self._since_reset = 0.0
+            return True
+        return False
 
     def lyapunov(self, p_true: FloatArray) -> float:
         """V = p̃ᵀ H⁻¹ p̃ (eq. 28), p̃ = p̂ − p."""

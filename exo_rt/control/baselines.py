@@ -107,6 +107,7 @@ class LuMengLaw(AdaptiveLaw):
         self._phi = np.zeros((n, n_p))
         self._z = np.zeros(n)
         self._md = 1.0 / self._inv_md
+        self._eps_applied = False  # its z is built from eq. 18's s = ë + C_n ė + K_n e
 
     def _make_adaptation(self) -> Any:
         return LuMengAdaptation(self.settings, self.dt, self.n, self._gamma)

@@ -218,8 +218,27 @@ class AdaptiveLaw(_ImpedanceLaw):
 
         ε = M̂ (ë + C_n ė + K_n e) + K_c e = W (p̂ − p),   ë = q̈ − q̈_d,   W = W(q, q̇, q̈).
 
+    ε form (AdaptationSettings.eps_form; "auto": "applied" for ls_safeguarded, eq. 18 for
+    ls_paper and Lu-Meng). Eq. 18 is what substituting eq. 12 into the plant gives *if the τ the
+    law commands now is the τ that acts on the measured q̈*. In the loop it is not: the q̈ of
+    sample k (backward difference of q̇) was produced by the setpoints applied over the previous
+    period, not by τ_k, and the plant's actuators (limiter, lag) differ from τ_k again. With
+    τ_applied = r(q)·u_applied of the last period (ControlInput.tau_applied, filled by
+    ControlPipeline) the plant M q̈ + h = τ_applied + B f gives, exactly and for any τ,
+
+        ε = M̂ q̈ + ĥ − τ_applied − B f = (M̂ − M) q̈ + (ĥ − h) = W (p̂ − p)     ("applied")
+
+    and when τ_applied = τ of eq. 12 this is algebraically eq. 18: M̂ q̈ + ĥ − τ − B f =
+    M̂ (q̈ − q̈0 + M_d⁻¹(C_d ė0 + K_d e0 − f)) + K_c e = M̂ (ë + C_n ė + K_n e) + K_c e with eq. 5.
+    Measured on exo7-load-change (seed 0): eq. 18's mismatch biases j_l + h_g² m_l by up to
+    +0.13..+0.3 kg m² (2-4 % at 50 kg, 3-13 % at 20 kg); with the last setpoint as τ_applied the
+    bias halves, and with the pipeline's default (the setpoint one period older, matching the
+    encoders' latency, through the drives' nominal lag: AppliedTorqueSettings) it is −0.2..+0.1 %
+    at 50 kg and −0.3..+1.4 % at 20 kg (docs/tuning.md). Without tau_applied (a caller outside
+    the pipeline) the law uses eq. 18.
+
     Order per step: τ_k and ε_k use p̂_k; then p̂_{k+1} is computed (reported in out.p_hat).
-    Diagnostics: frozen (bool), frozen_count, diverged, projected, eps_f_norm.
+    Diagnostics: frozen (bool), frozen_count, diverged, projected, resets, eps_f_norm.
     """
 
     name = "adaptive"
@@ -236,6 +255,7 @@ class AdaptiveLaw(_ImpedanceLaw):
             raise ValueError(f"{type(self).__name__}: AdaptationSettings.p_hat0 has "
                              f"{len(self.settings.p_hat0)} entries, the robot has {n_p} load params")
         self._kc = float(self.settings.k_c)
+        self._eps_applied = self.settings.resolved_eps_form() == "applied"
         self.adaptation = self._make_adaptation()
         self._p_used = np.zeros(n_p)
         self._s = np.zeros(self.n)
@@ -258,9 +278,18 @@ class AdaptiveLaw(_ImpedanceLaw):
         return self.adaptation.p_hat
 
     def _eps(self, inp: ControlInput) -> None:
-        """ε = M̂ (ë + C_n ė + K_n e) + K_c e (eq. 18, F_c = −K_c e), into out.eps.
-        Needs self._kce = K_c e (from `_control`)."""
+        """ε = M̂ (ë + C_n ė + K_n e) + K_c e (eq. 18, F_c = −K_c e), into out.eps, or in the
+        "applied" form ε = M̂ q̈ + ĥ − τ_applied − B f (class docstring) when the input carries a
+        finite tau_applied. Needs self._kce = K_c e (from `_control`) and M̂, ĥ, B f of p̂_k."""
         o = self.out
+        ta = inp.tau_applied
+        if (self._eps_applied and ta is not None and ta.shape == o.eps.shape
+                and math.isfinite(_add_reduce(ta))):
+            np.dot(self._M, inp.a, out=o.eps)
+            o.eps += self._h
+            o.eps -= ta
+            o.eps -= self._Bf
+            return
         s, t2 = self._s, self._t2
         np.subtract(inp.a, o.a_d, out=s)
         np.multiply(self._cn, self._ed, out=t2)
@@ -311,6 +340,7 @@ class AdaptiveLaw(_ImpedanceLaw):
         d["frozen_count"] = ad.frozen_count
         d["diverged"] = ad.diverged
         d["projected"] = ad.projected
+        d["resets"] = ad.resets
         return self.out
 
 

@@ -2,6 +2,8 @@
 
     measurement (q, q̇ encoders; f cuffs; q0, q̇0, q̈0 user motion)
       → StateEstimator (filtered q̇, estimated q̈)
+      → τ_applied: the torque that produced the measured q̈ (AppliedTorqueSettings; the
+        safeguarded adaptive law's ε uses it, AdaptiveLaw docstring)
       → law.step(ControlInput) (eq. 3, 7 or 12 with its adaptation; desired τ)
       → setpoints_from_torques (τ_i / r_i(q_i), exo_rt.model.actuators)
       → CommandLimiter (finite, walls, limits, rate)
@@ -24,7 +26,7 @@ from exo_rt.control.estimation import (EstimatorSettings, StateEstimator, UserMo
                                       UserMotionSettings)
 from exo_rt.control.limits import CommandLimiter, LimitFlags, LimiterSettings
 from exo_rt.control.types import ControlInput, ControlOutput, FloatArray
-from exo_rt.model.actuators import setpoints_from_torques
+from exo_rt.model.actuators import setpoints_from_torques, torques_from_setpoints
 
 
 class MeasurementLike(Protocol):
@@ -37,6 +39,31 @@ class MeasurementLike(Protocol):
     q0: FloatArray
     v0: FloatArray
     a0: FloatArray
+
+
+@dataclass(frozen=True)
+class AppliedTorqueSettings:
+    """How the pipeline reconstructs ControlInput.tau_applied, the generalized torque behind the
+    measured q̈ of this sample, from the setpoints it applied itself (no torque sensing).
+
+    delay_samples: the q̈ of sample k is the backward difference of encoder rates that are
+      `encoder_latency` samples old (1 on the project's drives, plant_emulator SensorConfig), so it
+      was produced by the setpoints applied that many periods before the last one.
+    drive_lag: pass the setpoints through each drive's nominal first-order lag
+      (Actuator.bandwidth_hz; 30 Hz for the hip/knee cylinders = 5 periods) and take its mean
+      over the period, y_mean = u + (y0 − u)(1 − e^{−ω dt})/(ω dt), instead of the setpoint.
+    Measured on exo7-load-change (seed 0, 20 kg after 6 s, docs/tuning.md): the bias of
+    j_l + h_g² m_l is +0.07 kg m² with the raw last setpoint (delay 0, no lag), −0.005..+0.07
+    (−0.2..+2.8 %) with delay 1 and the lag.
+    """
+
+    delay_samples: int = 1
+    drive_lag: bool = True
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.delay_samples, int) and 0 <= self.delay_samples <= 16):
+            raise ValueError("AppliedTorqueSettings.delay_samples: must be an int in [0, 16], "
+                             f"got {self.delay_samples!r}")
 
 
 @dataclass
@@ -63,7 +90,8 @@ class ControlPipeline:
 
     def __init__(self, robot: Any, law: Any, estimator: EstimatorSettings | None = None,
                  limiter: LimiterSettings | None = None,
-                 user_motion: UserMotionSettings | None = None):
+                 user_motion: UserMotionSettings | None = None,
+                 applied_torque: AppliedTorqueSettings | None = None):
         dt = getattr(law, "dt", None)
         if not (isinstance(dt, float) and math.isfinite(dt) and dt > 0):
             raise ValueError(f"ControlPipeline: the law must have a finite dt > 0, got {dt!r}")
@@ -79,6 +107,16 @@ class ControlPipeline:
         self.limiter = CommandLimiter(robot, dt, limiter)
         self._acts = tuple(robot.actuators)
         self._inp = ControlInput.zeros(n, m)
+        self._inp.tau_applied = np.zeros(n)
+        at = applied_torque if applied_torque is not None else AppliedTorqueSettings()
+        self.applied_torque = at
+        om = np.array([2.0 * math.pi * a.bandwidth_hz for a in self._acts], dtype=np.float64)
+        self._lag_keep = np.exp(-om * dt)                    # y⁺ = u + (y − u) e^{−ω dt}
+        self._lag_mean = (1.0 - self._lag_keep) / (om * dt)  # mean of y − u over the period
+        self._drive_y = np.zeros(n)                          # the drive model's state
+        self._u_hist = np.zeros((at.delay_samples + 1, n))   # ring of per-period mean outputs
+        self._u_pos = 0
+        self._ytmp = np.zeros(n)
         self._u_desired = np.zeros(n)
         self._nan = np.full(n, np.nan)
         self.out = PipelineOutput(0.0, self._u_desired, self.limiter.applied, np.zeros(n),
@@ -91,6 +129,28 @@ class ControlPipeline:
             self.user_filter.reset()
         self.law.reset()
         self.limiter.reset(u0)
+        # The drives are taken to be settled at u0 (how the simulator and the daemon arm them).
+        self._drive_y[:] = self.limiter.applied
+        self._u_hist[:] = self.limiter.applied
+        self._u_pos = 0
+
+    def _advance_applied(self) -> FloatArray:
+        """Push the period that just ended (setpoints = limiter.applied) and return the mean
+        setpoint/drive output `delay_samples` periods before it (AppliedTorqueSettings)."""
+        u = self.limiter.applied
+        y = self._ytmp
+        if self.applied_torque.drive_lag:
+            np.subtract(self._drive_y, u, out=y)           # y0 − u
+            row = self._u_hist[self._u_pos]
+            np.multiply(y, self._lag_mean, out=row)
+            row += u                                      # mean over the period
+            y *= self._lag_keep
+            np.add(u, y, out=self._drive_y)               # state at the period's end
+        else:
+            self._u_hist[self._u_pos] = u
+        k = self._u_hist.shape[0]
+        self._u_pos = (self._u_pos + 1) % k
+        return self._u_hist[self._u_pos]                  # the oldest: delay_samples before
 
     def step(self, meas: MeasurementLike) -> PipelineOutput:
         """One control period for the sample `meas` (module docstring)."""
@@ -110,6 +170,9 @@ class ControlPipeline:
             inp.v0[:] = v0
             inp.a0[:] = a0
         inp.f[:] = meas.f
+        # The limiter still holds the setpoints applied over the period that just ended (after
+        # reset: u0, what the actuators were started at).
+        torques_from_setpoints(self._acts, inp.q, self._advance_applied(), inp.tau_applied)
         ctrl = self.law.step(inp)
         if np.all(np.isfinite(ctrl.tau)):
             setpoints_from_torques(self._acts, inp.q, ctrl.tau, self._u_desired)

@@ -64,6 +64,10 @@ class ControlInput:
     q, v, a: robot joint angles, rates, estimated accelerations (n,).
     q0, v0, a0: measured user motion in joint coordinates (n,) (NOTES.md "Signals").
     f: cuff moments the user applies to each robot link (m,).
+    tau_applied: the generalized torque that acted over the last period (n,), r(q)·u with u the
+      limiter's applied setpoints of the previous cycle (filled by ControlPipeline), or None when
+      the caller does not know it (then the adaptive law falls back to eq. 18's ε). Not part of
+      `check_input`: a law that uses it checks it itself.
     """
 
     t: float
@@ -74,6 +78,7 @@ class ControlInput:
     v0: FloatArray
     a0: FloatArray
     f: FloatArray
+    tau_applied: FloatArray | None = None
 
     @classmethod
     def zeros(cls, n: int, m: int | None = None) -> "ControlInput":

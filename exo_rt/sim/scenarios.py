@@ -211,11 +211,12 @@ _register(Scenario(
                  "safeguarded LS (forgetting) re-converges, the paper's LS (H shrinks forever) "
                  "is shown too. reconverge_seconds: time after the change until every "
                  "identified combination stays within 5 % of the new truth to the end. 14 s run. "
-                 "Forgetting β measured (14 s, seed 0): 0.5/s and 1/s too slow (j_l + h_g² m_l "
-                 "22 % / 7 % off at 14 s); 3/s: j_l + h_g² m_l settles within 1 s but with a "
-                 "+5-6 % mean bias; 4-12/s: wander ±4-11 %; reconverge_seconds ≈ 7.9 s (no β "
-                 "meets ≤ 3 s). The bias is ≈ 0.13 kg m² in absolute terms, the same as the 50 kg "
-                 "case's 2 %: a model/estimation bias, not memory; β stays 2/s."),
+                 "With eq. 18's ε no forgetting β met ≤ 3 s (7.9 s at β = 2/s; 0.13 kg m² bias "
+                 "in j_l + h_g² m_l). Measured (seed 0, docs/tuning.md): the applied-torque ε "
+                 "(one-period-old, drive-lagged setpoints) removes that bias, the covariance-metric "
+                 "projection stops j_l ≥ 0 from blocking the fall of j_l + h_g² m_l, and the "
+                 "covariance reset on the detected change (6.20 s) gives reconverge_seconds "
+                 "= 2.02 s with β = 2/s."),
     robot="exo7", seconds=14.0, laws=("ls_safeguarded", "ls_paper"),
     figures=("p_hat", "interface"),
     load_changes=((6.0, EXO7_20KG),), **_exo7()))
