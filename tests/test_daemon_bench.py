@@ -43,11 +43,12 @@ BENCH_WATCHDOG_MS = 250.0
 WALK_S = 9.0
 
 
-def _rt_prefix() -> list[str]:
-    """chrt -f 20 if this machine lets us (the daemon takes SCHED_FIFO from its [rt] table)."""
+def _rt_prefix(prio: int = 20) -> list[str]:
+    """chrt -f PRIO if this machine lets us (the daemon takes SCHED_FIFO from its [rt] table):
+    the emulator must answer within the collection window, and the peer keep up with the bus."""
     chrt = shutil.which("chrt")
-    if chrt and subprocess.run([chrt, "-f", "20", "true"], capture_output=True).returncode == 0:
-        return [chrt, "-f", "20"]
+    if chrt and subprocess.run([chrt, "-f", str(prio), "true"], capture_output=True).returncode == 0:
+        return [chrt, "-f", str(prio)]
     return []
 
 
@@ -60,8 +61,17 @@ def _scenario_impedance() -> str:
     return "[controller.impedance]\n" + "".join(f"{k} = {json.dumps(v)}\n" for k, v in vals.items())
 
 
+# The emulator steps exactly one period per SYNC, so an overrun only slows the bench down; a
+# cycle whose feedback missed the collection window runs on one-cycle-old data instead, which
+# the offline simulator never does (measured, frames_per_cycle_hist in the walk report: 0.6 of
+# the period left 20-50 % of the cycles incomplete on this VM, 0.9 about 10 %). The bench runs
+# in lockstep: up to 3 periods for the complete feedback, deadlines skipped meanwhile.
+BENCH_COLLECT_FRACTION = 3.0
+
+
 def daemon_config(tmp: Path, name: str, law: str, lifecycle: str = "") -> Path:
     text = DAEMON_CFG.read_text()
+    text = re.sub(r"(?m)^collect_fraction = .*$", f"collect_fraction = {BENCH_COLLECT_FRACTION}", text)
     text = text.replace('"../dbc/', f'"{ROOT}/dbc/')
     text = re.sub(r'(?m)^law = ".*"$', f'law = "{law}"', text)
     text = re.sub(r"(?ms)^\[controller\.impedance\]\n.*?(?=^\[)", _scenario_impedance(), text)
@@ -76,6 +86,9 @@ def plant_config(tmp: Path) -> Path:
     text = PLANT_CFG.read_text()
     text = re.sub(r"(?m)^watchdog_ms = .*$", f"watchdog_ms = {BENCH_WATCHDOG_MS}", text)
     text = re.sub(r"(?m)^decimation = .*$", "decimation = 1", text)
+    # physics follows the controller's SYNC through its stalls (as the offline simulator does);
+    # free-running is for a controller that is gone, not one descheduled for 50 ms
+    text = re.sub(r"(?m)^free_run_after_periods = .*$", "free_run_after_periods = 200", text)
     path = tmp / "plant.toml"
     path.write_text(text)
     return path
@@ -107,27 +120,37 @@ class Bench:
     listen: Path
     truth: Path
     walk: dict[str, Any] = field(default_factory=dict)
+    t_start: int = 0
 
     def press(self, word: str) -> None:
         with self.cmd.open("a") as fh:
             fh.write(word + "\n")
 
-    def records(self) -> list[dict]:
+    def records(self, since: int = 0) -> list[dict]:
         out = []
         for line in self.listen.read_text().splitlines():
             try:
                 out.append(json.loads(line))
             except json.JSONDecodeError:  # the peer's last line may be half written
                 pass
-        return out
+        return [r for r in out if r.get("t", 0) >= since]
 
     def control(self, req: dict) -> dict:
         reply = send_control(self.sock, req)
         assert reply["ok"], reply
         return reply
 
+    def wait_faults_over(self, timeout: float = 15.0) -> None:
+        """Fault durations run in plant time, which the lockstep bench makes slower than ours."""
+        end = time.monotonic() + timeout
+        while self.control({"cmd": "status"})["faults"]:
+            assert time.monotonic() < end, self.control({"cmd": "status"})["faults"]
+            time.sleep(0.05)
+
     def start_daemon(self, cfg: Path, name: str) -> tuple[ChildHandle, Path]:
+        """The peer's records of this daemon start at ``self.t_start`` (cycle numbers restart)."""
         stats = self.tmp / f"{name}.json"
+        self.t_start = time.monotonic_ns()
         d = self.ns.spawn([sys.executable, "-m", "exo_rt.cli", "run", "--config", str(cfg),
                            "--stats-json", str(stats)], name=name, cwd=str(ROOT))
         return d, stats
@@ -155,8 +178,20 @@ class Bench:
         if d.poll() is None:
             os.kill(d.pid, signal.SIGTERM)
         assert d.wait(timeout=20) == 0, d.errors()[-3000:]
-        time.sleep(0.3)  # the peer flushes every 0.1 s
+        self.settle_listener()
         return json.loads(stats.read_text())
+
+    def settle_listener(self, quiet_s: float = 0.4, timeout: float = 10.0) -> None:
+        """Until the peer's file stops growing: it may lag the bus, and flushes every 0.1 s."""
+        end = time.monotonic() + timeout
+        size, since = -1, time.monotonic()
+        while time.monotonic() < end:
+            now_size = self.listen.stat().st_size
+            if now_size != size:
+                size, since = now_size, time.monotonic()
+            elif time.monotonic() - since >= quiet_s:
+                return
+            time.sleep(0.05)
 
 
 @pytest.fixture(scope="module")
@@ -173,7 +208,7 @@ def bench(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Bench]:
                           str(plant_config(tmp)), "--control", str(sock), "--truth", str(truth)],
                          name="plant", cwd=str(ROOT))
         plant.wait_for_output("READY", timeout=60)
-        peer = ns.spawn([sys.executable, str(ROOT / "tests" / "daemon_peers.py"), str(DAEMON_CFG),
+        peer = ns.spawn([*_rt_prefix(10), sys.executable, str(ROOT / "tests" / "daemon_peers.py"), str(DAEMON_CFG),
                          "--commands", str(cmd), "--out", str(listen)], name="peer", cwd=str(ROOT))
         peer.wait_for_output("READY", timeout=60)
         yield Bench(ns, tmp, plant, peer, sock, cmd, listen, truth)
@@ -216,9 +251,11 @@ def test_walk_stays_running_and_every_command_is_within_limits(bench: Bench, law
     try:
         pos = bench.arm(d)
         t0 = time.monotonic_ns()
+        plant_t0 = bench.control({"cmd": "status"})["t"]
         time.sleep(WALK_S)
         t1 = time.monotonic_ns()
-        emu = bench.control({"cmd": "status"})["stats"]
+        status = bench.control({"cmd": "status"})
+        emu, plant_t1 = status["stats"], status["t"]
     finally:
         st = bench.stop_daemon(d, stats_path)
     trans = st["transitions"]
@@ -239,7 +276,7 @@ def test_walk_stays_running_and_every_command_is_within_limits(bench: Bench, law
     first, last = min(r["sync"] for r in cmds), max(r["sync"] for r in cmds)
     sent = st["timing"]["cycles"]
     bus = st["bus"]
-    bench.walk[law] = {"k0": k_run, "k_first": first, "k_last": last}
+    bench.walk[law] = {"plant_t0": plant_t0, "plant_t1": plant_t1}
     _report(f"walk {law}", cycles_executed=sent, window_cycles=last - first + 1,
             peer_commands_per_joint=cyc, overruns=st["timing"]["overruns"],
             overrun_rate=st["timing"]["overrun_rate"], rate_hz=st["timing"].get("rate_hz"),
@@ -282,7 +319,8 @@ def test_faults_reach_the_safe_state_and_recover_only_by_reset_and_enable(bench:
             n_log = len(bench.control({"cmd": "status"})["fault_log"])
             bench.control(req)
             if expect is None:
-                time.sleep(0.6)
+                bench.wait_faults_over()
+                time.sleep(0.3)
                 log = bench.control({"cmd": "status"})["fault_log"]
                 events.append((req["fault"], None, log[n_log]["cycle"], 0))
                 assert "-> safe_stop" not in d.errors()[pos:], (req, d.errors()[pos:])
@@ -293,7 +331,8 @@ def test_faults_reach_the_safe_state_and_recover_only_by_reset_and_enable(bench:
             events.append((req["fault"], expect, log[n_log]["cycle"], need))
             if expect == "bus_off":
                 break  # latched until the bus restarts: this daemon's session ends here
-            time.sleep(0.7)  # the cause is gone (durations above, the E2E window)
+            bench.wait_faults_over()
+            time.sleep(0.4)  # the E2E window (100 executed cycles) empties
             if expect == "drive_fault":  # enable alone never re-arms from fault
                 bench.press("enable")
                 time.sleep(0.3)
@@ -303,7 +342,7 @@ def test_faults_reach_the_safe_state_and_recover_only_by_reset_and_enable(bench:
         # e-stop from the panel, on a fresh session (bus-off is latched)
     finally:
         st = bench.stop_daemon(d, stats_path)
-    recs = bench.records()
+    recs = bench.records(bench.t_start)
     trans = st["transitions"]
     delays = {}
     for name, expect, first, need in events:
@@ -357,7 +396,7 @@ def test_estop_from_the_panel_reaches_the_safe_state(bench: Bench) -> None:
         time.sleep(0.3)
     finally:
         st = bench.stop_daemon(d, stats_path)
-    recs = bench.records()
+    recs = bench.records(bench.t_start)
     press = next(r for r in recs if r.get("press") == "estop" and r["t"] > 0)
     k_safe = next(k for k, _, new, reason in st["transitions"] if reason == "fault estop")
     # the panel frame carrying EStop leaves within 10 ms (its period): up to 10 cycles + 3
@@ -380,7 +419,6 @@ def test_sigterm_ramps_disables_and_exits_zero(bench: Bench) -> None:
         assert d.wait(timeout=20) == 0, d.errors()[-3000:]
     finally:
         st = bench.stop_daemon(d, stats_path)
-    time.sleep(0.3)
     tail = [r for r in bench.records() if "j" in r and r["t"] >= t_sig]
     modes = [r["mode"] for r in tail]
     assert 3 in modes and tail[-1]["en"] == 0
@@ -411,8 +449,9 @@ def test_walk_agrees_with_the_offline_simulator(bench: Bench) -> None:
     os.kill(bench.plant.pid, signal.SIGTERM)  # the emulator saves its truth at exit
     assert bench.plant.wait(timeout=30) == 0, bench.plant.errors()[-2000:]
     tr = load_truth(bench.truth)
-    settle = 1000  # cycles after enabling: the arming transient (the robot hung limp before)
-    sel = (tr["sync"] >= walk["k0"] + settle) & (tr["sync"] <= walk["k_last"])
+    # the walking session's steps (cycle numbers restart with every daemon: select by plant
+    # time), after 1 s for the arming transient (the robot hung limp before)
+    sel = (tr["t"] >= walk["plant_t0"] + 1.0) & (tr["t"] <= walk["plant_t1"]) & (tr["sync"] >= 0)
     assert sel.sum() > 3000, sel.sum()
     hil_f = np.array(_rms(tr["f_true"][sel]))
     hil_dev = np.degrees(np.array(_rms(tr["q"][sel] - tr["q_user"][sel])))

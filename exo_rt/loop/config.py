@@ -253,7 +253,10 @@ def parse_config(doc: Mapping[str, Any], base: Path, path: Path = Path("<config>
 
 def _loop(t: _T) -> LoopSettings:
     rate = t.num("rate_hz", 1000.0, lo=0.0, hi=4000.0, lo_open=True)
-    frac = t.num("collect_fraction", 0.6, lo=0.05, hi=0.9)
+    # > 1 only for an emulated plant that steps once per SYNC (bench lockstep): the loop then
+    # waits up to that many periods for the complete feedback and skips deadlines instead of
+    # computing on one-cycle-old data; on a real robot the plant does not wait
+    frac = t.num("collect_fraction", 0.6, lo=0.05, hi=5.0)
     return LoopSettings(rate, frac, t.bool("gc_freeze", True), t.int("watchdog_every", 100, lo=1),
                         t.int("stats_window", 60000, lo=100))
 

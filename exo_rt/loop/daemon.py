@@ -281,6 +281,8 @@ class Daemon:
             log.warning("cycle %d: enable ignored, drives still resetting", k)
         fl.disable = meas.disable_edge
         fl.reset = meas.reset_edge
+        if meas.reset_edge and fault is not Fault.NONE and self.lifecycle.state is State.FAULT:
+            log.warning("cycle %d: reset refused, fault %s still present", k, fault.name.lower())
         fl.estop = bool(meas.panel[3] > 0.5)
         fl.shutdown = self._stop
         if fault is not Fault.NONE:

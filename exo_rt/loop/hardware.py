@@ -298,7 +298,7 @@ class HardwareInterface:
         return ok
 
     def _take_late(self, k: int) -> None:
-        win = self._e2e_window[k % len(self._e2e_window)]
+        win = self._e2e_window[self.n_sent % len(self._e2e_window)]  # executed cycles: k skips
         win.fill(0)
         n = 0
         for p in self.ports:
@@ -319,7 +319,7 @@ class HardwareInterface:
         need = self.n_expected
         ports = self.ports
         np_ = len(ports)
-        win = self._e2e_window[k % len(self._e2e_window)]
+        win = self._e2e_window[self.n_sent % len(self._e2e_window)]  # executed cycles: k skips
         while True:
             for p in ports:
                 while True:
