@@ -5,7 +5,7 @@ Run inside a private namespace only (``NetnsSession``): ``python tests/daemon_pe
 
 * sends the Panel frame every 10 ms (its heartbeat, E2E protected) on the bus carrying it; a line
   appended to ``--commands`` ("enable", "disable", "reset", "estop", "release") presses that
-  button for 30 ms (estop/release set the level);
+  button for three panel frames, 30 ms (estop/release set the level);
 * decodes EVERY DriveCmd/SYNC/CtrlState frame it sees, independently of the daemon: E2E check,
   and whether |Setpoint| exceeds the actuator's limit. It writes JSON lines to ``--out`` (one per
   command frame: monotonic ns, last SYNC cycle, joint, mode, enable, setpoint, e2e status) and a
@@ -62,7 +62,7 @@ def main(argv: list[str]) -> int:
     cmd_file = open(a.commands, "a+")
     cmd_file.seek(0)
     buttons = {"Enable": 0, "Disable": 0, "Reset": 0, "EStop": 0}
-    release_at = 0.0
+    held = -1
     next_panel = time.monotonic()
     next_flush = next_panel
     last_sync = [-1] * len(ports)  # per bus: a lagging drain must not label one bus's commands
@@ -78,14 +78,14 @@ def main(argv: list[str]) -> int:
             out.write(json.dumps({"t": time.monotonic_ns(), "sync": max(last_sync), "press": word}) + "\n")
             if word in ("enable", "disable", "reset"):
                 buttons[word.capitalize()] = 1
-                release_at = now + 0.03
+                held = 3  # panel frames that carry the press (a stall must not swallow it)
             elif word == "estop":
                 buttons["EStop"] = 1
             elif word == "release":
                 buttons["EStop"] = 0
-        if release_at and now >= release_at:
+        if held == 0:
             buttons.update(Enable=0, Disable=0, Reset=0)
-            release_at = 0.0
+            held = -1
         if now >= next_flush:  # tests read the file while we run: at most 0.1 s behind
             out.flush()
             next_flush = now + 0.1
@@ -95,6 +95,8 @@ def main(argv: list[str]) -> int:
             panel_port.send(can.Message(arbitration_id=panel.frame_id, is_extended_id=False,
                                         data=data, is_fd=panel.is_fd, bitrate_switch=panel.is_fd))
             next_panel += 0.01
+            if held > 0:
+                held -= 1
         select.select(fds, [], [], max(0.0, min(next_panel - time.monotonic(), 0.005)))
         for pi, p in enumerate(ports):
             for msg in p.drain():
