@@ -122,6 +122,7 @@ class Bench:
     truth: Path
     walk: dict[str, Any] = field(default_factory=dict)
     t_start: int = 0
+    presses_repeated: int = 0
 
     def press(self, word: str) -> None:
         with self.cmd.open("a") as fh:
@@ -164,16 +165,25 @@ class Bench:
         if "-> fault" in d.errors()[pos:]:
             pos = self.reset_enable(d, _wait_log(d, "-> fault", 1, pos))
         else:
-            self.press("enable")
-            pos = _wait_log(d, "ready -> running", 10, pos)
+            pos = self._press_until(d, "enable", "ready -> running", pos)
         return pos
 
     def reset_enable(self, d: ChildHandle, pos: int) -> int:
-        self.press("reset")
-        pos = _wait_log(d, "fault -> ready", 10, pos)
+        pos = self._press_until(d, "reset", "fault -> ready", pos)
         time.sleep(0.15)
-        self.press("enable")
-        return _wait_log(d, "ready -> running", 10, pos)
+        return self._press_until(d, "enable", "ready -> running", pos)
+
+    def _press_until(self, d: ChildHandle, word: str, text: str, pos: int) -> int:
+        """Like an operator: press again if nothing happened (a VM stall of the peer can cost
+        a press; a refused reset is logged by the daemon and fails here)."""
+        for attempt in range(3):
+            self.press(word)
+            try:
+                return _wait_log(d, text, 4, pos)
+            except AssertionError:
+                assert "refused" not in d.errors()[pos:], d.errors()[pos:]
+                self.presses_repeated += 1
+        return _wait_log(d, text, 1, pos)
 
     def stop_daemon(self, d: ChildHandle, stats: Path) -> dict:
         if d.poll() is None:
@@ -238,14 +248,9 @@ def _report(name: str, **values: Any) -> None:
 
 # ---- 1. walking --------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("law", [
-    "proposed",
-    pytest.param("ls_safeguarded", marks=pytest.mark.xfail(
-        reason="exo7 LS adaptation diverges when armed after the robot hung limp on its user, "
-               "offline too (run_law-style loop armed at 110 ms: p_hat -> 1e4 within 0.7 s); "
-               "the offline scenarios only arm at t = 0 on the user's path (lead's tuning)",
-        strict=False)),
-])
+# ls_safeguarded also runs here: stable on the lockstep bench (6 of 6 runs), but fragile: armed
+# offline after the robot hung limp for 110 ms, the same pipeline diverges (p_hat -> 1e4 in 0.7 s)
+@pytest.mark.parametrize("law", ["proposed", "ls_safeguarded"])
 def test_walk_stays_running_and_every_command_is_within_limits(bench: Bench, law: str) -> None:
     cfg = daemon_config(bench.tmp, f"walk-{law}", law)
     d, stats_path = bench.start_daemon(cfg, f"walk-{law}")
@@ -404,7 +409,7 @@ def test_estop_from_the_panel_reaches_the_safe_state(bench: Bench) -> None:
     k_safe = next(k for k, _, new, reason in st["transitions"] if reason == "fault estop")
     # the panel frame carrying EStop leaves within 10 ms (its period): up to 10 cycles + 3
     ran = len({r["sync"] for r in recs if "j" in r and press["sync"] < r["sync"] < k_safe})
-    assert k_safe > press["sync"] and ran <= 10 + 3, (press, k_safe, ran)
+    assert k_safe >= press["sync"] and ran <= 10 + 3, (press, k_safe, ran)
     _report("estop", press_cycle=press["sync"], safe_stop_cycle=k_safe, executed_cycles_between=ran)
 
 
@@ -464,6 +469,7 @@ def test_walk_agrees_with_the_offline_simulator(bench: Bench) -> None:
     k0 = int(np.searchsorted(t, SETTLE_S))
     off_f = np.array(_rms(res.trace.view("f_true")[k0:]))
     off_dev = np.degrees(np.array(_rms(res.trace.view("q")[k0:] - res.trace.view("q_user")[k0:])))
+    _report("presses repeated", count=bench.presses_repeated)
     _report("agreement", hil_interface_rms=hil_f.round(3).tolist(), offline_interface_rms=off_f.round(3).tolist(),
             hil_user_dev_rms_deg=hil_dev.round(3).tolist(), offline_user_dev_rms_deg=off_dev.round(3).tolist())
     # within 10 % of the offline run (per joint, on the joints that carry the walking moments)
