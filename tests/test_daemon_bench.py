@@ -37,6 +37,40 @@ PLANT_CFG = ROOT / "configs" / "plant-bench.toml"
 SCENARIO = "exo7-known"  # the emulator's "walking": the known-load gait with the 50 kg load
 pytestmark = [pytest.mark.netns, pytest.mark.slow, pytest.mark.timeout(300)]
 
+# The two-bus bench emulator as text (tests/test_replay.py reads it from this file); this
+# module's own emulator config is derived from configs/plant-bench.toml (plant_config below).
+PLANT_TOML = """
+[emulator]
+dbc = "fd"
+seed = 0
+free_run_after_periods = 3
+sensor_mode = "sync"
+[drives]
+watchdog_ms = 20.0
+[scenario]
+name = "walking"
+load = [50.0, 1.0, 16.0, 5.12]
+sensors = "realistic"
+[truth]
+decimation = 10
+[[bus]]
+name = "left"
+dbc_bus = "left"
+interface = "udp_multicast"
+channel = "239.74.163.2"
+fd = true
+[bus.options]
+port = 43113
+[[bus]]
+name = "right"
+dbc_bus = "right"
+interface = "udp_multicast"
+channel = "239.74.163.3"
+fd = true
+[bus.options]
+port = 43114
+"""
+
 # This VM deschedules processes for 15-100 ms several times a second (configs/exo7-bench-fd.toml):
 # the emulated drives' watchdog must outlast that, or every stall is a drive fault.
 BENCH_WATCHDOG_MS = 250.0
