@@ -79,3 +79,24 @@ def test_pipeline_step_allocates_no_new_output_arrays(exo7):
     plant.step(a.u_applied, 1e-3)
     b = pipe.step(plant.sense())
     assert b is a and (id(b.u_desired), id(b.u_applied), id(b.inp.q), id(b.inp.a)) == ids
+
+
+def test_arm_starts_the_desired_motion_at_the_measured_state(exo7):
+    """Re-arming from the measured state: q_d = q at the first step (e = 0), so nothing jumps."""
+    import numpy as np
+    from exo_rt.control import make_law
+    from exo_rt.control.pipeline import ControlPipeline
+    from plant_emulator.physics.plant import Plant, PlantConfig
+    from plant_emulator.physics.sensors import SensorConfig
+
+    plant = Plant(exo7, PlantConfig(sensors=SensorConfig.ideal()), seed=0)
+    plant.reset(0.0)
+    for _ in range(200):  # hang limp for 0.2 s: the robot sags away from its user
+        plant.step(np.zeros(7), 1e-3)
+    meas = plant.sense()
+    assert np.max(np.abs(meas.q - meas.q0)) > 1e-3
+    pipe = ControlPipeline(exo7, make_law("ls_safeguarded", exo7, 1e-3))
+    pipe.arm(meas)
+    out = pipe.step(meas)
+    np.testing.assert_allclose(out.control.q_d, meas.q, atol=1e-12)
+    np.testing.assert_allclose(out.control.e, 0.0, atol=1e-12)

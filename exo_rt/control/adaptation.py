@@ -312,6 +312,7 @@ class LSAdaptation:
         self._e2_slow = 0.0
         self._since_reset = 0.0
         self.resets = 0
+        self.held = 0
         self.reset()
 
     def reset(self, p_hat0: FloatArray | None = None) -> None:
@@ -345,8 +346,14 @@ class LSAdaptation:
         self.frozen = True
         self.frozen_count += 1
 
-    def step(self, eps: FloatArray, W: FloatArray) -> FloatArray:
-        """Filter (ε, W) with a/Λ(D) (eq. 34) and apply one update; returns p̂ (a view)."""
+    def step(self, eps: FloatArray, W: FloatArray, hold: bool = False) -> FloatArray:
+        """Filter (ε, W) with a/Λ(D) (eq. 34) and apply one update; returns p̂ (a view).
+        hold (safeguarded mode only): the filters advance, p̂ and H stay (the sample came from a
+        clamped command, ControlInput.adapt_hold); the paper's mode ignores it."""
+        if hold and self._safeguarded:
+            self.held += 1
+            self._advance_filter_only(eps, W)
+            return self.p_hat
         if self._safeguarded and not _all_finite2(eps, W):
             # Keep NaN out of the filter state too, or it would poison every later sample.
             self._revert()
@@ -362,6 +369,16 @@ class LSAdaptation:
         np.dot(W_f, self.p_hat, out=self._eps_f)
         self._eps_f += u_f
         return self.update(self._eps_f, W_f)
+
+    def _advance_filter_only(self, eps: FloatArray, W: FloatArray) -> None:
+        if self.filter is None or not _all_finite2(eps, W):
+            return
+        if self._swapped:
+            np.dot(W, self.p_hat, out=self._wp)
+            np.subtract(eps, self._wp, out=self._u)
+            self.filter.step(self._u, W)
+        else:
+            self.filter.step(eps, W)
 
     def update(self, eps_f: FloatArray, W_f: FloatArray) -> FloatArray:
         """One information-form step of eq. 27 on an already filtered pair; returns p̂."""

@@ -40,10 +40,16 @@ class DesiredImpedance:
     def delta_d(self) -> FloatArray:
         return self._bank.xd
 
-    def reset(self) -> None:
-        """Re-arm from zero deviation (δ = δ̇ = 0)."""
+    def reset(self, delta0: FloatArray | None = None, delta_d0: FloatArray | None = None) -> None:
+        """Re-arm from the deviation δ0, δ̇0 (default 0). Arming a worn robot from its measured
+        state uses δ0 = q − q0, δ̇0 = q̇ − q̇0, so q_d = q and the command does not jump; δ then
+        decays to the user with the desired impedance itself (eq. 5)."""
         self._bank.reset()
         self.delta_dd.fill(0.0)
+        if delta0 is not None:
+            self._bank.x[:] = delta0
+        if delta_d0 is not None:
+            self._bank.xd[:] = delta_d0
 
     def step(self, q0: FloatArray, v0: FloatArray, a0: FloatArray, f: FloatArray,
              q_d: FloatArray, v_d: FloatArray, a_d: FloatArray) -> None:

@@ -62,6 +62,11 @@ class _ImpedanceLaw:
         """Re-arm the impedance generator from zero deviation (δ = δ̇ = 0)."""
         self.generator.reset()
 
+    def arm_from(self, q: FloatArray, v: FloatArray, q0: FloatArray, v0: FloatArray) -> None:
+        """Start the desired motion at the measured robot state (δ0 = q − q0, δ̇0 = q̇ − q̇0):
+        e = 0 at arming, no jump; the deviation then decays with the desired impedance."""
+        self.generator.reset(np.subtract(q, q0), np.subtract(v, v0))
+
     def _begin(self, inp: ControlInput) -> ControlOutput:
         """Validate, run eq. 5, e = q − q_d, e0 = q − q0, ė = q̇ − q̇_d."""
         if self.check_inputs and not self._input_ok(inp):
@@ -333,7 +338,7 @@ class AdaptiveLaw(_ImpedanceLaw):
             return self.out
         self._control(inp)
         ad = self.adaptation
-        ad.step(self.out.eps, self._regressor(inp))
+        ad.step(self.out.eps, self._regressor(inp), hold=inp.adapt_hold)
         np.copyto(self.out.p_hat, ad.p_hat)
         d = self._diag
         d["frozen"] = ad.frozen

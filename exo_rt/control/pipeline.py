@@ -134,6 +134,13 @@ class ControlPipeline:
         self._u_hist[:] = self.limiter.applied
         self._u_pos = 0
 
+    def arm(self, meas: MeasurementLike, u0: FloatArray | None = None) -> None:
+        """Re-arm (as `reset`) with the desired motion starting at the measured state, so the
+        robot is held where it is and brought to its user by the impedance (issue: "re-arming
+        starts from the measured state, with no jump")."""
+        self.reset(u0)
+        self.law.arm_from(meas.q, meas.v, meas.q0, meas.v0)
+
     def _advance_applied(self) -> FloatArray:
         """Push the period that just ended (setpoints = limiter.applied) and return the mean
         setpoint/drive output `delay_samples` periods before it (AppliedTorqueSettings)."""
@@ -173,6 +180,7 @@ class ControlPipeline:
         # The limiter still holds the setpoints applied over the period that just ended (after
         # reset: u0, what the actuators were started at).
         torques_from_setpoints(self._acts, inp.q, self._advance_applied(), inp.tau_applied)
+        inp.adapt_hold = bool(self.limiter.flags.saturated.any())  # the previous command's
         ctrl = self.law.step(inp)
         if np.all(np.isfinite(ctrl.tau)):
             setpoints_from_torques(self._acts, inp.q, ctrl.tau, self._u_desired)

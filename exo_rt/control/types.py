@@ -68,6 +68,9 @@ class ControlInput:
       limiter's applied setpoints of the previous cycle (filled by ControlPipeline), or None when
       the caller does not know it (then the adaptive law falls back to eq. 18's ε). Not part of
       `check_input`: a law that uses it checks it itself.
+    adapt_hold: True when the last command was clamped (saturated, rate-limited or pushed by a
+      joint wall): the plant then did not receive what the law assumed, so an adaptive law keeps
+      its estimate for this sample (filled by ControlPipeline from the limiter's flags).
     """
 
     t: float
@@ -79,6 +82,7 @@ class ControlInput:
     a0: FloatArray
     f: FloatArray
     tau_applied: FloatArray | None = None
+    adapt_hold: bool = False
 
     @classmethod
     def zeros(cls, n: int, m: int | None = None) -> "ControlInput":

@@ -325,12 +325,13 @@ class Daemon:
         filters restart, and the limiter starts at the command the controller wants for the
         measured state (holding the robot against gravity) instead of ramping from zero while
         the robot sags onto its user."""
-        self.pipeline.reset(None)
+        self.pipeline.arm(self.meas)
         first = self.pipeline.step(self.meas)
         u0 = self._u0
         np.copyto(u0, first.u_desired)
         self.gate.check(u0)  # finite and within the actuator and DBC limits
-        self.pipeline.reset(u0)
+        # q_d starts at the measured state (δ0 = q − q0): no jump in the command.
+        self.pipeline.arm(self.meas, u0)
 
     def _fill_measurement(self, k: int, hwm: Any) -> None:
         dm = self.meas
