@@ -77,7 +77,8 @@ def _run(argv: Sequence[str]) -> int:
         path = emu.save_truth()
         for p in emu.ports:
             p.shutdown()
-        done = {"steps": emu.k, "truth": None if path is None else str(path), **dataclasses.asdict(emu.stats)}
+        done = {"steps": emu.k, "truth": None if path is None else str(path), "t": emu.plant.t,
+                "gait_start": emu.gait_start, **dataclasses.asdict(emu.stats)}
         print("DONE " + json.dumps(done), flush=True)
     return 0
 

@@ -25,6 +25,12 @@ Format (see configs/plant-*.toml)::
     load_change_s = 5.0         # load_change: when the load changes to load_after
     load_after = [0, 0, 0, 0]
     sensors = "realistic"       # or "ideal"
+    start = "power_on"          # "power_on": physics and the user's gait run from power-on, drives
+                                # enabled or not (the robot hangs limp until the controller arms);
+                                # "on_enable": held at the user's initial posture (physics time and
+                                # gait clock stopped, sensors report that still state, watchdogs
+                                # and heartbeats run) until every drive is enabled; the gait starts
+                                # at t = 0 in the first step with all drives enabled
 
     [truth]
     path = "truth.npz"          # relative to the working directory
@@ -58,13 +64,14 @@ from exo_rt.can.dbcload import REFERENCE_DBC
 from .faults.model import Fault, FaultError, parse_fault
 
 __all__ = ["ConfigError", "EmulatorConfig", "ScenarioConfig", "TruthConfig", "load_config", "parse_config",
-           "SCENARIOS"]
+           "SCENARIOS", "START_MODES"]
 
 SCENARIOS = ("walking", "load_change", "standing", "singular_inertia", "exo7-known", "exo7-adaptive",
              "exo7-singular", "exo7-load-change", "exo7-no-control")
 _TOP = ("emulator", "drives", "scenario", "truth", "bus", "fault")
 _EMU = ("dbc", "dt_ms", "seed", "free_run_after_periods", "sensor_mode", "stream_hz", "control", "max_steps")
-_SCN = ("name", "gait_speed", "cuff_k", "cuff_c", "load", "load_change_s", "load_after", "sensors")
+_SCN = ("name", "gait_speed", "cuff_k", "cuff_c", "load", "load_change_s", "load_after", "sensors", "start")
+START_MODES = ("power_on", "on_enable")
 
 
 class ConfigError(ValueError):
@@ -81,6 +88,7 @@ class ScenarioConfig:
     load_change_s: float = 5.0
     load_after: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
     sensors: str = "realistic"
+    start: str = "power_on"  # START_MODES (module docstring)
 
 
 @dataclass(frozen=True)
@@ -168,11 +176,15 @@ def _scenario(t: Mapping[str, Any], where: str) -> ScenarioConfig:
     sensors = t.get("sensors", "realistic")
     if sensors not in ("realistic", "ideal"):
         raise ConfigError(f"{where}: key 'sensors' must be 'realistic' or 'ideal', got {sensors!r}")
+    start = t.get("start", "power_on")
+    if start not in START_MODES:
+        raise ConfigError(f"{where}: key 'start' must be one of {list(START_MODES)}, got {start!r}")
     return ScenarioConfig(
         name=name, gait_speed=_num(t, "gait_speed", where, 1.0, 0.0, lo_open=True),
         cuff_k=_vec(t, "cuff_k", where, 7, None), cuff_c=_vec(t, "cuff_c", where, 7, None),
         load=_vec(t, "load", where, 4, None), load_change_s=_num(t, "load_change_s", where, 5.0, 0.0),
-        load_after=_vec(t, "load_after", where, 4, (0.0, 0.0, 0.0, 0.0)), sensors=sensors)
+        load_after=_vec(t, "load_after", where, 4, (0.0, 0.0, 0.0, 0.0)), sensors=sensors,
+        start=start)
 
 
 def parse_config(d: Mapping[str, Any], source: str = "<dict>", base: Path | None = None) -> EmulatorConfig:

@@ -11,6 +11,17 @@ Cycle protocol (identical ordering to the offline simulator, docs/ARCHITECTURE.m
    deadlines, sleeping in ``recv``), so a dead controller still means a moving robot whose drive
    watchdogs expire and whose nodes keep sending heartbeats. A SYNC switches back at once.
 
+Start (``[scenario] start``): ``power_on`` runs the physics and the user's gait from power-on,
+drives enabled or not, so a controller that arms later finds the robot hanging limp on a walking
+user. ``on_enable`` is the bench procedure: the user stands still, strapped in, until the operator
+enables. Until every drive reports enabled, each step ticks the drives (watchdogs), sends every
+frame (heartbeats, E2E counters) with the still sample of ``Plant.reset(0)`` and does not advance
+physics time, the gait clock or the sensors' noise and latency lines; in the first step with all
+drives enabled the actuators start at the drives' outputs (the offline simulator's warm start,
+``exo_rt.sim.simulator.run_law``) and the plant steps from t = 0, so the controller arms exactly
+on the offline run's t = 0 state. Fault times and durations are physics time: they stand still
+while held. ``gait_start`` (status, DONE) is the step and SYNC cycle where the gait started.
+
 ``Emulator.on_frame`` and ``Emulator.step`` are the whole per-frame/per-step logic; ``run`` only
 adds the clock. Tests drive the same object in-process over python-can ``virtual`` buses.
 Bus input never raises out of ``on_frame``: bad frames are counted (``stats``).
@@ -199,6 +210,9 @@ class Emulator:
         self.plant = Plant(r, plant_config(r, cfg.scenario), seed=cfg.seed)
         self.plant.reset(0.0)
         self._load_changes = list(load_changes(cfg.scenario))
+        # start = "on_enable": held at the user's initial posture until every drive is enabled
+        self.held = cfg.scenario.start == "on_enable"
+        self.gait_start: dict[str, int] | None = None if self.held else {"step": 0, "cycle": -1}
         self.k = 0  # physics steps done
         self.stats = EmulatorStats()
         self.stop_requested = False
@@ -320,6 +334,7 @@ class Emulator:
         """State for the control channel; read from another thread (benign races on ints)."""
         return {
             "t": self.plant.t, "step": self.k, "cycle": self.last_cycle, "free_running": self.free_running,
+            "held": self.held, "gait_start": self.gait_start,
             "drives": {d.name: {"status": d.status_name(), "fault": d.fault_name()} for d in self.drives},
             "faults": [f.to_dict() for f in self.faults], "fault_log": list(self.fault_log),
             "stats": dict(self.stats.__dict__)}
@@ -500,9 +515,12 @@ class Emulator:
         u = self._u
         for j, d in enumerate(self.drives):
             u[j] = d.tick(self.k)
-        while self._load_changes and t >= self._load_changes[0][0]:
-            self.plant.set_load(self._load_changes.pop(0)[1])
-        self.plant.step(u, self.dt)
+        if self.held and all(d.enabled for d in self.drives):
+            self._release(u)
+        if not self.held:
+            while self._load_changes and t >= self._load_changes[0][0]:
+                self.plant.set_load(self._load_changes.pop(0)[1])
+            self.plant.step(u, self.dt)
         self.k += 1
         st = self.stats
         st.steps += 1
@@ -515,6 +533,13 @@ class Emulator:
         if self.truth is not None:
             self.truth.record(self.plant.t, -1 if cycle is None else cycle, self.plant.truth, u,
                               self._status, self._fault)
+
+    def _release(self, u: np.ndarray) -> None:
+        """First step with every drive enabled (start = "on_enable"): the gait starts at t = 0,
+        the actuators at the drives' outputs (the offline warm start: no lag transient from 0)."""
+        self.held = False
+        self.plant.actuators.reset(u)
+        self.gait_start = {"step": self.k, "cycle": self._step_cycle}
 
     def _refresh_sources(self) -> None:
         meas = self.plant.sense()

@@ -223,6 +223,61 @@ def test_bus_garbage_never_crashes_the_emulator(bench) -> None:
     assert emu.stats.cmds_bad_e2e + emu.stats.syncs_bad > 0 and emu.stats.cmds_ok == 0
 
 
+def test_on_enable_holds_the_user_posture_until_every_drive_is_enabled(tmp_path: Path) -> None:
+    """start = "on_enable": while any drive is disabled the physics time, the gait and the sensors
+    stand still (feedback keeps coming, watchdogs run); the first step with every drive enabled
+    starts the gait at t = 0 with the actuators at the drives' outputs: from there the truth is
+    the offline simulator's warm-started run with the same setpoints, exactly."""
+    gen = _bench(tmp_path, {"scenario": {"start": "on_enable"}})
+    emu, ctl, _ = next(gen)
+    try:
+        rng = np.random.default_rng(5)
+        limits = np.array([300, 3000, 3000, 150, 3000, 3000, 150.0])
+        K_HOLD, K = 40, 200
+        U = np.round(rng.uniform(-0.1, 0.1, (K, 7)) * limits / np.array(ctl.scale)) * np.array(ctl.scale) + 0.0
+        held_pos = []
+        for k in range(K_HOLD):
+            st = ctl.status(ctl.cycle())
+            held_pos.append([st[j][2] for j in JOINTS])
+            for j in range(7):  # six drives enabled, the ankle_r stays disabled: still held
+                ctl.command(j, 0 if j == 6 else 1, float(U[0, j]))
+        assert emu.held and emu.plant.t == 0.0 and emu.gait_start is None
+        st = ctl.status(ctl.cycle())
+        assert [st[j][0] for j in JOINTS] == [3] * 6 + [1], st  # enabled x6, disabled: no watchdog fault
+        held_pos.append([st[j][2] for j in JOINTS])
+        assert np.ptp(np.array(held_pos), axis=0).max() == 0.0  # the sensors report one still state
+        for k in range(K):
+            for j in range(7):
+                ctl.command(j, 1, float(U[k, j]))
+            ctl.cycle()
+        emu.stop_requested = True
+        assert not emu.held and emu.gait_start == {"step": K_HOLD + 1, "cycle": K_HOLD + 1}
+        tr = emu.truth.arrays()
+    finally:
+        next(gen, None)
+    rel = K_HOLD + 1
+    assert np.all(tr["t"][:rel] == 0.0) and np.ptp(tr["q"][:rel], axis=0).max() == 0.0
+    robot = load_exo7()
+    plant = Plant(robot, plant_config(robot, emu.cfg.scenario), seed=emu.cfg.seed)
+    plant.reset(0.0)
+    assert np.array_equal(tr["q"][0], plant.truth.q)  # held at the user's initial posture
+    plant.actuators.reset(U[0])  # run_law's warm start
+    q_off = np.zeros((K, 7))
+    for k in range(K):
+        plant.step(U[k], emu.dt)
+        q_off[k] = plant.truth.q
+    assert np.allclose(tr["t"][rel:], emu.dt * np.arange(1, K + 1), rtol=0, atol=1e-12)
+    assert np.max(np.abs(tr["q"][rel:] - q_off)) <= 1e-12
+    assert np.ptp(q_off[:, 2]) > 0.01
+
+
+def test_on_enable_is_refused_with_a_bad_value(tmp_path: Path) -> None:
+    d = _cfg(tmp_path)
+    d["scenario"] = {"start": "later"}
+    with pytest.raises(ConfigError, match="key 'start' must be one of"):
+        parse_config(d, "bad.toml", tmp_path)
+
+
 @pytest.mark.parametrize("patch, message", [
     ({"emulator": {"sensor_mode": "sometimes"}}, "sensor_mode"),
     ({"emulator": {"bogus": 1}}, "unknown key(s) ['bogus']"),

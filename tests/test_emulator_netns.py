@@ -22,6 +22,16 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIG = str(ROOT / "configs" / "plant-bench.toml")
 WATCHDOG_STEPS = 20  # plant-bench.toml: watchdog_ms 20 at the 1 ms SYNC period
 
+
+def power_on_config(tmp: Path) -> str:
+    """plant-bench.toml with the free-running start: physics and gait from power-on, drives never
+    enabled (the shipped bench file holds the robot until every drive is enabled)."""
+    text = Path(CONFIG).read_text()
+    assert 'start = "on_enable"' in text
+    path = tmp / "plant-power-on.toml"
+    path.write_text(text.replace('start = "on_enable"', 'start = "power_on"'))
+    return str(path)
+
 FAULTS = [
     {"fault": "silent", "node": "drive_knee_r", "duration_ms": 300},
     {"fault": "crc_corrupt", "node": "cuffsensor_l", "duration_ms": 200},
@@ -48,7 +58,7 @@ def test_controller_less_run_and_every_fault_class_seen_from_another_process(net
     rx = netns_session.spawn([sys.executable, "-m", "plant_emulator.probe", "--config", CONFIG,
                               "--seconds", "4"], name="probe", cwd=str(ROOT))
     rx.wait_for_output("READY", timeout=30)
-    emu = netns_session.spawn([sys.executable, "-m", "plant_emulator.cli", "--config", CONFIG,
+    emu = netns_session.spawn([sys.executable, "-m", "plant_emulator.cli", "--config", power_on_config(tmp_path),
                                "--control", str(ctl), "--truth", str(truth)], name="emu", cwd=str(ROOT))
     try:
         emu.wait_for_output("READY", timeout=60)

@@ -153,6 +153,10 @@ class Drive:
                 self.fault = 0
 
     @property
+    def enabled(self) -> bool:
+        return self.status == self._ENABLED
+
+    @property
     def faulted(self) -> bool:
         return self.status == self._FAULT
 
