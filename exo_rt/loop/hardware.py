@@ -416,6 +416,7 @@ class HardwareInterface:
             "missing_per_slot": dict(zip(self.slot_names, self.slot_missing.tolist())),
             "late_per_slot": dict(zip(self.slot_names, self.slot_late.tolist())),
             "kernel_filter": self.filtered,
+            "rx_accounting": {"recv_failed": {p.config.name: p.stats.recv_failed for p in self.ports}, "e2e_nodes": {str(n): vars(c) for n, c in self.checker.counters.items()}},
             "ports": {p.config.name: {"sent": p.stats.sent, "received": p.stats.received,
                                       "send_failed": p.stats.send_failed,
                                       "error_frames": p.stats.error_frames} for p in self.ports},
