@@ -27,55 +27,21 @@ from typing import Any, Iterator
 import numpy as np
 import pytest
 
+from daemon_peers import bench_plant_toml
 from exo_rt.can.netns import ChildHandle, NetnsSession
 from exo_rt.model import load_exo7
 from plant_emulator.faults.control import send_control
 
 ROOT = Path(__file__).resolve().parents[1]
 DAEMON_CFG = ROOT / "configs" / "exo7-bench-fd.toml"
-PLANT_CFG = ROOT / "configs" / "plant-bench.toml"
 SCENARIO = "exo7-known"  # the emulator's "walking": the known-load gait with the 50 kg load
 pytestmark = [pytest.mark.netns, pytest.mark.slow, pytest.mark.timeout(300)]
-
-# The two-bus bench emulator as text (tests/test_replay.py reads it from this file); this
-# module's own emulator config is derived from configs/plant-bench.toml (plant_config below).
-PLANT_TOML = """
-[emulator]
-dbc = "fd"
-seed = 0
-free_run_after_periods = 3
-sensor_mode = "sync"
-[drives]
-watchdog_ms = 20.0
-[scenario]
-name = "walking"
-load = [50.0, 1.0, 16.0, 5.12]
-sensors = "realistic"
-[truth]
-decimation = 10
-[[bus]]
-name = "left"
-dbc_bus = "left"
-interface = "udp_multicast"
-channel = "239.74.163.2"
-fd = true
-[bus.options]
-port = 43113
-[[bus]]
-name = "right"
-dbc_bus = "right"
-interface = "udp_multicast"
-channel = "239.74.163.3"
-fd = true
-[bus.options]
-port = 43114
-"""
 
 # This VM deschedules processes for 15-100 ms several times a second (configs/exo7-bench-fd.toml):
 # the emulated drives' watchdog must outlast that, or every stall is a drive fault.
 BENCH_WATCHDOG_MS = 250.0
 WALK_S = 10.0
-SETTLE_S = 2.0  # plant seconds after enabling left out of the comparison (arming transient)
+SETTLE_S = 1.0  # plant seconds after the enable (= gait start) left out, as metrics.compute does
 
 
 def _rt_prefix(prio: int = 20) -> list[str]:
@@ -118,12 +84,12 @@ def daemon_config(tmp: Path, name: str, law: str, lifecycle: str = "") -> Path:
 
 
 def plant_config(tmp: Path) -> Path:
-    text = PLANT_CFG.read_text()
-    text = re.sub(r"(?m)^watchdog_ms = .*$", f"watchdog_ms = {BENCH_WATCHDOG_MS}", text)
-    text = re.sub(r"(?m)^decimation = .*$", "decimation = 1", text)
+    """configs/plant-bench.toml (start = "on_enable": held at the user's initial posture until
+    the daemon enables every drive, then the gait from t = 0, as the offline simulator starts)."""
     # physics follows the controller's SYNC through its stalls (as the offline simulator does);
     # free-running is for a controller that is gone, not one descheduled for 50 ms
-    text = re.sub(r"(?m)^free_run_after_periods = .*$", "free_run_after_periods = 200", text)
+    text = bench_plant_toml(watchdog_ms=BENCH_WATCHDOG_MS, free_run_after_periods=200, decimation=1)
+    assert 'start = "on_enable"' in text
     path = tmp / "plant.toml"
     path.write_text(text)
     return path
@@ -157,6 +123,24 @@ class Bench:
     walk: dict[str, Any] = field(default_factory=dict)
     t_start: int = 0
     presses_repeated: int = 0
+    plants_started: int = 1
+
+    def restart_plant(self) -> Path:
+        """Power-cycle the emulator: SIGTERM (it saves its truth), then a fresh one, held at the
+        user's initial posture until the next daemon enables every drive. Returns the old truth."""
+        old = self.truth
+        if self.plant.poll() is None:
+            os.kill(self.plant.pid, signal.SIGTERM)
+        assert self.plant.wait(timeout=30) == 0, self.plant.errors()[-2000:]
+        self.truth = self.tmp / f"truth-{self.plants_started}.npz"
+        self.plants_started += 1
+        self.plant = _spawn_plant(self.ns, self.tmp, self.sock, self.truth)
+        return old
+
+    def fresh_plant(self) -> None:
+        """A plant whose gait has not started (a previous session released it: restart)."""
+        if not self.control({"cmd": "status"})["held"]:
+            self.restart_plant()
 
     def press(self, word: str) -> None:
         with self.cmd.open("a") as fh:
@@ -195,9 +179,10 @@ class Bench:
         """Fresh daemon to running: the drives latched their watchdog while no controller ran,
         so it reports fault; the operator resets, then enables."""
         pos = _wait_log(d, "-> ready", 60, pos)
-        time.sleep(0.3)
-        if "-> fault" in d.errors()[pos:]:
-            pos = self.reset_enable(d, _wait_log(d, "-> fault", 1, pos))
+        # the daemon goes to fault on the drives' fault status: wait for that event, not a time
+        drives = self.control({"cmd": "status"})["drives"]
+        if "-> fault" in d.errors()[pos:] or any(v["status"] == "fault" for v in drives.values()):
+            pos = self.reset_enable(d, _wait_log(d, "-> fault", 10, pos))
         else:
             pos = self._press_until(d, "enable", "ready -> running", pos)
         return pos
@@ -239,6 +224,21 @@ class Bench:
             time.sleep(0.05)
 
 
+def _spawn_plant(ns: NetnsSession, tmp: Path, sock: Path, truth: Path) -> ChildHandle:
+    plant = ns.spawn([*_rt_prefix(), sys.executable, "-m", "plant_emulator.cli", "--config",
+                      str(plant_config(tmp)), "--control", str(sock), "--truth", str(truth)],
+                     name="plant", cwd=str(ROOT))
+    plant.wait_for_output("READY", timeout=60)
+    deadline = time.monotonic() + 10  # the control socket is bound after READY is printed
+    while True:
+        try:
+            if send_control(sock, {"cmd": "status"})["ok"]:
+                return plant
+        except Exception:
+            assert time.monotonic() < deadline, plant.errors()[-2000:]
+            time.sleep(0.05)
+
+
 @pytest.fixture(scope="module")
 def bench(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Bench]:
     if shutil.which("unshare") is None:
@@ -246,13 +246,10 @@ def bench(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Bench]:
     tmp = tmp_path_factory.mktemp("bench")
     cmd = tmp / "panel.cmd"
     cmd.write_text("")
-    sock, listen, truth = tmp / "plant.sock", tmp / "listen.jsonl", tmp / "truth.npz"
+    sock, listen, truth = tmp / "plant.sock", tmp / "listen.jsonl", tmp / "truth-0.npz"
     ns = NetnsSession()
     try:
-        plant = ns.spawn([*_rt_prefix(), sys.executable, "-m", "plant_emulator.cli", "--config",
-                          str(plant_config(tmp)), "--control", str(sock), "--truth", str(truth)],
-                         name="plant", cwd=str(ROOT))
-        plant.wait_for_output("READY", timeout=60)
+        plant = _spawn_plant(ns, tmp, sock, truth)
         peer = ns.spawn([*_rt_prefix(10), sys.executable, str(ROOT / "tests" / "daemon_peers.py"), str(DAEMON_CFG),
                          "--commands", str(cmd), "--out", str(listen)], name="peer", cwd=str(ROOT))
         peer.wait_for_output("READY", timeout=60)
@@ -282,26 +279,31 @@ def _report(name: str, **values: Any) -> None:
 
 # ---- 1. walking --------------------------------------------------------------------------------
 
-# ls_safeguarded also runs here: stable on the lockstep bench (6 of 6 runs), but fragile: armed
-# offline after the robot hung limp for 110 ms, the same pipeline diverges (p_hat -> 1e4 in 0.7 s)
+# Each walk starts on a fresh emulator held at the user's initial posture (start = "on_enable"):
+# the daemon arms on the offline simulator's t = 0 state and the gait starts with the enable.
 @pytest.mark.parametrize("law", ["proposed", "ls_safeguarded"])
 def test_walk_stays_running_and_every_command_is_within_limits(bench: Bench, law: str) -> None:
+    bench.fresh_plant()
     cfg = daemon_config(bench.tmp, f"walk-{law}", law)
     d, stats_path = bench.start_daemon(cfg, f"walk-{law}")
     try:
+        held = bench.control({"cmd": "status"})
+        assert held["held"] and held["t"] == 0.0 and held["gait_start"] is None, held
         pos = bench.arm(d)
         t0 = time.monotonic_ns()
-        plant_t0 = bench.control({"cmd": "status"})["t"]
         time.sleep(WALK_S)
         t1 = time.monotonic_ns()
         status = bench.control({"cmd": "status"})
         emu, plant_t1 = status["stats"], status["t"]
     finally:
         st = bench.stop_daemon(d, stats_path)
+    truth = bench.restart_plant()  # saves this walk's truth; the next test gets a held plant
     trans = st["transitions"]
     k_run = next(k for k, old, new, _ in trans if new == "running")
     after = [t for t in trans if t[0] >= k_run]
     assert after[1][1:] == ["running", "safe_stop", "shutdown"], after  # no fault while walking
+    # the gait started with the enable: at the first SYNC after the enabling commands
+    assert not status["held"] and status["gait_start"]["cycle"] > k_run, (status["gait_start"], k_run)
     cmds = _cmds(bench.records(), t0, t1)
     lim = _limits()
     per_joint = {j: [r for r in cmds if r["j"] == j] for j in lim}
@@ -316,8 +318,9 @@ def test_walk_stays_running_and_every_command_is_within_limits(bench: Bench, law
     first, last = min(r["sync"] for r in cmds), max(r["sync"] for r in cmds)
     sent = st["timing"]["cycles"]
     bus = st["bus"]
-    bench.walk[law] = {"plant_t0": plant_t0, "plant_t1": plant_t1}
-    _report(f"walk {law}", cycles_executed=sent, window_cycles=last - first + 1,
+    bench.walk[law] = {"truth": truth, "plant_t1": plant_t1}
+    _report(f"walk {law}", cycles_executed=sent, window_cycles=last - first + 1, plant_seconds=plant_t1,
+            armed_cycle=k_run, gait_start=status["gait_start"],
             peer_commands_per_joint=cyc, overruns=st["timing"]["overruns"],
             overrun_rate=st["timing"]["overrun_rate"], rate_hz=st["timing"].get("rate_hz"),
             compute_p50_us=st["timing"].get("compute_p50_us"),
@@ -441,8 +444,9 @@ def test_estop_from_the_panel_reaches_the_safe_state(bench: Bench) -> None:
     recs = bench.records(bench.t_start)
     press = next(r for r in recs if r.get("press") == "estop" and r["t"] > 0)
     k_safe = next(k for k, _, new, reason in st["transitions"] if reason == "fault estop")
-    # the panel frame carrying EStop leaves within 10 ms (its period): up to 10 cycles + 3
-    ran = len({r["sync"] for r in recs if "j" in r and press["sync"] < r["sync"] < k_safe})
+    # cycles whose commands reached the bus after the frame carrying EStop left (the peer sends
+    # it at once; kernel receive stamps, so a peer that lags the bus does not misdate them)
+    ran = len({r["sync"] for r in recs if "j" in r and r["t"] >= press["t"] and r["sync"] < k_safe})
     assert k_safe >= press["sync"] and ran <= 10 + 3, (press, k_safe, ran)
     _report("estop", press_cycle=press["sync"], safe_stop_cycle=k_safe, executed_cycles_between=ran)
 
@@ -462,16 +466,20 @@ def test_sigterm_ramps_disables_and_exits_zero(bench: Bench) -> None:
     finally:
         st = bench.stop_daemon(d, stats_path)
     tail = [r for r in bench.records() if "j" in r and r["t"] >= t_sig]
-    modes = [r["mode"] for r in tail]
-    assert 3 in modes and tail[-1]["en"] == 0
-    first_safe = modes.index(3)
-    last_safe = len(modes) - 1 - modes[::-1].index(3)
-    assert all(r["mode"] == 1 for r in tail[:first_safe])
-    assert all(r["en"] == 0 for r in tail[last_safe + 1:]) and last_safe + 1 < len(tail)
-    for j in {r["j"] for r in tail}:
-        ramp = [abs(r["u"]) for r in tail[first_safe:last_safe + 1] if r["j"] == j]
+    assert {r["j"] for r in tail} == set(_limits())
+    t_first_disabled = math.inf
+    for j in _limits():  # each drive's own command sequence (the two buses are read apart)
+        rs = [r for r in tail if r["j"] == j]
+        modes = [r["mode"] for r in rs]
+        assert 3 in modes and rs[-1]["en"] == 0, (j, modes)
+        first_safe = modes.index(3)
+        last_safe = len(modes) - 1 - modes[::-1].index(3)
+        assert all(m == 1 for m in modes[:first_safe]), (j, modes)
+        assert all(m == 3 for m in modes[first_safe:last_safe + 1]), (j, modes)
+        assert all(r["en"] == 0 for r in rs[last_safe + 1:]) and last_safe + 1 < len(rs), (j, modes)
+        ramp = [abs(r["u"]) for r in rs[first_safe:last_safe + 1]]
         assert ramp[-1] <= ramp[0] and all(b <= a + 1e-6 for a, b in zip(ramp, ramp[1:])), (j, ramp)
-    t_first_disabled = tail[last_safe + 1]["t"]
+        t_first_disabled = min(t_first_disabled, rs[last_safe + 1]["t"])
     _report("sigterm", signal_to_first_disabled_ms=(t_first_disabled - t_sig) / 1e6,
             signal_to_last_disabled_ms=(tail[-1]["t"] - t_sig) / 1e6,
             daemon_signal_to_last_disabled_ms=(st["last_disabled_ns"] - st["stop_signal_ns"]) / 1e6)
@@ -479,39 +487,55 @@ def test_sigterm_ramps_disables_and_exits_zero(bench: Bench) -> None:
 
 # ---- 4. agreement with the offline simulator ---------------------------------------------------
 
-def test_walk_agrees_with_the_offline_simulator(bench: Bench) -> None:
+# the offline scenario that runs each law with the daemon's settings (same plant, gait, sensors)
+OFFLINE_SCENARIO = {"proposed": "exo7-known", "ls_safeguarded": "exo7-adaptive"}
+
+
+# Measured (6 module runs, 2 shared cores, another engineer's reliability tests in parallel):
+# aligned start, both laws within 10 % in runs with <= 45 cycles that missed their feedback
+# (proposed: interface ratios 0.997-1.06, q - q0 0.99-1.03; ls_safeguarded: 0.98-1.07, 0.97-1.07
+# on the links above 0.5 Nm); not within it when more cycles missed it (proposed 85-90 missing:
+# interface x1.2-5.2; ls_safeguarded 44 missing with the peer starved: hip_r/knee_r x1.35/1.40).
+# Such a cycle is computed on the previous cycle's feedback, which the offline run never does.
+AGREEMENT_XFAIL = ("bench within 10 % of offline only while few cycles miss their feedback (VM stalls of "
+                   "15-100 ms beyond the 3-period lockstep window): passed in 4 of 6 runs per law; failed with "
+                   "85-90 missing cycles (proposed, interface x1.2-5.2) and 44 (ls_safeguarded, hip_r x1.35)")
+
+
+@pytest.mark.xfail(strict=False, reason=AGREEMENT_XFAIL)
+@pytest.mark.parametrize("law", ["proposed", "ls_safeguarded"])
+def test_walk_agrees_with_the_offline_simulator(bench: Bench, law: str) -> None:
+    """The walk's truth (time from the gait start, which is the enable) against run_law for the
+    same scenario, seed and plant duration: interface moments and the deviation from the user's
+    path (q - q0) RMS per link/joint within 10 %, over t >= SETTLE_S (metrics.compute's settle)."""
     from exo_rt.sim import scenarios
     from exo_rt.sim.metrics import _rms
     from exo_rt.sim.simulator import run_law
     from plant_emulator.truth import load_truth
 
-    walk = bench.walk.get("proposed")
+    walk = bench.walk.get(law)
     if walk is None:
         pytest.skip("needs the walking run of this module")
-    os.kill(bench.plant.pid, signal.SIGTERM)  # the emulator saves its truth at exit
-    assert bench.plant.wait(timeout=30) == 0, bench.plant.errors()[-2000:]
-    tr = load_truth(bench.truth)
-    # the walking session's steps (cycle numbers restart with every daemon: select by plant
-    # time), after 1 s for the arming transient (the robot hung limp before)
-    sel = (tr["t"] >= walk["plant_t0"] + SETTLE_S) & (tr["t"] <= walk["plant_t1"]) & (tr["sync"] >= 0)
-    assert sel.sum() > 1500, sel.sum()  # ~2.4 plant seconds: the lockstep bench runs at ~450 Hz
+    tr = load_truth(walk["truth"])
+    t = tr["t"]
+    sel = (t >= SETTLE_S) & (t <= walk["plant_t1"]) & (tr["sync"] >= 0)
+    assert sel.sum() > 1000, sel.sum()
     hil_f = np.array(_rms(tr["f_true"][sel]))
     hil_dev = np.degrees(np.array(_rms(tr["q"][sel] - tr["q_user"][sel])))
-    sc = scenarios.get(SCENARIO)
-    res = run_law(sc, "proposed", seconds=float(sel.sum()) * sc.dt + SETTLE_S, seed=0, progress=None)
-    t = res.trace.view("t")
-    k0 = int(np.searchsorted(t, SETTLE_S))
+    sc = scenarios.get(OFFLINE_SCENARIO[law])
+    res = run_law(sc, law, seconds=walk["plant_t1"], seed=0, progress=None)
+    assert not res.stopped_early
+    t_off = res.trace.view("t")
+    k0 = int(np.searchsorted(t_off, SETTLE_S))
     off_f = np.array(_rms(res.trace.view("f_true")[k0:]))
     off_dev = np.degrees(np.array(_rms(res.trace.view("q")[k0:] - res.trace.view("q_user")[k0:])))
     _report("presses repeated", count=bench.presses_repeated)
-    _report("agreement", hil_interface_rms=hil_f.round(3).tolist(), offline_interface_rms=off_f.round(3).tolist(),
-            hil_user_dev_rms_deg=hil_dev.round(3).tolist(), offline_user_dev_rms_deg=off_dev.round(3).tolist())
-    # within 10 % of the offline run (per joint, on the joints that carry the walking moments)
+    _report(f"agreement {law}", plant_seconds=walk["plant_t1"], rows=int(sel.sum()),
+            hil_interface_rms=hil_f.round(3).tolist(), offline_interface_rms=off_f.round(3).tolist(),
+            interface_ratio=(hil_f / off_f).round(3).tolist(),
+            hil_user_dev_rms_deg=hil_dev.round(3).tolist(), offline_user_dev_rms_deg=off_dev.round(3).tolist(),
+            user_dev_ratio=(hil_dev / off_dev).round(3).tolist())
+    # within 10 % of the offline run (per joint, on the links that carry the walking moments)
     big = off_f > 0.5
-    if not (np.all(np.abs(hil_f[big] - off_f[big]) <= 0.1 * off_f[big])
-            and np.all(np.abs(hil_dev - off_dev) <= 0.1 * np.maximum(off_dev, 0.05))):
-        pytest.xfail("HIL walking is not yet within 10 % of the offline run (numbers above): the "
-                     "daemon arms mid-gait after the robot hung limp, the offline run at t = 0 on "
-                     "the user's path, and ~1 % of the bench's cycles still miss their feedback")
     assert np.all(np.abs(hil_f[big] - off_f[big]) <= 0.1 * off_f[big]), (hil_f, off_f)
     assert np.all(np.abs(hil_dev - off_dev) <= 0.1 * np.maximum(off_dev, 0.05)), (hil_dev, off_dev)

@@ -16,15 +16,16 @@ from pathlib import Path
 import can
 import pytest
 
+from daemon_peers import bench_plant_toml
 from exo_rt.can.netns import NetnsSession
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = [pytest.mark.netns, pytest.mark.timeout(240)]
 
-# the bench emulator of test_daemon_bench, with watchdogs that tolerate the scheduling gaps of 2
-# cores shared with other test runs: this test is about reproducing the commands, not timing
-PLANT_TOML = ((ROOT / "tests" / "test_daemon_bench.py").read_text().split('PLANT_TOML = """', 1)[1]
-              .split('"""', 1)[0].replace("watchdog_ms = 20.0", "watchdog_ms = 1000.0"))
+# the bench emulator (tests/daemon_peers.py: configs/plant-bench.toml), with watchdogs that
+# tolerate the scheduling gaps of 2 cores shared with other test runs: this test is about
+# reproducing the commands, not timing
+PLANT_TOML = bench_plant_toml(watchdog_ms=1000.0, decimation=10)
 
 
 def daemon_config(tmp: Path, kd: float = 100.0) -> Path:
