@@ -255,24 +255,36 @@ def _posture(a: argparse.Namespace) -> int:
     last_sync = -1
     sync_codec = type(codec)(msgs["SYNC"])
     end = time.monotonic() + 10.0
-    out: dict[str, Any] = {"sent": False}
-    while time.monotonic() < end:
+    out: dict[str, Any] = {"sent": False, "attempts": []}
+    real: dict[str, Any] | None = None
+    # Right after each of the drive's own frames (counter c), ours with c + 1: the daemon uses
+    # ours and then takes the drive's next frame (c + 1) as a REPEATED counter, so the posture
+    # stands in that cycle's measurement. On 2 busy cores ours can still lose a race (land before
+    # the drive's frame c), so 5 in a row; the first affected cycle is the first attempt's.
+    while time.monotonic() < end and len(out["attempts"]) < 5:
         msg = port.recv(0.1)
         if msg is None:
             continue
         if msg.arbitration_id == sync_id:
             last_sync = int(sync_codec.decode(msg.data)["Cycle"])
             continue
-        if len(msg.data) != prof.length or last_sync < 0:
+        if len(msg.data) != prof.length or last_sync < 0 or prof.crc.get(msg.data) != prof.compute_crc(msg.data):
             continue
-        vals = codec.decode(msg.data)
-        vals["Position"] = a.position
-        prot = E2EProtector(prof, first_counter=prof.counter.get(msg.data) + 1)
-        data = prot.protect(codec.encode(vals))
+        c = prof.counter.get(msg.data)
+        if any(x["counter"] == c for x in out["attempts"]):
+            continue  # our own frame, looped back
+        try:
+            vals = codec.decode(msg.data)
+            vals["Position"] = a.position
+            data = E2EProtector(prof, first_counter=c + 1).protect(codec.encode(vals))
+        except Exception:  # not a frame this drive would send: skip it
+            continue
         ok = port.send(can.Message(arbitration_id=fb.frame_id, is_extended_id=False, data=data,
                                    is_fd=True, bitrate_switch=True))
-        out = {"sent": ok, "sync_before": last_sync, "t": time.monotonic_ns(), "status": vals.get("Status")}
-        break
+        out["sent"] = out["sent"] or ok
+        out["attempts"].append({"sync": last_sync, "counter": (c + 1) & prof.counter.mask, "ok": ok})
+        out.setdefault("sync_first", last_sync + 1)  # the next cycle is the first that can use it
+        out["status"] = vals.get("Status")
     Path(a.out).write_text(json.dumps(out))
     print("DONE " + json.dumps(out), flush=True)
     port.shutdown()

@@ -1,0 +1,250 @@
+"""Reliability fault matrix beyond tests/test_daemon_bench.py (issue 7 item 3), real processes.
+
+Daemon + emulator + panel/listener peer in one private namespace (as the bench tests), plus an
+``exo-telemetry echo events`` subscriber on the daemon's Zenoh endpoint (inside the namespace:
+its loopback is the namespace's own) for every case:
+
+* emulator SIGKILLed and restarted: silent nodes -> bus_timeout -> safe state; a reset while the
+  emulator is gone is refused, the daemon stays in fault after the emulator is back, enable alone
+  does nothing; reset + enable recovers;
+* adaptation divergence: ls_safeguarded with p̂(0) = [10, 0.6, 11, 5.1] and ``p_bound`` 12 (the
+  true p is [50, 1, 16, 5.12]): the running estimate drifts over the bound (measured: m_l, 10 ->
+  12.007 after ~16,000 cycles, while h_g·m_l went to 9.9), the law reports ``diverged``; the first
+  crossing cycle comes from the published ``adapt`` samples (1 kHz);
+* joint limit: no config can tighten a joint limit (``joint_limit_margin_rad`` >= 0, one value
+  for every joint) and no emulator scenario comes near one (offline exo7-known, 4 s: knee q >=
+  0.057 rad above its 0 limit, torso within 0.04..0.14 of [-0.35, 0.79]), so the posture beyond
+  the limit is what a drive's encoder reports: one DriveFb_knee_l frame with a valid counter and
+  CRC and Position 2.5 rad (limit 2.094 + margin 0.05), sent by a second sender at SYNC k with the
+  counter the drive uses next (tests/test_reliability_fuzz.py ``posture``).
+
+Detection is counted in cycles the daemon executed (distinct SYNC cycles of the commands the
+independent listener decoded) from the first affected cycle, against the detector's own need
+(1 cycle; bus_timeout: heartbeat_timeout_cycles + 1 SYNCs). No timing asserts.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any, Iterator
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from test_daemon_bench import (DAEMON_CFG, ROOT, Bench, _rt_prefix, _wait_log,  # noqa: E402
+                               daemon_config, plant_config)
+from test_reliability_fuzz import HERE as FUZZ, check_commands, rbench, stop_all  # noqa: E402,F401
+
+pytestmark = [pytest.mark.netns, pytest.mark.slow, pytest.mark.timeout(400)]
+HEARTBEAT = 150  # configs/exo7-bench-fd.toml heartbeat_timeout_cycles
+ZPORT = [47610]
+
+
+def with_telemetry(path: Path, adapt_hz: float = 0.0, extra: str = "") -> tuple[Path, int]:
+    """The daemon config with telemetry on (events; adapt at ``adapt_hz``) on a fresh port."""
+    ZPORT[0] += 1
+    text = path.read_text()
+    tel = ("[telemetry]\nenabled = true\n[telemetry.rates]\nstate = 0.0\n"
+           f"adapt = {adapt_hz}\ntiming = 0.0\nbus = 0.0\nhealth = 2.0\n"
+           f'[telemetry.zenoh]\nlisten = ["tcp/127.0.0.1:{ZPORT[0]}"]\n')
+    text = text.replace("[telemetry]\nenabled = false\n", tel)
+    if extra:
+        text = text.replace("[controller.adaptation]\n", "[controller.adaptation]\n" + extra)
+    path.write_text(text)
+    return path, ZPORT[0]
+
+
+class Echo:
+    """``exo-telemetry echo KEY`` inside the namespace, connected to the daemon's endpoint."""
+
+    def __init__(self, b: Bench, key: str, port: int) -> None:
+        self.h = b.ns.spawn([sys.executable, "-m", "exo_rt.telemetry.cli", "echo", key, "--mode",
+                             "client", "--connect", f"tcp/127.0.0.1:{port}"], name=f"echo-{key}",
+                            cwd=str(ROOT))
+        end = time.monotonic() + 30
+        while "ready" not in self.h.errors():
+            assert self.h.poll() is None and time.monotonic() < end, self.h.errors()[-2000:]
+            time.sleep(0.05)
+
+    def samples(self) -> list[dict]:
+        out = []
+        for line in self.h.output().splitlines():
+            try:
+                out.append(json.loads(line)["sample"])
+            except (json.JSONDecodeError, KeyError):
+                pass
+        return out
+
+    def stop(self) -> None:
+        if self.h.poll() is None:
+            os.kill(self.h.pid, signal.SIGTERM)
+            self.h.wait(timeout=10)
+
+
+def start(b: Bench, cfg: Path, name: str, port: int, keys: tuple[str, ...] = ("events",)):
+    d, stats = b.start_daemon(cfg, name)
+    _wait_log(d, "buses open", 60)  # telemetry is open (and listening) before the buses
+    return d, stats, {k: Echo(b, k, port) for k in keys}
+
+
+def executed_between(recs: list[dict], first: int, k_safe: int) -> int:
+    return len({r["sync"] for r in recs if "j" in r and first <= r["sync"] < k_safe})
+
+
+def check_fault_events(ev: list[dict], fault: str) -> dict:
+    faults = [e for e in ev if e.get("kind") == "fault" and e.get("fault") == fault]
+    assert faults, ev[-10:]
+    trans = [e for e in ev if e.get("kind") == "transition" and e.get("new") == "safe_stop"
+             and e.get("reason") == f"fault {fault}"]
+    assert trans, ev[-10:]
+    return faults[0]
+
+
+def assert_safe_state(st: dict, recs: list[dict], fault: str, first: int, need: int) -> dict:
+    trans = st["transitions"]
+    k_safe = next(k for k, _, new, r in trans if new == "safe_stop" and r == f"fault {fault}")
+    k_fault = next(k for k, old, new, _ in trans if k > k_safe and old == "safe_stop" and new == "fault")
+    # cycle numbers advance by >= 1 per executed cycle, so their span bounds the executed count;
+    # beyond that the listener's records count them (it must have no gap there)
+    span = k_safe - first
+    ran = executed_between(recs, first, k_safe)
+    syncs = sorted({r["sync"] for r in recs if "j" in r and first <= r["sync"] <= k_safe})
+    assert first <= k_safe and (span <= need - 1 + 3 or ran <= need - 1 + 3), (fault, first, k_safe, ran, need)
+    if span > need - 1 + 3:
+        # lockstep: a cycle that waits 3 periods for feedback skips 3-4 cycle numbers
+        gaps = [b - a for a, b in zip(syncs, syncs[1:])]
+        assert syncs and syncs[0] - first <= 20 and max(gaps) <= 20, (syncs[:5], max(gaps))
+    # the listener process can be starved on these 2 shared cores (seen: 3000 cycles missing at a
+    # load average of 8.8); then the daemon's own transitions are the evidence, and it is reported
+    ramp = [r for r in recs if "j" in r and k_safe <= r["sync"] < k_fault and r["j"] == "hip_l"]
+    listener_saw_ramp = bool(ramp)
+    assert all(r["mode"] == 3 for r in ramp), ramp[:3]
+    us = [abs(r["u"]) for r in ramp]
+    assert all(y <= x + 1e-6 for x, y in zip(us, us[1:])), us
+    after = [r for r in recs if "j" in r and k_fault < r["sync"] <= k_fault + 5]
+    assert all(r["en"] == 0 for r in after), after[:3]
+    # recovery: the only way back to running after the fault is reset, then enable
+    back = [(old, new, r) for k, old, new, r in trans if k > k_fault]
+    assert back[:2] == [("fault", "ready", "operator reset"), ("ready", "running", "operator enable")], back
+    return {"first_affected": first, "safe_stop": k_safe, "fault": k_fault, "executed_cycles": ran,
+            "cycle_number_span": span, "need": need, "listener_saw_ramp": listener_saw_ramp,
+            "listener_saw_disabled": bool(after)}
+
+
+def _report(name: str, **values: Any) -> None:
+    print(f"\n[{name}] " + json.dumps(values, default=float))
+
+
+def test_adaptation_divergence_reaches_the_safe_state(rbench: Bench) -> None:
+    b = rbench
+    cfg = daemon_config(b.tmp, "adapt", "ls_safeguarded")
+    text = re.sub(r"(?m)^p_hat0 = .*$", "p_hat0 = [10.0, 0.6, 11.0, 5.1]", cfg.read_text())
+    cfg.write_text(text)
+    cfg, port = with_telemetry(cfg, adapt_hz=1000.0, extra="p_bound = 12.0\n")
+    d, stats_path, echo = start(b, cfg, "adapt", port, ("events", "adapt"))
+    try:
+        pos = b.arm(d)
+        pos = _wait_log(d, "fault adaptation", 30, pos)
+        pos = _wait_log(d, "safe_stop -> fault", 5, pos)
+        b.press("enable")  # enable alone never leaves fault
+        time.sleep(0.4)
+        assert "fault -> " not in d.errors()[pos:]
+        pos = b.reset_enable(d, pos)
+        time.sleep(0.2)
+    finally:
+        st = b.stop_daemon(d, stats_path)
+        time.sleep(0.5)
+        for e in echo.values():
+            e.stop()
+    recs = b.records(b.t_start)
+    check_commands(recs)
+    ad = echo["adapt"].samples()
+    k_run = next(k for k, _, new, _ in st["transitions"] if new == "running")
+    over = [s for s in ad if s["seq"] >= k_run and max(abs(x) for x in s["p_hat"]) > 12.0]
+    assert over, ad[-3:]
+    first = over[0]["seq"]
+    res = assert_safe_state(st, recs, "adaptation", first, need=1)
+    ev = check_fault_events(echo["events"].samples(), "adaptation")
+    before = [s["p_hat"] for s in ad if s["seq"] < first][-1:]
+    _report("adaptation", **res, p_hat_at_crossing=over[0]["p_hat"], p_hat_before=before,
+            event=ev, adapt_samples=len(ad))
+
+
+def test_joint_limit_posture_reaches_the_safe_state(rbench: Bench) -> None:
+    b = rbench
+    cfg, port = with_telemetry(daemon_config(b.tmp, "jlimit", "proposed"))
+    d, stats_path, echo = start(b, cfg, "jlimit", port)
+    try:
+        pos = b.arm(d)
+        time.sleep(0.5)
+        out = b.tmp / "posture.json"
+        h = b.ns.spawn([*_rt_prefix(5), sys.executable, str(FUZZ), "posture", str(cfg), "--joint", "knee_l",
+                        "--position", "2.5", "--out", str(out)], name="posture", cwd=str(ROOT))
+        assert h.wait(timeout=60) == 0, h.errors()[-2000:]
+        inj = json.loads(out.read_text())
+        assert inj["sent"], inj
+        pos = _wait_log(d, "fault limit", 10, pos)
+        pos = _wait_log(d, "safe_stop -> fault", 5, pos)
+        time.sleep(0.3)
+        pos = b.reset_enable(d, pos)
+        time.sleep(0.3)
+    finally:
+        st = b.stop_daemon(d, stats_path)
+        time.sleep(0.5)
+        for e in echo.values():
+            e.stop()
+    recs = b.records(b.t_start)
+    check_commands(recs)
+    # the frame left after the injector saw SYNC sync_before: the first cycle that can use it
+    res = assert_safe_state(st, recs, "limit", inj["sync_first"], need=1)
+    ev = check_fault_events(echo["events"].samples(), "limit")
+    _report("joint limit", **res, injected=inj, event=ev, e2e_errors=st["e2e_errors"])
+
+
+def test_emulator_killed_and_restarted(rbench: Bench) -> None:
+    b = rbench
+    cfg, port = with_telemetry(daemon_config(b.tmp, "kill", "proposed"))
+    d, stats_path, echo = start(b, cfg, "kill", port)
+    try:
+        pos = b.arm(d)
+        time.sleep(0.5)
+        t_kill = time.monotonic_ns()
+        b.plant.kill()  # SIGKILL: no goodbye frame, no truth file
+        pos = _wait_log(d, "fault bus_timeout", 20, pos)
+        pos = _wait_log(d, "safe_stop -> fault", 5, pos)
+        b.press("reset")  # refused: the nodes are still silent
+        time.sleep(0.5)
+        assert "fault -> ready" not in d.errors()[pos:]
+        assert "reset refused" in d.errors()[pos:]
+        plant = b.ns.spawn([*_rt_prefix(), sys.executable, "-m", "plant_emulator.cli", "--config",
+                            str(plant_config(b.tmp)), "--control", str(b.sock)], name="plant2",
+                           cwd=str(ROOT))
+        plant.wait_for_output("READY", timeout=60)
+        b.plant = plant
+        time.sleep(1.5)  # nodes are back: the daemon stays in fault by itself
+        assert "fault -> ready" not in d.errors()[pos:]
+        b.press("enable")
+        time.sleep(0.4)
+        assert "fault -> " not in d.errors()[pos:]
+        pos = b.reset_enable(d, pos)
+        time.sleep(0.5)
+    finally:
+        st = b.stop_daemon(d, stats_path)
+        time.sleep(0.5)
+        for e in echo.values():
+            e.stop()
+    recs = b.records(b.t_start)
+    check_commands(recs)
+    first = min(r["sync"] for r in recs if "j" in r and r["t"] > t_kill)
+    res = assert_safe_state(st, recs, "bus_timeout", first, need=HEARTBEAT + 1)
+    ev = check_fault_events(echo["events"].samples(), "bus_timeout")
+    silent = re.search(r"silent nodes .*", d.errors())
+    _report("emulator killed", **res, event=ev, daemon_log=silent.group(0)[:300] if silent else None,
+            emulator_status=b.control({"cmd": "status"})["stats"]["sync_steps"])
