@@ -19,6 +19,14 @@ from exo_rt.bench.tomlwrite import dumps
 from exo_rt.bench.transport import Transport
 
 ROOT = Path(__file__).resolve().parents[2]
+# Lockstep, as tests/test_daemon_bench.py runs the comparison: this VM deschedules processes for
+# 15-100 ms several times a second (docs/daemon.md, bench). The loop waits up to 3 periods for
+# the cycle's complete feedback instead of computing on stale data, the emulator follows SYNC
+# through a stall instead of free-running after 3 periods, and its drives' watchdog outlasts one.
+# The emulator's start mode comes from configs/plant-bench.toml (start = "on_enable").
+COLLECT_FRACTION = 3.0
+PLANT_FREE_RUN_AFTER_PERIODS = 200.0
+DRIVE_WATCHDOG_MS = 250.0
 DAEMON_BASE = ROOT / "configs" / "exo7-bench-fd.toml"
 PLANT_BASE = ROOT / "configs" / "plant-bench.toml"
 
@@ -56,12 +64,16 @@ def daemon_doc(base: dict[str, Any], base_dir: Path, t: Transport, can_log: Path
                   "multicast_scouting": False},
     }
     doc.pop("recording", None)  # CAN logs come from the bench's tap process (exo_rt.bench.canlog)
+    doc.setdefault("loop", {})["collect_fraction"] = COLLECT_FRACTION
     return doc
 
 
 def plant_doc(base: dict[str, Any], t: Transport, seed: int) -> dict[str, Any]:
     doc = copy.deepcopy(base)
-    doc.setdefault("emulator", {})["seed"] = seed
+    emu = doc.setdefault("emulator", {})
+    emu["seed"] = seed
+    emu["free_run_after_periods"] = PLANT_FREE_RUN_AFTER_PERIODS
+    doc.setdefault("drives", {})["watchdog_ms"] = DRIVE_WATCHDOG_MS
     doc["truth"] = {"decimation": 1}  # metrics need every cycle (RMS over the run)
     doc["bus"] = [copy.deepcopy(b) for b in t.buses]
     for b in doc["bus"]:

@@ -5,6 +5,14 @@ metrics: ``exo_rt.sim.metrics.compute`` on a Trace built from the truth (q, q0, 
 moments, delivered torque, true load) and the daemon's telemetry (q_d, e, desired/applied
 command, p̂), over the cycles the controller was running; time 0 is the enable, so the
 ``settle_seconds`` the offline metrics skip after the start are skipped after the enable here.
+The bench emulator starts with ``[scenario] start = "on_enable"`` (configs/plant-bench.toml): held
+at the user's initial posture until the daemon enables every drive, then the gait from physics
+t = 0, the offline run's start; the offline run covers the same physics seconds (the lockstep
+bench runs slower than the wall clock).
+
+``success``: the run completed, the comparison is within the tolerance and ``bus.frames_lost``
+(the daemon's missing feedback slots + commands the emulator did not count) is 0;
+``success_problems`` says which of these failed.
 The state key is published below the control rate (configs.py), so the trace holds the cycles
 with a state sample; RMS values are over those cycles.
 """
@@ -291,9 +299,11 @@ def build(rec: Any, opts: Any, *, offline: bool = True, figures: bool = True) ->
         metrics = _guard(errors, "metrics", metrics_from_files, rec.truth, rec.mcap, window, rec.configs.law)
     walked = round(float(rec.walk_seconds), 3)
     off = None
+    # the physics seconds the bench walked (its trace's time axis starts at the enable)
+    plant_seconds = float(metrics["seconds_simulated"]) if metrics else walked
     if offline and walked > 0:
         off = _guard(errors, "offline", offline_metrics, opts.scenario, rec.configs.law,
-                     max(walked, 1.5), opts.seed)
+                     max(plant_seconds, 1.5), opts.seed)
     logs = {p.stem.split("-", 1)[1]: p for p in sorted((out / "can").glob("bus-*.blf"))}
     from exo_rt.bench.configs import _load
     dbcs = [Path(p) for p in _load(rec.configs.daemon).get("can", {}).get("dbc", [])]
@@ -312,14 +322,24 @@ def build(rec: Any, opts: Any, *, offline: bool = True, figures: bool = True) ->
     faults = [{"cycle": k, "from": a, "to": b, "reason": why} for k, a, b, why in transitions
               if b in ("safe_stop", "fault") and not (a == "safe_stop" and b == "fault")
               and first_run is not None and k >= first_run]
+    complete = rec.phase == "done" and not rec.failures and not errors and not faults
+    comparison = compare(metrics, off) if metrics and off else None
+    problems = []
+    if not complete:
+        problems.append("run not complete (phase, failures, report errors or faults)")
+    if not (comparison and comparison["within_tolerance"]):
+        problems.append("bench metrics not within the tolerance of the offline run")
+    if bus is None or bus.get("frames_lost") != 0:
+        problems.append(f"frames lost: {None if bus is None else bus.get('frames_lost')}")
     report: dict[str, Any] = {
         "transport": {**rec.transport.to_report(), **rec.launcher_identity},
-        "seconds": {"requested": opts.seconds, "walked": walked},
+        "success": not problems, "success_problems": problems,
+        "seconds": {"requested": opts.seconds, "walked": walked, "plant": round(plant_seconds, 3)},
         "scenario": opts.scenario, "seed": opts.seed, "law": rec.configs.law,
-        "complete": rec.phase == "done" and not rec.failures and not errors and not faults,
+        "complete": complete,
         "phase_reached": rec.phase, "stopped_by": rec.stopped_by,
         "metrics": metrics, "offline": off,
-        "comparison": compare(metrics, off) if metrics and off else None,
+        "comparison": comparison,
         "timing": timing_from_stats(stats),
         "bus": bus,
         "faults": faults,

@@ -8,7 +8,8 @@ second, stops everything and writes DIR/report.json, figures/, can/, telemetry.m
 Ctrl+C (or SIGTERM) at any point stops every process in order and still writes the report of what
 ran. A second Ctrl+C skips the orderly stop: the processes are killed and the namespace goes.
 
-Exit codes: 0 the run completed, 1 a process failed or the report is incomplete, 2 bad arguments,
+Exit codes: 0 success (the run completed, within 10 % of the offline run, no frame lost: report
+``success``), 1 a process failed, the report is incomplete or not a success, 2 bad arguments,
 130 stopped by Ctrl+C/SIGTERM (report written).
 """
 
@@ -97,7 +98,8 @@ def _progress_line(doc: dict[str, Any], elapsed: float, total: float) -> str:
 
 def _summary(rep: dict[str, Any]) -> str:
     lines = [f"transport {rep['transport']['kind']}; walked {rep['seconds']['walked']:.1f} s; "
-             f"complete {rep['complete']}"]
+             f"complete {rep['complete']}; success {rep['success']}"
+             + (f" ({'; '.join(rep['success_problems'])})" if rep["success_problems"] else "")]
     m, c, t, b = rep.get("metrics"), rep.get("comparison"), rep.get("timing") or {}, rep.get("bus") or {}
     if m:
         lines.append(f"  {m['law']}: stable {m['stable']}, interface RMS max "
@@ -156,4 +158,4 @@ def run(args: argparse.Namespace) -> int:
     print(f"report: {opts.out / 'report.json'}")
     if stop:
         return 130
-    return 0 if rep["complete"] else 1
+    return 0 if rep["success"] else 1
