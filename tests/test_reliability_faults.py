@@ -118,9 +118,12 @@ def assert_safe_state(st: dict, recs: list[dict], fault: str, first: int, need: 
     syncs = sorted({r["sync"] for r in recs if "j" in r and first <= r["sync"] <= k_safe})
     assert first <= k_safe and (span <= need - 1 + 3 or ran <= need - 1 + 3), (fault, first, k_safe, ran, need)
     if span > need - 1 + 3:
-        # lockstep: a cycle that waits 3 periods for feedback skips 3-4 cycle numbers
+        # lockstep: a cycle that waits 3 periods for feedback skips 3-4 cycle numbers; a starved
+        # listener misses more (seen: 62 numbers, ~15 cycles, at a load average of 8); beyond 100
+        # the count would say too little to be a measurement
         gaps = [b - a for a, b in zip(syncs, syncs[1:])]
-        assert syncs and syncs[0] - first <= 20 and max(gaps) <= 20, (syncs[:5], max(gaps))
+        assert syncs and syncs[0] - first <= 100 and max(gaps) <= 100, (syncs[:5], max(gaps))
+    max_gap = max([b - a for a, b in zip(syncs, syncs[1:])] or [0])
     # the listener process can be starved on these 2 shared cores (seen: 3000 cycles missing at a
     # load average of 8.8); then the daemon's own transitions are the evidence, and it is reported
     ramp = [r for r in recs if "j" in r and k_safe <= r["sync"] < k_fault and r["j"] == "hip_l"]
@@ -134,7 +137,7 @@ def assert_safe_state(st: dict, recs: list[dict], fault: str, first: int, need: 
     back = [(old, new, r) for k, old, new, r in trans if k > k_fault]
     assert back[:2] == [("fault", "ready", "operator reset"), ("ready", "running", "operator enable")], back
     return {"first_affected": first, "safe_stop": k_safe, "fault": k_fault, "executed_cycles": ran,
-            "cycle_number_span": span, "need": need, "listener_saw_ramp": listener_saw_ramp,
+            "cycle_number_span": span, "need": need, "listener_max_gap": max_gap, "listener_saw_ramp": listener_saw_ramp,
             "listener_saw_disabled": bool(after)}
 
 
