@@ -116,13 +116,19 @@ def test_bad_configs_send_nothing(tmp_path: Path, netns_session) -> None:
     runner = tmp_path / "run_all.py"
     runner.write_text(
         "import subprocess, sys\n"
-        "codes = [subprocess.run([sys.executable, '-m', 'exo_rt.cli', 'run', '--config', c],"
-        " capture_output=True).returncode for c in sys.argv[1:]]\n"
+        "def code(c):\n"
+        "    # a config that is (wrongly) accepted would run for ever: bound it, never leak it\n"
+        "    try:\n"
+        "        return subprocess.run([sys.executable, '-m', 'exo_rt.cli', 'run', '--config', c],"
+        " capture_output=True, timeout=30).returncode\n"
+        "    except subprocess.TimeoutExpired:\n"
+        "        return 'RAN'\n"
+        "codes = [code(c) for c in sys.argv[1:]]\n"
         "print('CODES', *codes, flush=True)\n")
     # one interpreter per config, as the service would start; the import cost dominates
     h = netns_session.spawn([sys.executable, str(runner), *map(str, cfgs[:8])], name="runs")
     assert h.wait(timeout=120) == 0
-    codes = [int(c) for c in h.output().split("CODES")[1].split()]
-    assert codes and all(c == 2 for c in codes), codes
+    codes = h.output().split("CODES")[1].split()
+    assert codes and all(c == "2" for c in codes), codes
     rx.kill()
     assert "SEEN" not in rx.output() or "SEEN 0" in rx.output()
