@@ -23,7 +23,7 @@ BAD = [
     ("rate_negative", lambda s: s.replace("rate_hz = 1000", "rate_hz = -5"), "loop.rate_hz"),
     ("rate_string", lambda s: s.replace("rate_hz = 1000", 'rate_hz = "fast"'), "loop.rate_hz"),
     ("rate_vs_dbc", lambda s: s.replace("rate_hz = 1000", "rate_hz = 500"), "loop.rate_hz"),
-    ("collect_fraction", lambda s: s.replace("collect_fraction = 0.6", "collect_fraction = 6.0"), "loop.collect_fraction"),
+    ("collect_fraction", lambda s: s.replace("collect_fraction = 0.6", "collect_fraction = 600.0"), "loop.collect_fraction"),
     ("gc_freeze_type", lambda s: s.replace("gc_freeze = true", "gc_freeze = 1"), "loop.gc_freeze"),
     ("model", lambda s: s.replace('name = "exo7"', 'name = "bleex"'), "model.name"),
     ("dbc_missing_file", lambda s: s.replace("exo7_fd.dbc", "nope.dbc"), "can.dbc"),

@@ -21,10 +21,11 @@ from exo_rt.bench.transport import Transport
 ROOT = Path(__file__).resolve().parents[2]
 # Lockstep, as tests/test_daemon_bench.py runs the comparison: this VM deschedules processes for
 # 15-100 ms several times a second (docs/daemon.md, bench). The loop waits up to 3 periods for
-# the cycle's complete feedback instead of computing on stale data, the emulator follows SYNC
+# the cycle's complete feedback instead of computing on stale data (up to 50 periods: the
+# measured stalls reach 100 ms, and 3 or 5 periods still left 5,050 / 1,212 feedback slots missed), the emulator follows SYNC
 # through a stall instead of free-running after 3 periods, and its drives' watchdog outlasts one.
 # The emulator's start mode comes from configs/plant-bench.toml (start = "on_enable").
-COLLECT_FRACTION = 3.0
+COLLECT_FRACTION = 50.0  # lockstep: wait up to 50 periods for the cycle's complete feedback
 PLANT_FREE_RUN_AFTER_PERIODS = 200.0
 DRIVE_WATCHDOG_MS = 250.0
 DAEMON_BASE = ROOT / "configs" / "exo7-bench-fd.toml"

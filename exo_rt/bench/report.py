@@ -321,6 +321,7 @@ def build(rec: Any, opts: Any, *, offline: bool = True, figures: bool = True) ->
     first_run = next((k for k, _a, b, _w in transitions if b == "running"), None)
     faults = [{"cycle": k, "from": a, "to": b, "reason": why} for k, a, b, why in transitions
               if b in ("safe_stop", "fault") and not (a == "safe_stop" and b == "fault")
+              and why != "shutdown"  # the bench's own orderly stop (SIGTERM ramp), not a fault
               and first_run is not None and k >= first_run]
     complete = rec.phase == "done" and not rec.failures and not errors and not faults
     comparison = compare(metrics, off) if metrics and off else None

@@ -256,7 +256,7 @@ def _loop(t: _T) -> LoopSettings:
     # > 1 only for an emulated plant that steps once per SYNC (bench lockstep): the loop then
     # waits up to that many periods for the complete feedback and skips deadlines instead of
     # computing on one-cycle-old data; on a real robot the plant does not wait
-    frac = t.num("collect_fraction", 0.6, lo=0.05, hi=5.0)
+    frac = t.num("collect_fraction", 0.6, lo=0.05, hi=100.0)
     return LoopSettings(rate, frac, t.bool("gc_freeze", True), t.int("watchdog_every", 100, lo=1),
                         t.int("stats_window", 60000, lo=100))
 
