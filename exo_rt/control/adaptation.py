@@ -219,7 +219,7 @@ def _diverged(p: FloatArray, eps: FloatArray, p_bound: float, eps_bound: float) 
     return eps.size > 0 and bool(np.abs(eps).max() > eps_bound)
 
 
-def _rref(a: FloatArray, tol: float) -> FloatArray:
+def rref(a: FloatArray, tol: float = 1e-9) -> FloatArray:
     """Reduced row echelon form (partial pivoting); rows below the rank are dropped."""
     r = a.astype(np.float64, copy=True)
     rows, cols = r.shape
@@ -461,7 +461,7 @@ class LSAdaptation:
         if rank == 0:
             return np.zeros((0, self.n_p))
         _, _, vt = np.linalg.svd(self.info)
-        return _rref(vt[:rank], tol=1e-9)
+        return rref(vt[:rank], tol=1e-9)
 
     def identified_combinations(self) -> list[str]:
         """Readable identified combinations, e.g. ['j_l + h_g^2 m_l', 'h_g m_l'] for exo7."""

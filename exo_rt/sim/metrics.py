@@ -32,6 +32,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from exo_rt.control.adaptation import rref  # the excitation monitor's own reduction
 from exo_rt.sim.trace import Trace
 
 PARAM_NAMES = ("m_l", "j_l", "h_g m_l", "h_g^2 m_l")
@@ -39,26 +40,6 @@ RANGE_MARGIN_RAD = 0.1
 EFFORT_FACTOR = 2.0
 RECONVERGE_TOL = 0.05
 COND_SINGULAR = 1e6
-
-
-def rref(a: np.ndarray, tol: float = 1e-9) -> np.ndarray:
-    """Reduced row echelon form with partial pivoting; zero rows dropped."""
-    r = np.array(a, dtype=np.float64)
-    rows, cols = r.shape
-    lead = 0
-    for col in range(cols):
-        if lead >= rows:
-            break
-        piv = lead + int(np.argmax(np.abs(r[lead:, col])))
-        if abs(r[piv, col]) <= tol:
-            continue
-        r[[lead, piv]] = r[[piv, lead]]
-        r[lead] /= r[lead, col]
-        for i in range(rows):
-            if i != lead:
-                r[i] -= r[i, col] * r[lead]
-        lead += 1
-    return r[:lead]
 
 
 def identified_basis(trace: Trace, robot: Any, every: int = 10, rtol: float = 1e-6) -> np.ndarray:
