@@ -187,13 +187,23 @@ def test_joint_limit_posture_reaches_the_safe_state(rbench: Bench) -> None:
     try:
         pos = b.arm(d)
         time.sleep(0.5)
-        out = b.tmp / "posture.json"
-        h = b.ns.spawn([*_rt_prefix(5), sys.executable, str(FUZZ), "posture", str(cfg), "--joint", "knee_l",
-                        "--position", "2.5", "--out", str(out)], name="posture", cwd=str(ROOT))
-        assert h.wait(timeout=60) == 0, h.errors()[-2000:]
-        inj = json.loads(out.read_text())
-        assert inj["sent"], inj
-        pos = _wait_log(d, "fault limit", 10, pos)
+        # Each injection sends 5 forged frames right after the drive's own; on 2 busy cores all 5
+        # can still lose the race to the drive's next frame (seen once in CI-like runs), so a
+        # fresh injection is made (up to 3); detection is counted from the injection that acted.
+        for attempt in range(3):
+            out = b.tmp / f"posture{attempt}.json"
+            h = b.ns.spawn([*_rt_prefix(5), sys.executable, str(FUZZ), "posture", str(cfg), "--joint",
+                            "knee_l", "--position", "2.5", "--out", str(out)],
+                           name=f"posture{attempt}", cwd=str(ROOT))
+            assert h.wait(timeout=60) == 0, h.errors()[-2000:]
+            inj = json.loads(out.read_text())
+            assert inj["sent"], inj
+            try:
+                pos = _wait_log(d, "fault limit", 4, pos)
+                break
+            except AssertionError:
+                if attempt == 2:
+                    raise
         pos = _wait_log(d, "safe_stop -> fault", 5, pos)
         time.sleep(0.3)
         pos = b.reset_enable(d, pos)

@@ -230,7 +230,9 @@ def bus_from_logs(logs: dict[str, Path], dbc_paths: list[Path], loads: dict[str,
     # the endpoints' view: commands the emulator did not count + feedback slots the daemon missed;
     # the tap's own gaps stay apart (a starved tap loses frames the daemon got)
     out["tap_frames_lost"] = out.pop("frames_lost")
-    missing = ((stats or {}).get("bus") or {}).get("missing_per_slot") or {}
+    sbus = (stats or {}).get("bus") or {}
+    # from the moment every node was alive (misses while nodes start are not lost frames)
+    missing = sbus.get("missing_per_slot_since_alive", sbus.get("missing_per_slot")) or {}
     out["feedback_missing_at_daemon"] = int(sum(missing.values()))
     out["frames_lost"] = (cmds_lost or 0) + out["feedback_missing_at_daemon"]
     out["load"] = {b: v["load"] for b, v in out["per_bus"].items()}
@@ -312,6 +314,8 @@ def build(rec: Any, opts: Any, *, offline: bool = True, figures: bool = True) ->
     if bus is not None and stats:
         bus["daemon_e2e_errors"] = int(sum(stats.get("e2e_errors") or []))
         bus["daemon_missing_per_slot"] = (stats.get("bus") or {}).get("missing_per_slot")
+        bus["daemon_missing_per_slot_since_alive"] = (stats.get("bus") or {}).get(
+            "missing_per_slot_since_alive")
         bus["daemon_late_frames"] = (stats.get("bus") or {}).get("late_frames")
     if figures and rec.mcap is not None and rec.mcap.is_file():
         from exo_rt.telemetry.plot import plot_recording

@@ -94,6 +94,7 @@ class Daemon:
         self.stop_signal_ns = 0
         self.last_disabled_ns = 0
         self.transitions: list[tuple[int, str, str, str]] = []
+        self._nodes_alive_marked = False
 
     # ---- set-up helpers -------------------------------------------------------------------
     def _dbc_setpoint_range(self) -> list[float]:
@@ -354,6 +355,9 @@ class Daemon:
         old, new = act.transition
         fault = self.lifecycle.fault
         self.transitions.append((k, old.name.lower(), new.name.lower(), act.reason))
+        if old is State.WAITING and new is State.READY and not self._nodes_alive_marked:
+            self.hw.mark_nodes_alive()
+            self._nodes_alive_marked = True
         level = logging.WARNING if new in (State.FAULT, State.SAFE_STOP) and fault is not Fault.NONE else logging.INFO
         log.log(level, "cycle %d: %s -> %s (%s)", k, old.name.lower(), new.name.lower(), act.reason)
         if new is State.FAULT or (new is State.SAFE_STOP and fault is not Fault.NONE):

@@ -198,6 +198,8 @@ class HardwareInterface:
         # arrived within its window, per slot the cycles it missed / its frames that came late
         self.frames_hist = np.zeros(slots + 2, dtype=np.int64)
         self.slot_missing = np.zeros(max(slots, 1), dtype=np.int64)
+        # misses before every node was alive are nodes still starting, not lost frames
+        self.slot_missing_at_alive = np.zeros(max(slots, 1), dtype=np.int64)
         self.slot_late = np.zeros(max(slots, 1), dtype=np.int64)
         self.slot_names = [""] * max(slots, 1)
         for fid, rx in self._rx.items():
@@ -349,6 +351,10 @@ class HardwareInterface:
         self._bus_events()
         return ms
 
+    def mark_nodes_alive(self) -> None:
+        """Every node has been heard: feedback missing from now on counts as lost."""
+        np.copyto(self.slot_missing_at_alive, self.slot_missing)
+
     def _on_frame(self, msg: can.Message, k: int, win: np.ndarray, late: bool = False) -> int:
         """1 if the frame completes one more per-cycle slot of cycle ``k``, 0 if usable otherwise,
         -1 if not usable. ``late``: stored (newest data) but counts for no cycle's completeness."""
@@ -414,6 +420,8 @@ class HardwareInterface:
             "expected_per_cycle": self.n_expected,
             "late_frames": self.late_frames,
             "missing_per_slot": dict(zip(self.slot_names, self.slot_missing.tolist())),
+            "missing_per_slot_since_alive": dict(zip(
+                self.slot_names, (self.slot_missing - self.slot_missing_at_alive).tolist())),
             "late_per_slot": dict(zip(self.slot_names, self.slot_late.tolist())),
             "kernel_filter": self.filtered,
             "rx_accounting": {"recv_failed": {p.config.name: p.stats.recv_failed for p in self.ports}, "e2e_nodes": {str(n): vars(c) for n, c in self.checker.counters.items()}},
