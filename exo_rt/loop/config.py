@@ -407,6 +407,13 @@ def _controller(t: _T, robot: Any, rate_hz: float) -> ControllerSettings:
     return ControllerSettings(law, q0, dict(imp), adapt, p)
 
 
+def _user_motion_defaults() -> Any:
+    # the filter's own defaults, so the config and UserMotionSettings cannot drift apart
+    from exo_rt.control.estimation import UserMotionSettings
+
+    return UserMotionSettings()
+
+
 _USER_MOTION_KEYS = ("enabled", "angle_noise", "rate_noise", "accel_noise", "jerk",
                      "predict_samples")
 
@@ -416,11 +423,11 @@ def _estimation(t: _T, rate_hz: float) -> EstimationSettings:
     nyq = rate_hz / 2.0
     mode = t.str("mode", "difference", choices=("difference", "filter"))
     u = t.sub("user_motion", _USER_MOTION_KEYS)
-    um: dict[str, Any] = {"enabled": u.bool("enabled", True)}
-    for k, default in (("angle_noise", 5e-3), ("rate_noise", 1e-2), ("accel_noise", 0.5),
-                       ("jerk", 300.0)):
-        um[k] = u.num(k, default, lo=0.0, lo_open=True)
-    um["predict_samples"] = u.int("predict_samples", 1, lo=0, hi=50)
+    d = _user_motion_defaults()
+    um: dict[str, Any] = {"enabled": u.bool("enabled", d.enabled)}
+    for k in ("angle_noise", "rate_noise", "accel_noise", "jerk"):
+        um[k] = u.num(k, getattr(d, k), lo=0.0, lo_open=True)
+    um["predict_samples"] = u.int("predict_samples", d.predict_samples, lo=0, hi=50)
     return EstimationSettings(vel, t.num("cutoff_hz", 40.0, lo=0.0, hi=nyq, lo_open=True),
                               t.num("zeta", 0.7, lo=0.0, hi=10.0, lo_open=True), mode, um)
 
