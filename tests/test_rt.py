@@ -3,12 +3,14 @@ and with impossible settings (each reported as a line, never raised)."""
 
 from __future__ import annotations
 
+import atexit
 import json
 import os
 import resource
 import shutil
 import subprocess
 import sys
+import tempfile
 import textwrap
 
 import pytest
@@ -17,12 +19,31 @@ from exo_rt.loop.rt import apply_realtime, check_rt_table
 
 # The child applies and reports; the launcher prefix decides its privileges: util-linux `setpriv`
 # drops to an unprivileged uid with only the capabilities the unit grants, `prlimit` sets rlimits.
+# rt.py uses only the standard library; the child loads a world-readable copy of it, because the
+# checkout itself may sit in a folder the unprivileged uid cannot enter (e.g. a 0700 mktemp dir).
 CHILD = textwrap.dedent("""
-    import json, sys
-    from exo_rt.loop.rt import apply_realtime, describe_realtime
-    problems = apply_realtime(json.loads(sys.argv[1]))
-    print(json.dumps({"problems": problems, "now": describe_realtime()}))
+    import importlib.util, json, sys
+    spec = importlib.util.spec_from_file_location("exo_rt_rt", sys.argv[2])
+    rt = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(rt)
+    problems = rt.apply_realtime(json.loads(sys.argv[1]))
+    print(json.dumps({"problems": problems, "now": rt.describe_realtime()}))
 """)
+
+
+def _readable_rt_copy() -> str:
+    import exo_rt.loop.rt as rt_module
+
+    folder = tempfile.mkdtemp(prefix="exo-rt-rt-")
+    atexit.register(shutil.rmtree, folder, True)
+    os.chmod(folder, 0o755)
+    dst = os.path.join(folder, "rt.py")
+    shutil.copyfile(rt_module.__file__, dst)
+    os.chmod(dst, 0o644)
+    return dst
+
+
+RT_COPY = _readable_rt_copy()
 
 NOBODY = 65534
 
@@ -36,7 +57,7 @@ def unprivileged(caps: str = "-all", **limits: str) -> list[str]:
 
 
 def run_child(rt: dict, prefix: list[str] | None = None) -> dict:
-    res = subprocess.run([*(prefix or []), sys.executable, "-c", CHILD, json.dumps(rt)],
+    res = subprocess.run([*(prefix or []), sys.executable, "-c", CHILD, json.dumps(rt), RT_COPY],
                          capture_output=True, text=True, timeout=60, cwd="/")
     assert res.returncode == 0, res.stderr
     return json.loads(res.stdout)
