@@ -141,6 +141,10 @@ def test_short_bench_run_writes_the_report_and_leaves_nothing(tmp_path: Path) ->
     for key in ("load", "frames_sent", "frames_received", "frames_lost", "e2e_errors"):
         assert key in bus
     assert set(bus["per_bus"]) == {"left", "right"} and bus["frames_sent"] > 1000
+    # lost = sent and never received, at either end; late feedback is reported apart
+    parts = (bus["commands_lost"], bus["feedback_lost_at_daemon"], bus["syncs_lost"])
+    assert None not in parts and bus["frames_lost"] == sum(parts)
+    assert bus["tap_frames_lost"] is not None and rep["timing"]["cycles_feedback_incomplete"] is not None
     assert isinstance(rep["faults"], list)
     files = rep["files"]
     assert Path(files["truth"]).is_file() and Path(files["telemetry"]).is_file()

@@ -10,9 +10,18 @@ at the user's initial posture until the daemon enables every drive, then the gai
 t = 0, the offline run's start; the offline run covers the same physics seconds (the lockstep
 bench runs slower than the wall clock).
 
-``success``: the run completed, the comparison is within the tolerance and ``bus.frames_lost``
-(the daemon's missing feedback slots + commands the emulator did not count) is 0;
-``success_problems`` says which of these failed.
+``success``: the run completed, the comparison is within the tolerance, ``bus.frames_lost`` is 0
+and the CAN log is complete (``bus.tap_frames_lost`` 0); ``success_problems`` says which failed.
+
+A frame is lost when it was sent and its receiver never got it: ``bus.frames_lost`` = commands
+the emulator did not count (DriveCmd frames in the CAN log minus the emulator's receive counters)
++ feedback the daemon never got (E2E counter gaps in its per-node receive accounting) + SYNCs the
+emulator never stepped on (cycles the daemon ran minus the emulator's SYNC steps). A frame that
+arrives after its cycle's collection window is late, not lost: it is taken in the next cycle
+(counted in ``bus.feedback_late_slots`` and ``timing.cycles_feedback_incomplete``, the cycles
+whose controller step ran on one-cycle-old data for some slot). The tap's own gaps
+(``tap_frames_lost``) say whether the CAN log is complete; SYNC is left out of them because its
+counter is the cycle number, which jumps over the deadlines an overrun skips.
 The state key is published below the control rate (configs.py), so the trace holds the cycles
 with a state sample; RMS values are over those cycles.
 """
@@ -31,7 +40,8 @@ TIMING_KEYS = {"rate_hz": "rate_hz", "period_jitter_p99_us": "jitter_p99_us",
                "overrun_ratio": "overrun_rate"}
 # Two senders share the panel counter on purpose (ctl jumps ahead of the heartbeat:
 # exo_rt.loop.operator), so its counter gaps are not losses.
-NOT_COUNTED_FOR_LOSS = ("Panel",)
+NOT_COUNTED_FOR_LOSS = ("Panel", "SYNC")
+PANEL_NODE = 1  # exo_rt.loop.hardware.PANEL_NODE: its counter gaps are not losses either
 
 
 def _json_load(path: Path | None) -> dict[str, Any] | None:
@@ -169,6 +179,10 @@ def timing_from_stats(stats: dict[str, Any] | None) -> dict[str, Any]:
     t = stats.get("timing", {})
     out = {k: t.get(src) for k, src in TIMING_KEYS.items()}
     out["cycles"], out["overruns"] = t.get("cycles"), t.get("overruns")
+    hist = ((stats.get("bus") or {}).get("frames_per_cycle_hist"))
+    need = (stats.get("bus") or {}).get("expected_per_cycle")
+    # every cycle with fewer than the expected frames in its window, nodes' start-up included
+    out["cycles_feedback_incomplete"] = int(sum(hist[:need])) if hist and need else None
     return out
 
 
@@ -199,7 +213,7 @@ def bus_from_logs(logs: dict[str, Path], dbc_paths: list[Path], loads: dict[str,
     profiles, names = _e2e_checkers(dbc_paths)
     ports = ((stats or {}).get("bus") or {}).get("ports") or {}
     out: dict[str, Any] = {"per_bus": {}}
-    total = {"frames_sent": 0, "frames_received": 0, "frames_lost": 0, "e2e_errors": 0}
+    total = {"frames_sent": 0, "frames_received": 0, "tap_frames_lost": 0, "e2e_errors": 0}
     drivecmd = 0
     for bus, path in logs.items():
         chk = E2EChecker([p for fid, p in profiles.items() if names[fid] not in NOT_COUNTED_FOR_LOSS],
@@ -216,7 +230,7 @@ def bus_from_logs(logs: dict[str, Path], dbc_paths: list[Path], loads: dict[str,
         e2e = sum(c.corrupted for c in chk.counters.values())
         port = ports.get(bus) or {}
         row = {"load": loads.get(bus), "frames_sent": port.get("sent"), "frames_received": port.get("received"),
-               "frames_on_bus_seen": seen, "frames_lost": lost, "e2e_errors": e2e,
+               "frames_on_bus_seen": seen, "tap_frames_lost": lost, "e2e_errors": e2e,
                "send_failed": port.get("send_failed"), "error_frames": port.get("error_frames"), "log": str(path)}
         out["per_bus"][bus] = row
         for k in total:
@@ -224,17 +238,26 @@ def bus_from_logs(logs: dict[str, Path], dbc_paths: list[Path], loads: dict[str,
     cmds_rx = None
     if plant_done is not None:
         cmds_rx = sum(int(plant_done.get(k, 0)) for k in ("cmds_ok", "cmds_bad_e2e", "cmds_invalid"))
-    cmds_lost = None if cmds_rx is None else max(0, drivecmd - cmds_rx)
+    # without a CAN log nothing counts the commands that were on the bus
+    cmds_lost = None if cmds_rx is None or not logs else max(0, drivecmd - cmds_rx)
     out["commands_to_emulator"] = {"on_bus": drivecmd, "received": cmds_rx, "lost": cmds_lost}
     out.update(total)
-    # the endpoints' view: commands the emulator did not count + feedback slots the daemon missed;
-    # the tap's own gaps stay apart (a starved tap loses frames the daemon got)
-    out["tap_frames_lost"] = out.pop("frames_lost")
+    if not logs:
+        out["tap_frames_lost"] = None
     sbus = (stats or {}).get("bus") or {}
-    # from the moment every node was alive (misses while nodes start are not lost frames)
+    nodes = (sbus.get("rx_accounting") or {}).get("e2e_nodes") or {}
+    fb_lost = sum(int(c.get("lost", 0)) for n, c in nodes.items() if int(n) != PANEL_NODE) if nodes else None
+    cycles = ((stats or {}).get("timing") or {}).get("cycles")
+    steps = (plant_done or {}).get("sync_steps")
+    syncs_lost = None if cycles is None or steps is None else max(0, int(cycles) - int(steps))
+    out["commands_lost"] = cmds_lost
+    out["feedback_lost_at_daemon"] = fb_lost
+    out["syncs_lost"] = syncs_lost
+    parts = (cmds_lost, fb_lost, syncs_lost)
+    out["frames_lost"] = None if any(v is None for v in parts) else sum(parts)
+    # from the moment every node was alive (misses while nodes start are nodes still starting)
     missing = sbus.get("missing_per_slot_since_alive", sbus.get("missing_per_slot")) or {}
-    out["feedback_missing_at_daemon"] = int(sum(missing.values()))
-    out["frames_lost"] = (cmds_lost or 0) + out["feedback_missing_at_daemon"]
+    out["feedback_late_slots"] = int(sum(missing.values()))
     out["load"] = {b: v["load"] for b, v in out["per_bus"].items()}
     return out
 
@@ -310,7 +333,7 @@ def build(rec: Any, opts: Any, *, offline: bool = True, figures: bool = True) ->
     from exo_rt.bench.configs import _load
     dbcs = [Path(p) for p in _load(rec.configs.daemon).get("can", {}).get("dbc", [])]
     loads = _guard(errors, "bus load", measured_loads, logs, True, 1_000_000, 5_000_000) or {}
-    bus = _guard(errors, "bus", bus_from_logs, logs, dbcs, loads, rec.plant_done, stats) if logs else None
+    bus = _guard(errors, "bus", bus_from_logs, logs, dbcs, loads, rec.plant_done, stats)
     if bus is not None and stats:
         bus["daemon_e2e_errors"] = int(sum(stats.get("e2e_errors") or []))
         bus["daemon_missing_per_slot"] = (stats.get("bus") or {}).get("missing_per_slot")
@@ -336,6 +359,8 @@ def build(rec: Any, opts: Any, *, offline: bool = True, figures: bool = True) ->
         problems.append("bench metrics not within the tolerance of the offline run")
     if bus is None or bus.get("frames_lost") != 0:
         problems.append(f"frames lost: {None if bus is None else bus.get('frames_lost')}")
+    if bus is not None and logs and bus.get("tap_frames_lost") != 0:
+        problems.append(f"CAN log incomplete: the tap missed {bus.get('tap_frames_lost')} frames")
     report: dict[str, Any] = {
         "transport": {**rec.transport.to_report(), **rec.launcher_identity},
         "success": not problems, "success_problems": problems,

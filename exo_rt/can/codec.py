@@ -219,6 +219,8 @@ class Codec:
         self.frame_id: int = message.frame_id
         self.length: int = message.length
         self.is_fd: bool = bool(message.is_fd)
+        # a 29-bit frame with the same number is a different frame (CAN identifies by both)
+        self.is_extended: bool = bool(message.is_extended_frame)
         self.is_multiplexed: bool = message.is_multiplexed()
         policies = dict(policies or {})
         unknown = set(policies) - {s.name for s in message.signals}

@@ -57,7 +57,7 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--state-hz", type=_rate, default=250,
                    help="telemetry rate of the state key recorded for the metrics (default 250)")
     p.add_argument("--no-can-log", action="store_true",
-                   help="do not record the daemon's CAN logs (frames_lost then comes from its counters)")
+                   help="do not record the CAN logs (frames_lost is then unknown: the log counts the commands)")
     p.add_argument("--no-offline", action="store_true", help="skip the offline simulator comparison")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
@@ -114,7 +114,8 @@ def _summary(rep: dict[str, Any]) -> str:
                      f"overruns {t['overrun_ratio']:.4f}")
     if b:
         lines.append(f"  bus: sent {b.get('frames_sent')}, received {b.get('frames_received')}, "
-                     f"lost {b.get('frames_lost')}, e2e errors {b.get('e2e_errors')}, load {b.get('load')}")
+                     f"lost {b.get('frames_lost')}, late feedback slots {b.get('feedback_late_slots')}, "
+                     f"e2e errors {b.get('e2e_errors')}, load {b.get('load')}")
     lines.append(f"  faults: {rep['faults'] or 'none'}")
     for e in rep.get("failures", []) + rep.get("report_errors", []):
         lines.append(f"  ! {e.splitlines()[0]}")

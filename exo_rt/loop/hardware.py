@@ -98,7 +98,7 @@ class _Tx:
     def __init__(self, codec: Codec, port: CanPort) -> None:
         self.codec = codec
         self.prot = E2EProtector(E2EProfile.from_codec(codec))
-        self.msg = can.Message(arbitration_id=codec.frame_id, is_extended_id=codec.frame_id > 0x7FF,
+        self.msg = can.Message(arbitration_id=codec.frame_id, is_extended_id=codec.is_extended,
                                data=bytearray(codec.length), is_fd=codec.is_fd,
                                bitrate_switch=codec.is_fd)
         self.vals: list[float] = [0.0] * len(codec.names)
@@ -360,7 +360,7 @@ class HardwareInterface:
         -1 if not usable. ``late``: stored (newest data) but counts for no cycle's completeness."""
         fid = msg.arbitration_id
         rx = self._rx.get(fid)
-        if rx is None:
+        if rx is None or msg.is_extended_id != rx.codec.is_extended:
             return -1
         data = msg.data
         st = self.checker.check(fid, data, k)

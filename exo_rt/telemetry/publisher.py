@@ -41,6 +41,7 @@ class _Ring:
         self.key_id = BINARY_KEYS[key]
         self.dtype = dtype_for(key, lay)
         self.buf = np.zeros(capacity, dtype=self.dtype)
+        self.buf.view(np.uint8).fill(0)  # map every page now, not from the cycle that first writes it
         self.cols = tuple(self.buf[name] for name in self.dtype.names)
         self.cap = capacity
         self.mask = capacity - 1
