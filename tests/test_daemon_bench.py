@@ -66,13 +66,18 @@ def _scenario_impedance() -> str:
 # cycle whose feedback missed the collection window runs on one-cycle-old data instead, which
 # the offline simulator never does (measured, frames_per_cycle_hist in the walk report: 0.6 of
 # the period left 20-50 % of the cycles incomplete on this VM, 0.9 about 10 %). The bench runs
-# in lockstep: up to 3 periods for the complete feedback, deadlines skipped meanwhile.
+# in lockstep: up to 3 periods for the complete feedback, deadlines skipped meanwhile. The walk
+# compared with the offline run waits up to 50 periods, as `exo-rt bench` does
+# (exo_rt.bench.configs): with 3, VM stalls left 44-90 cycles of a walk on old data, and the
+# agreement failed in 2 of 6 runs per law; with 50, 5-13 cycles of ~7,000.
 BENCH_COLLECT_FRACTION = 3.0
+WALK_COLLECT_FRACTION = 50.0
 
 
-def daemon_config(tmp: Path, name: str, law: str, lifecycle: str = "") -> Path:
+def daemon_config(tmp: Path, name: str, law: str, lifecycle: str = "",
+                  collect_fraction: float = BENCH_COLLECT_FRACTION) -> Path:
     text = DAEMON_CFG.read_text()
-    text = re.sub(r"(?m)^collect_fraction = .*$", f"collect_fraction = {BENCH_COLLECT_FRACTION}", text)
+    text = re.sub(r"(?m)^collect_fraction = .*$", f"collect_fraction = {collect_fraction}", text)
     text = text.replace('"../dbc/', f'"{ROOT}/dbc/')
     text = re.sub(r'(?m)^law = ".*"$', f'law = "{law}"', text)
     text = re.sub(r"(?ms)^\[controller\.impedance\]\n.*?(?=^\[)", _scenario_impedance(), text)
@@ -284,7 +289,7 @@ def _report(name: str, **values: Any) -> None:
 @pytest.mark.parametrize("law", ["proposed", "ls_safeguarded"])
 def test_walk_stays_running_and_every_command_is_within_limits(bench: Bench, law: str) -> None:
     bench.fresh_plant()
-    cfg = daemon_config(bench.tmp, f"walk-{law}", law)
+    cfg = daemon_config(bench.tmp, f"walk-{law}", law, collect_fraction=WALK_COLLECT_FRACTION)
     d, stats_path = bench.start_daemon(cfg, f"walk-{law}")
     try:
         held = bench.control({"cmd": "status"})
@@ -315,6 +320,9 @@ def test_walk_stays_running_and_every_command_is_within_limits(bench: Bench, law
         syncs = [r["sync"] for r in rs]
         assert all(b > a for a, b in zip(syncs, syncs[1:])), j  # one command per cycle, in order
     cyc = {j: len(rs) for j, rs in per_joint.items()}
+    # every feedback frame the emulator sent reached the daemon (late ones too): no counter gaps
+    nodes = st["bus"]["rx_accounting"]["e2e_nodes"]
+    assert {n: c["lost"] for n, c in nodes.items() if n != "1" and c["lost"]} == {}, nodes  # 1: panel
     first, last = min(r["sync"] for r in cmds), max(r["sync"] for r in cmds)
     sent = st["timing"]["cycles"]
     bus = st["bus"]
@@ -497,12 +505,6 @@ OFFLINE_SCENARIO = {"proposed": "exo7-known", "ls_safeguarded": "exo7-adaptive"}
 # on the links above 0.5 Nm); not within it when more cycles missed it (proposed 85-90 missing:
 # interface x1.2-5.2; ls_safeguarded 44 missing with the peer starved: hip_r/knee_r x1.35/1.40).
 # Such a cycle is computed on the previous cycle's feedback, which the offline run never does.
-AGREEMENT_XFAIL = ("bench within 10 % of offline only while few cycles miss their feedback (VM stalls of "
-                   "15-100 ms beyond the 3-period lockstep window): passed in 4 of 6 runs per law; failed with "
-                   "85-90 missing cycles (proposed, interface x1.2-5.2) and 44 (ls_safeguarded, hip_r x1.35)")
-
-
-@pytest.mark.xfail(strict=False, reason=AGREEMENT_XFAIL)
 @pytest.mark.parametrize("law", ["proposed", "ls_safeguarded"])
 def test_walk_agrees_with_the_offline_simulator(bench: Bench, law: str) -> None:
     """The walk's truth (time from the gait start, which is the enable) against run_law for the
