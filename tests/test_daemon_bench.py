@@ -455,7 +455,7 @@ def test_estop_from_the_panel_reaches_the_safe_state(bench: Bench) -> None:
     # cycles whose commands reached the bus after the frame carrying EStop left (the peer sends
     # it at once; kernel receive stamps, so a peer that lags the bus does not misdate them)
     ran = len({r["sync"] for r in recs if "j" in r and r["t"] >= press["t"] and r["sync"] < k_safe})
-    assert k_safe >= press["sync"] and ran <= 10 + 3, (press, k_safe, ran)
+    assert k_safe >= press["sync"] and ran <= 3, (press, k_safe, ran)  # measured 0 in 3 of 3 runs
     _report("estop", press_cycle=press["sync"], safe_stop_cycle=k_safe, executed_cycles_between=ran)
 
 
