@@ -2,7 +2,7 @@
 (udp_multicast in a private namespace, configs/exo7-bench-fd.toml lockstep + plant-bench.toml),
 armed and walking for ``--minutes`` (default 60; not part of CI).
 
-    .venv/bin/python benchmarks/soak.py [--minutes 60] [--every 10] [--law proposed]
+    .venv/bin/python benchmarks/soak.py [--minutes 60] [--every 10] [--law ls_safeguarded]
 
 Every ``--every`` seconds it samples the RSS (VmRSS of /proc/PID/status) of each process, the
 daemon's overrun count (its ``timing`` telemetry key at 10 Hz, read by an ``exo-telemetry echo
@@ -44,8 +44,10 @@ def _rt(prio: int) -> list[str]:
 def _configs(tmp: Path, law: str) -> tuple[Path, Path]:
     text = (ROOT / "configs" / "exo7-bench-fd.toml").read_text().replace('"../dbc/', f'"{ROOT}/dbc/')
     text = re.sub(r'(?m)^law = ".*"$', f'law = "{law}"', text)
-    # the bench lockstep (tests/test_daemon_bench.py): the loop waits for complete feedback
-    text = re.sub(r"(?m)^collect_fraction = .*$", "collect_fraction = 3.0", text)
+    # the bench lockstep (exo_rt.bench.configs): the loop waits up to 50 periods for its feedback
+    from exo_rt.bench.configs import COLLECT_FRACTION
+
+    text = re.sub(r"(?m)^collect_fraction = .*$", f"collect_fraction = {COLLECT_FRACTION}", text)
     text = text.replace("[telemetry]\nenabled = false\n",
                         "[telemetry]\nenabled = true\n[telemetry.rates]\nstate = 0.0\nadapt = 0.0\n"
                         "timing = 10.0\nbus = 0.0\nhealth = 2.0\n[telemetry.zenoh]\n"
@@ -170,7 +172,13 @@ def soak(minutes: float, every: float, law: str, tmp: Path) -> dict[str, Any]:
     ov = [s["daemon_overruns"] for s in samples if s["daemon_overruns"] is not None]
     cyc = [s["daemon_cycle"] for s in samples if s["daemon_cycle"] is not None]
     tm = st.get("timing", {})
-    return {"minutes": minutes, "every_s": every, "law": law, "samples": samples, "rss": mem,
+    bus = st.get("bus") or {}
+    nodes = (bus.get("rx_accounting") or {}).get("e2e_nodes") or {}
+    hist, need = bus.get("frames_per_cycle_hist"), bus.get("expected_per_cycle")
+    return {"feedback_lost_at_daemon": sum(c["lost"] for n, c in nodes.items() if n != "1"),  # 1: panel
+            "cycles_feedback_incomplete": int(sum(hist[:need])) if hist and need else None,
+            "compute_p50_us": tm.get("compute_p50_us"), "compute_p99_us": tm.get("compute_p99_us"),
+            "e2e_errors": int(sum(st.get("e2e_errors") or [])),"minutes": minutes, "every_s": every, "law": law, "samples": samples, "rss": mem,
             "overruns_first": ov[0] if ov else None, "overruns_last": ov[-1] if ov else None,
             "overruns_total": tm.get("overruns"), "cycles": tm.get("cycles"),
             "overrun_rate": tm.get("overrun_rate"), "rate_hz": tm.get("rate_hz"),
@@ -183,7 +191,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--minutes", type=float, default=60.0)
     ap.add_argument("--every", type=float, default=10.0, help="sampling period (s)")
-    ap.add_argument("--law", default="proposed")
+    ap.add_argument("--law", default="ls_safeguarded", help="default: the shipped bench law")
     ap.add_argument("--out", type=Path, default=RESULTS)
     a = ap.parse_args()
     if a.minutes <= 0 or a.every <= 0:
@@ -194,8 +202,10 @@ def main() -> int:
         res = soak(a.minutes, a.every, a.law, Path(tmp))
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(res, indent=1))
-    summary = {k: res[k] for k in ("minutes", "rss", "overruns_first", "overruns_last", "overruns_total",
-                                   "cycles", "overrun_rate", "rate_hz", "states_seen", "exit_codes")}
+    summary = {k: res[k] for k in ("minutes", "law", "rss", "overruns_first", "overruns_last", "overruns_total",
+                                   "cycles", "overrun_rate", "rate_hz", "compute_p50_us", "compute_p99_us",
+                                   "feedback_lost_at_daemon", "cycles_feedback_incomplete", "e2e_errors",
+                                   "transitions", "states_seen", "exit_codes")}
     print(json.dumps(summary, indent=1))
     return 0
 
