@@ -81,6 +81,17 @@ def test_shutdown_while_running_ramps_then_stops() -> None:
     assert seq[-1].state is State.STOPPED and not seq[-1].drive_enable
 
 
+def test_the_safe_output_counts_periods_not_cycles() -> None:
+    """A loop that overran (deadlines skipped) still ends the ramp RAMP periods after it began:
+    a person waits in wall-clock time. Each cycle's safe_cycle is the periods elapsed."""
+    lc = _at(State.RUNNING)
+    assert lc.step(CycleFlags(nodes_alive=True, shutdown=True, periods=1)).safe_cycle == 0
+    act = lc.step(CycleFlags(nodes_alive=True, shutdown=True, periods=3))
+    assert act.state is State.SAFE_STOP and act.safe_cycle == 3 and act.drive_enable
+    act = lc.step(CycleFlags(nodes_alive=True, shutdown=True, periods=2))  # 5 >= RAMP periods
+    assert act.state is State.STOPPED and not act.drive_enable
+
+
 def test_fault_during_disable_ramp_ends_in_fault() -> None:
     lc = _at(State.SAFE_STOP)
     lc.step(CycleFlags(nodes_alive=True, fault=Fault.E2E))

@@ -95,6 +95,7 @@ class Daemon:
         self.last_disabled_ns = 0
         self.transitions: list[tuple[int, str, str, str]] = []
         self._nodes_alive_marked = False
+        self._k_prev = -1
 
     # ---- set-up helpers -------------------------------------------------------------------
     def _dbc_setpoint_range(self) -> list[float]:
@@ -286,6 +287,8 @@ class Daemon:
             log.warning("cycle %d: reset refused, fault %s still present", k, fault.name.lower())
         fl.estop = bool(meas.panel[3] > 0.5)
         fl.shutdown = self._stop
+        fl.periods = k - self._k_prev if self._k_prev >= 0 else 1
+        self._k_prev = k
         if fault is not Fault.NONE:
             self.last_fault = fault
         act = self.lifecycle.step(fl)

@@ -9,14 +9,17 @@ level and a shutdown request. Output (``Actions``): the state and what the cycle
     READY       -> RUNNING            operator enable, no fault, no e-stop; ``rearm`` this cycle
     RUNNING     -> SAFE_STOP          any fault / e-stop (then FAULT), disable (then READY),
                                       shutdown (then STOPPED); the safe output starts this cycle
-    SAFE_STOP   -> FAULT|READY|STOPPED  after ``ramp_cycles``; a fault during a disable ramp
-                                      makes the target FAULT
+    SAFE_STOP   -> FAULT|READY|STOPPED  after ``ramp_cycles`` periods; a fault during a disable
+                                      ramp makes the target FAULT
     any but RUNNING/SAFE_STOP: a fault -> FAULT (WAITING ignores silent nodes: it waits for them)
     FAULT       -> READY              operator reset with the fault gone and no e-stop;
                                       ``drive_reset`` this cycle. Enable is ignored in FAULT.
     any         -> STOPPED            shutdown (from RUNNING through SAFE_STOP)
 
-Drives are commanded enabled only in RUNNING and SAFE_STOP. No I/O, no clock.
+Drives are commanded enabled only in RUNNING and SAFE_STOP. No I/O, no clock: the safe output
+advances by ``CycleFlags.periods``, the loop periods since the previous cycle (1, or more after an
+overrun skipped deadlines), so it ends ``ramp_cycles`` periods after it started however many
+cycles the loop managed to run meanwhile (a person waits in wall-clock time, not in cycles).
 """
 
 from __future__ import annotations
@@ -72,6 +75,7 @@ class CycleFlags:
     reset: bool = False
     estop: bool = False
     shutdown: bool = False
+    periods: int = 1  # loop periods since the previous cycle (> 1 after skipped deadlines)
 
 
 @dataclass
@@ -81,7 +85,7 @@ class Actions:
     drive_enable: bool
     rearm: bool = False  # reset controller/filters/limiter from the measured state, this cycle
     drive_reset: bool = False  # send the drives' fault reset, this cycle
-    safe_cycle: int = 0  # cycles since the safe output started (0 = first)
+    safe_cycle: int = 0  # periods since the safe output started (0 = its first cycle)
     transition: tuple[State, State] | None = None
     reason: str = ""
 
@@ -136,7 +140,7 @@ class Lifecycle:
                 self._target = State.FAULT
             if f.shutdown and self._target is State.READY:
                 self._target = State.STOPPED
-            self._safe_k += 1
+            self._safe_k += max(1, f.periods)
             if self._safe_k >= self.ramp_cycles:
                 tr, reason = self._go(self._target, "safe output done")
         elif f.shutdown:
