@@ -67,3 +67,18 @@ def test_a_29_bit_frame_with_a_feedback_number_is_not_feedback(hw_and_peer) -> N
     bus.send(_drive_fb(-0.3, 1, extended=False))  # the same frame as 11-bit is the drive's
     _collect(hw, 2)
     assert hw.meas.q[0] == pytest.approx(-0.3, abs=1e-3)
+
+
+def test_e2e_errors_count_in_the_window_then_leave_it(hw_and_peer) -> None:
+    hw, peer = hw_and_peer
+    win = hw.cfg.lifecycle.e2e_window_cycles
+    bad = _drive_fb(0.1, 0, extended=False)
+    bad.data = bytes(bad.data[:-1]) + bytes([bad.data[-1] ^ 0xFF])  # CRC no longer matches
+    for k in range(3):
+        peer["left"].send(bad)
+        _collect(hw, k)
+    assert hw.e2e_errors_in_window() == 3
+    for k in range(3, win + 3):  # cycle k is the (k+1)-th: the three leave at k = win..win+2
+        _collect(hw, k)
+        assert hw.e2e_errors_in_window() == 3 - min(3, max(0, k - win + 1)), k
+    assert hw.e2e_errors_in_window() == 0 and int(hw.counters.e2e_errors.sum()) == 3

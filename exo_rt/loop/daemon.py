@@ -235,8 +235,9 @@ class Daemon:
             clock.advance()
 
     # ---- one cycle ----------------------------------------------------------------------------
-    def _detect(self, k: int, meas: Any) -> Fault:
-        """The first fault present in this cycle's inputs (Fault.NONE if none)."""
+    def _detect(self, k: int, meas: Any, silent: int | None = None) -> Fault:
+        """The first fault present in this cycle's inputs (Fault.NONE if none). ``silent``: the
+        cycle's count of silent nodes, if the caller has it already."""
         hw, lcs = self.hw, self.cfg.lifecycle
         if self._pending_fault is not Fault.NONE:
             f, self._pending_fault = self._pending_fault, Fault.NONE
@@ -250,7 +251,9 @@ class Daemon:
             return Fault.NONE
         if lcs.panel_required and hw.panel_silent(k, lcs.heartbeat_timeout_cycles):
             return Fault.ESTOP  # the panel's heartbeat is the e-stop loop (DBC Panel comment)
-        if hw.silent_nodes(k, lcs.heartbeat_timeout_cycles):
+        if silent is None:
+            silent = hw.silent_nodes(k, lcs.heartbeat_timeout_cycles)
+        if silent:
             return Fault.BUS_TIMEOUT
         if hw.e2e_errors_in_window() > lcs.e2e_max_errors:
             return Fault.E2E
@@ -268,7 +271,8 @@ class Daemon:
 
     def _cycle(self, k: int, meas: Any) -> Actions:
         fl = self.flags
-        fault = self._detect(k, meas)
+        silent = self.hw.silent_nodes(k, self.cfg.lifecycle.heartbeat_timeout_cycles)
+        fault = self._detect(k, meas, silent)
         if self._resetting:
             cleared = not np.any(meas.drive_status == STATUS_FAULT)
             self._resetting = 0 if cleared else self._resetting - 1
@@ -276,7 +280,7 @@ class Daemon:
                 and self.lifecycle.state is State.FAULT):
             fault = Fault.NONE  # the reset this cycle is what clears the drives' fault
         fl.fault = fault
-        fl.nodes_alive = self.hw.silent_nodes(k, self.cfg.lifecycle.heartbeat_timeout_cycles) == 0
+        fl.nodes_alive = silent == 0
         # enabling a drive that has not yet left its fault would only fault again
         fl.enable = meas.enable_edge and self._resetting == 0
         if meas.enable_edge and self._resetting:

@@ -220,6 +220,7 @@ class HardwareInterface:
         self.panel_idx = self.node_ids.index(PANEL_NODE) if PANEL_NODE in self.node_ids else -1
         self.counters = BusCounters(np.zeros(nn, dtype=np.int64))
         self._e2e_window = np.zeros((self.cfg.lifecycle.e2e_window_cycles, nn), dtype=np.int64)
+        self._e2e_sum = np.zeros(nn, dtype=np.int64)  # column sums of the window, kept per error
         self._panel_prev = np.zeros(4)
         # tx
         self._sync = [_Tx(Codec(msgs["SYNC"]), self.ports[i]) for i in self._port_index("both")]
@@ -301,6 +302,7 @@ class HardwareInterface:
 
     def _take_late(self, k: int) -> None:
         win = self._e2e_window[self.n_sent % len(self._e2e_window)]  # executed cycles: k skips
+        self._e2e_sum -= win  # the cycle leaving the window
         win.fill(0)
         n = 0
         for p in self.ports:
@@ -366,12 +368,10 @@ class HardwareInterface:
         st = self.checker.check(fid, data, k)
         if not st.usable:
             if st is not E2EStatus.UNKNOWN_ID:
-                win[rx.node_idx] += 1
-                self.counters.e2e_errors[rx.node_idx] += 1
+                self._count_e2e_error(rx.node_idx, win)
             return -1
         if rx.codec.decode_into(data, rx.vals) != DecodeStatus.OK:  # may be a plain int
-            win[rx.node_idx] += 1
-            self.counters.e2e_errors[rx.node_idx] += 1
+            self._count_e2e_error(rx.node_idx, win)
             return -1
         self._store(rx)
         self.node_last[rx.node_idx] = self.n_sent
@@ -385,6 +385,11 @@ class HardwareInterface:
             self._seen[rx.slot] = k
             return 1
         return 0
+
+    def _count_e2e_error(self, node: int, win: np.ndarray) -> None:
+        win[node] += 1
+        self._e2e_sum[node] += 1
+        self.counters.e2e_errors[node] += 1
 
     def _store(self, rx: _Rx) -> None:
         ms = self.meas
@@ -455,7 +460,7 @@ class HardwareInterface:
 
     def e2e_errors_in_window(self) -> int:
         """Largest per-node E2E error count over the last e2e_window_cycles."""
-        return int(self._e2e_window.sum(axis=0).max()) if self._e2e_window.size else 0
+        return int(self._e2e_sum.max()) if self._e2e_sum.size else 0
 
     # ---- commands ------------------------------------------------------------------------------
     def write_commands(self, u: np.ndarray, mode: int, enable: bool, reset: bool) -> int:

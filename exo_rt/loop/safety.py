@@ -44,9 +44,15 @@ class SetpointGate:
         n = len(acts)
         self._ok = np.zeros(n, dtype=bool)
         self._abs = np.zeros(n)
+        self._u_max = tuple(float(x) for x in u_max)
+        self._lim = tuple(zip(self.fault_lo.tolist(), self.fault_hi.tolist()))
 
     def check(self, u: np.ndarray) -> bool:
         """Fix ``u`` in place; True if it already was finite and within ±u_max."""
+        # the usual case in plain floats: a handful of numpy calls on 7 values cost more
+        # (NaN fails every comparison, so it takes the numpy path below)
+        if all(-m <= x <= m for x, m in zip(u.tolist(), self._u_max)):
+            return True
         ok = True
         np.isfinite(u, out=self._ok)
         if not self._ok.all():
@@ -61,7 +67,8 @@ class SetpointGate:
         return ok
 
     def joint_limit_violated(self, q: np.ndarray) -> bool:
-        return bool(np.any(q < self.fault_lo) or np.any(q > self.fault_hi))
+        """Past a limit by more than the margin (NaN is the sensor check's, not a limit)."""
+        return any(x < lo or x > hi for x, (lo, hi) in zip(q.tolist(), self._lim))
 
 
 class SafeOutput:
