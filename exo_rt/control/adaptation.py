@@ -183,16 +183,15 @@ _add_reduce = np.add.reduce
 _raw_inv = getattr(getattr(np.linalg, "_umath_linalg", None), "inv", None)
 
 
-def _inv_into(P: FloatArray, out: FloatArray) -> None:
-    """out = np.linalg.inv(P), bit for bit. The raw gufunc only runs on a finite P and only its
-    finite results are kept; anything else goes through np.linalg.inv, so a singular or
+def _inv(P: FloatArray) -> FloatArray:
+    """np.linalg.inv(P) (a new array), bit for bit. The raw gufunc only runs on a finite P and
+    only its finite results are kept; anything else goes through np.linalg.inv, so a singular or
     non-finite P behaves exactly as before (LinAlgError or the same NaN matrix)."""
     if _raw_inv is not None and math.isfinite(_add_reduce(P, axis=None)):
         res = _raw_inv(P, signature="d->d")
         if math.isfinite(_add_reduce(res, axis=None)):
-            np.copyto(out, res)
-            return
-    np.copyto(out, np.linalg.inv(P))
+            return res
+    return np.linalg.inv(P)
 
 
 def _symmetrise(A: FloatArray, A_T: FloatArray, tmp: FloatArray) -> None:
@@ -208,15 +207,24 @@ def _all_finite2(a: FloatArray, b: FloatArray) -> bool:
     return math.isfinite(_add_reduce(a, axis=None) + _add_reduce(b, axis=None))
 
 
-def _diverged(p: FloatArray, eps: FloatArray, p_bound: float, eps_bound: float) -> bool:
+def _diverged(p: FloatArray, eps: FloatArray, p_bound: float, eps_bound: float,
+              tmp: FloatArray | None = None) -> bool:
     """max|p| > p_bound or max|ε| > eps_bound or p not finite, as numpy's NaN-propagating max
-    decides it (a NaN in ε makes its max NaN, hence not above the bound)."""
+    decides it (a NaN in ε makes its max NaN, hence not above the bound). tmp: an optional
+    buffer shaped like eps for |ε|."""
     pl = p.tolist()  # a few entries: Python floats beat three numpy reductions
     if not all(map(math.isfinite, pl)):
         return True
     if pl and max(map(abs, pl)) > p_bound:
         return True
-    return eps.size > 0 and bool(np.abs(eps).max() > eps_bound)
+    if eps.size == 0:
+        return False
+    # maximum.reduce is what ndarray.max runs, minus its Python-level wrapper.
+    a = np.abs(eps, out=tmp) if tmp is not None and tmp.shape == eps.shape else np.abs(eps)
+    return bool(_max_reduce(a, axis=None) > eps_bound)
+
+
+_max_reduce = np.maximum.reduce
 
 
 def rref(a: FloatArray, tol: float = 1e-9) -> FloatArray:
@@ -282,6 +290,7 @@ class LSAdaptation:
         self._keep = 1.0 - beta_dt
         self._bP0 = beta_dt * self._P0
         self._info_keep = 1.0 - settings.excitation_forgetting * dt
+        self._info_forget = settings.excitation_forgetting > 0.0
         self._project = self._safeguarded and settings.project and n_p == 4
         self._p_metric = settings.projection_metric == "covariance"
         self.filter = (RegressorFilter(settings.filter, dt, n, n_p)
@@ -301,6 +310,7 @@ class LSAdaptation:
         self._wp = np.zeros(n)
         self._u = np.zeros(n)
         self._eps_f = np.zeros(n)
+        self._abs_eps = np.zeros(n)
         self.frozen = False
         self.frozen_count = 0
         self.projected = False
@@ -358,31 +368,31 @@ class LSAdaptation:
             # Keep NaN out of the filter state too, or it would poison every later sample.
             self._revert()
             return self.p_hat
-        if self.filter is None:
+        filt = self.filter
+        if filt is None:
             return self.update(eps, W)
         if not self._swapped:
-            eps_f, W_f = self.filter.step(eps, W)
+            eps_f, W_f = filt.step(eps, W)
             return self.update(eps_f, W_f)
-        np.dot(W, self.p_hat, out=self._wp)
-        np.subtract(eps, self._wp, out=self._u)   # = −W p: no p̂ inside, safe to filter
-        u_f, W_f = self.filter.step(self._u, W)
-        np.dot(W_f, self.p_hat, out=self._eps_f)
-        self._eps_f += u_f
-        return self.update(self._eps_f, W_f)
+        p_hat = self.p_hat
+        np.dot(W, p_hat, out=self._wp)
+        u_f, W_f = filt.step_difference(eps, self._wp, W)  # u = ε − W p̂ = −W p: no p̂ inside
+        eps_f = self._eps_f
+        np.dot(W_f, p_hat, out=eps_f)
+        eps_f += u_f
+        return self.update(eps_f, W_f)
 
     def _advance_filter_only(self, eps: FloatArray, W: FloatArray) -> None:
         if self.filter is None or not _all_finite2(eps, W):
             return
         if self._swapped:
             np.dot(W, self.p_hat, out=self._wp)
-            np.subtract(eps, self._wp, out=self._u)
-            self.filter.step(self._u, W)
+            self.filter.step_difference(eps, self._wp, W)
         else:
             self.filter.step(eps, W)
 
     def update(self, eps_f: FloatArray, W_f: FloatArray) -> FloatArray:
         """One information-form step of eq. 27 on an already filtered pair; returns p̂."""
-        s = self.settings
         dt = self.dt
         safeguarded = self._safeguarded
         self.frozen = False
@@ -390,12 +400,13 @@ class LSAdaptation:
         if safeguarded and not _all_finite2(eps_f, W_f):
             self._revert()
             return self.p_hat
-        wtw, P, H = self._wtw, self.P, self.H
+        wtw, P, H, p_hat = self._wtw, self.P, self.H, self.p_hat
         if self._reset_on:
             self._watch_for_change(eps_f)
-        np.dot(W_f.T, W_f, out=wtw)
+        W_fT = W_f.T
+        np.dot(W_fT, W_f, out=wtw)
         wtw *= dt
-        if s.excitation_forgetting > 0.0:
+        if self._info_forget:
             self.info *= self._info_keep
         self.info += wtw
         if self._forget:
@@ -404,26 +415,30 @@ class LSAdaptation:
             P += self._bP0
         P += wtw
         _symmetrise(P, self._PT, self._sym)
-        _inv_into(P, H)
-        _symmetrise(H, self._HT, self._sym)
-        np.dot(W_f.T, eps_f, out=self._wte)
-        np.dot(H, self._wte, out=self._dp)
-        self._dp *= dt
-        self.p_hat -= self._dp
+        # H = P⁻¹, symmetrised straight from the inverse (same rounding as copying it first).
+        res = _inv(P)
+        np.add(res, res.T, out=self._sym)
+        np.multiply(self._sym, 0.5, out=H)
+        np.dot(W_fT, eps_f, out=self._wte)
+        dp = self._dp
+        np.dot(H, self._wte, out=dp)
+        dp *= dt
+        p_hat -= dp
         if safeguarded:
             if self._project:
-                if self._p_metric and self.p_hat[1] < 0.0:
+                if self._p_metric and p_hat[1] < 0.0:
                     # j_l ≥ 0 in the metric of P = H⁻¹: p̂ ← p̂ − H e_j ĵ/H_jj (see docstring).
-                    self.p_hat -= H[:, 1] * (self.p_hat[1] / H[1, 1])
-                    self.p_hat[1] = 0.0
+                    p_hat -= H[:, 1] * (p_hat[1] / H[1, 1])
+                    p_hat[1] = 0.0
                     self.projected = True
-                self.projected = project_physical(self.p_hat) or self.projected
-            if not _all_finite2(self.p_hat, H):
+                self.projected = project_physical(p_hat) or self.projected
+            if not _all_finite2(p_hat, H):
                 self._revert()
-                return self.p_hat
+                return p_hat
         self._save_good()
-        self.diverged = _diverged(self.p_hat, eps_f, s.p_bound, s.eps_bound)
-        return self.p_hat
+        s = self.settings
+        self.diverged = _diverged(p_hat, eps_f, s.p_bound, s.eps_bound, self._abs_eps)
+        return p_hat
 
     def _watch_for_change(self, eps_f: FloatArray) -> bool:
         """Covariance reset when the prediction error jumps (AdaptationSettings docstring)."""

@@ -93,6 +93,7 @@ class StateEstimator:
         self._q_prev = np.zeros(n)
         self.v = np.zeros(n)
         self.a = np.zeros(n)
+        self._inv_dt = 1.0 / self.dt
         self._started = False
 
     def reset(self) -> None:
@@ -133,8 +134,16 @@ class StateEstimator:
         if self.settings.use_drive_velocity:
             if v is None:
                 raise ValueError("StateEstimator.step: use_drive_velocity is set but v is None")
-            u[:] = v
-        elif self._started:
+            # q̈ straight from the measured q̇ (q_prev is only read when differencing q).
+            if self._started:
+                np.subtract(v, self.v, out=self.a)
+                self.a *= self._inv_dt
+            else:
+                self.a.fill(0.0)
+                self._started = True
+            self.v[:] = v
+            return self.v, self.a
+        if self._started:
             np.subtract(q, self._q_prev, out=u)
             u *= 1.0 / self.dt
         else:
@@ -220,8 +229,10 @@ class UserMotionFilter:
         """Forget the past; the next sample initialises the state on the measurement."""
         self._started = False
 
-    def step(self, q0: FloatArray, v0: FloatArray, a0: FloatArray
-             ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    def step(self, q0: FloatArray, v0: FloatArray, a0: FloatArray,
+             out: FloatArray | None = None) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """out: an optional C-contiguous (3, n) array for [q0; q̇0; q̈0] (the returned rows are
+        then its rows), so a caller keeping them as one block needs no copies."""
         z = self._z
         z[0] = q0
         z[1] = v0
@@ -234,6 +245,7 @@ class UserMotionFilter:
         else:
             self._x[:] = z
             self._started = True
-        np.dot(self._G, self._x, out=self._y)
-        return self._y[0], self._y[1], self._y[2]
+        y = self._y if out is None else out
+        np.dot(self._G, self._x, out=y)
+        return y[0], y[1], y[2]
 

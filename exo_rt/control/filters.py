@@ -54,7 +54,8 @@ class SecondOrderBank:
     into the current state buffer: re-read them after `advance`, writing into them is fine).
     """
 
-    def __init__(self, c: FloatArray, k: FloatArray, g: FloatArray, dt: float, shape: tuple[int, ...]):
+    def __init__(self, c: FloatArray, k: FloatArray, g: FloatArray, dt: float, shape: tuple[int, ...],
+                 extra_rows: int = 0):
         c_b, k_b, g_b = (np.broadcast_to(np.asarray(v, dtype=np.float64), shape) for v in (c, k, g))
         # Rows [x⁺ ; ẋ⁺] of the transition, stacked so that one broadcast multiply produces both
         # rows: x⁺ = (Φ11 x + Φ12 ẋ) + Γ1 u, ẋ⁺ = (Φ21 x + Φ22 ẋ) + Γ2 u, the same operation
@@ -71,9 +72,14 @@ class SecondOrderBank:
             self._phi_x[(0,) + idx], self._phi_xd[(0,) + idx] = phi[0, 0], phi[0, 1]
             self._phi_x[(1,) + idx], self._phi_xd[(1,) + idx] = phi[1, 0], phi[1, 1]
             self._gam[(0,) + idx], self._gam[(1,) + idx] = gam
-        # Two state buffers [x ; ẋ]: advance writes the next state into the idle one, then swaps.
-        self._states = (np.zeros(two), np.zeros(two))
-        self._views = tuple((st[0], st[1]) for st in self._states)
+        # Two state buffers [x ; ẋ (; extra rows)]: advance writes the next state into the idle
+        # one, then swaps. extra_rows: scratch rows that travel with the state (the impedance
+        # generator keeps ẍ there so [x; ẋ; ẍ] is one block); advance never writes them.
+        full = (2 + int(extra_rows),) + tuple(shape)
+        self._states = (np.zeros(full), np.zeros(full))
+        self._pairs = tuple(st[:2] for st in self._states)
+        self._rows = tuple(tuple(st) for st in self._states)
+        self._views = tuple((r[0], r[1]) for r in self._rows)
         self._cur = 0
         self.x, self.xd = self._views[0]
         self._tmp = np.empty(two)
@@ -81,7 +87,17 @@ class SecondOrderBank:
     @property
     def state(self) -> FloatArray:
         """[x ; ẋ] (2, *shape) at the current sample (a view, replaced by `advance`)."""
+        return self._pairs[self._cur]
+
+    @property
+    def block(self) -> FloatArray:
+        """[x ; ẋ ; extra rows] (2 + extra_rows, *shape) at the current sample."""
         return self._states[self._cur]
+
+    @property
+    def rows(self) -> tuple[FloatArray, ...]:
+        """(x, ẋ, *extra rows) of the current sample, as views."""
+        return self._rows[self._cur]
 
     def reset(self) -> None:
         for st in self._states:  # both: views of the idle one may still be read (RegressorFilter)
@@ -89,7 +105,7 @@ class SecondOrderBank:
 
     def advance(self, u: FloatArray) -> None:
         nxt = 1 - self._cur
-        new, tmp = self._states[nxt], self._tmp
+        new, tmp = self._pairs[nxt], self._tmp
         np.multiply(self._phi_x, self.x, out=new)
         np.multiply(self._phi_xd, self.xd, out=tmp)
         new += tmp
@@ -160,6 +176,16 @@ class RegressorFilter:
         bank = self._bank
         self.eps_f, self.W_f = out = self._outs[bank._cur]
         self._u_eps[...] = eps
+        self._u_W[...] = W
+        bank.advance(self._u)
+        return out
+
+    def step_difference(self, eps: FloatArray, wp: FloatArray,
+                        W: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """`step(eps − wp, W)` with the difference written straight into the input stage."""
+        bank = self._bank
+        self.eps_f, self.W_f = out = self._outs[bank._cur]
+        np.subtract(eps, wp, out=self._u_eps)
         self._u_W[...] = W
         bank.advance(self._u)
         return out

@@ -27,10 +27,14 @@ class DesiredImpedance:
         md, cd, kd = params.vectors(n)
         self._inv_md = 1.0 / md
         self._cd, self._kd = cd, kd
-        # ẍ + (c/m) ẋ + (k/m) x = (1/m) f
-        self._bank = SecondOrderBank(cd / md, kd / md, 1.0 / md, dt, (n,))
-        self.delta_dd = np.zeros(n)
-        self._tmp = np.zeros(n)
+        self._kc = np.array([kd, cd])  # rows against [δ; δ̇]: [K_d δ; C_d δ̇] in one multiply
+        # ẍ + (c/m) ẋ + (k/m) x = (1/m) f; state blocks [δ; δ̇; δ̈] (δ̈ rides in the extra row)
+        self._bank = SecondOrderBank(cd / md, kd / md, 1.0 / md, dt, (n,), extra_rows=1)
+        self._dd = self._bank.rows[2]
+        self._t = np.zeros((2, n))
+        self._t_k, self._t_c = self._t
+        self._user = np.zeros((3, n))
+        self._qd = np.zeros((3, n))
 
     @property
     def delta(self) -> FloatArray:
@@ -40,12 +44,17 @@ class DesiredImpedance:
     def delta_d(self) -> FloatArray:
         return self._bank.xd
 
+    @property
+    def delta_dd(self) -> FloatArray:
+        """δ̈ of the last step (eq. 5)."""
+        return self._dd
+
     def reset(self, delta0: FloatArray | None = None, delta_d0: FloatArray | None = None) -> None:
         """Re-arm from the deviation δ0, δ̇0 (default 0). Arming a worn robot from its measured
         state uses δ0 = q − q0, δ̇0 = q̇ − q̇0, so q_d = q and the command does not jump; δ then
         decays to the user with the desired impedance itself (eq. 5)."""
         self._bank.reset()
-        self.delta_dd.fill(0.0)
+        self._dd = self._bank.rows[2]
         if delta0 is not None:
             self._bank.x[:] = delta0
         if delta_d0 is not None:
@@ -54,14 +63,24 @@ class DesiredImpedance:
     def step(self, q0: FloatArray, v0: FloatArray, a0: FloatArray, f: FloatArray,
              q_d: FloatArray, v_d: FloatArray, a_d: FloatArray) -> None:
         """Write q_d, v_d, a_d for this sample (eq. 5) and advance δ by one period."""
+        u, qd = self._user, self._qd
+        u[0] = q0
+        u[1] = v0
+        u[2] = a0
+        self.step_block(u, f, qd)
+        q_d[:] = qd[0]
+        v_d[:] = qd[1]
+        a_d[:] = qd[2]
+
+    def step_block(self, user: FloatArray, f: FloatArray, out: FloatArray) -> None:
+        """`step` on stacked rows: user = [q0; q̇0; q̈0] (3, n) → out = [q_d; q̇_d; q̈_d] (3, n)."""
         b = self._bank
+        dd = b.rows[2]
         # δ̈ = M_d⁻¹ (f − C_d δ̇ − K_d δ)
-        np.multiply(self._cd, b.xd, out=self._tmp)
-        np.subtract(f, self._tmp, out=self.delta_dd)
-        np.multiply(self._kd, b.x, out=self._tmp)
-        self.delta_dd -= self._tmp
-        self.delta_dd *= self._inv_md
-        np.add(q0, b.x, out=q_d)
-        np.add(v0, b.xd, out=v_d)
-        np.add(a0, self.delta_dd, out=a_d)
+        np.multiply(self._kc, b.state, out=self._t)
+        np.subtract(f, self._t_c, out=dd)
+        dd -= self._t_k
+        dd *= self._inv_md
+        self._dd = dd
+        np.add(user, b.block, out=out)  # q_d = q0 + δ, q̇_d = q̇0 + δ̇, q̈_d = q̈0 + δ̈
         b.advance(f)

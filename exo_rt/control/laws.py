@@ -23,7 +23,14 @@ from exo_rt.control.types import (ControlInput, ControlOutput, FloatArray, Imped
 
 
 class _ImpedanceLaw:
-    """Shared state and helpers: generator of eq. 5, model buffers, output."""
+    """Shared state and helpers: generator of eq. 5, model buffers, output.
+
+    Per-cycle layout (why: a ufunc on a (k, n) block costs about what one on (n,) costs, and the
+    per-joint arithmetic of eqs. 5, 7 is the same on every row, so pairing rows halves the calls
+    without changing a single rounding): the inputs are staged as the rows of one block
+    [q; q̇; q̈; q0; q̇0; q̈0; f], the desired motion is [q_d; q̇_d; q̈_d], the errors [e; ė] and
+    [e0; ė0]. out.q_d, out.e, ... are rows of those blocks.
+    """
 
     name = "base"
 
@@ -42,21 +49,41 @@ class _ImpedanceLaw:
         md, cd, kd = self.impedance.vectors(n)
         self._inv_md, self._cd, self._kd = 1.0 / md, cd, kd
         self._cn, self._kn = cd / md, kd / md  # eq. 17
+        self._kc_pair = np.array([kd, cd])     # against [e0; ė0]
         self.check_inputs = check_inputs
         self.data = robot.create_data()
         self.generator = DesiredImpedance(self.impedance, n, self.dt)
-        self.out = ControlOutput.zeros(n, n_p_out, with_eps)
+        self._x = np.zeros((len(_INPUT_FIELDS), n))      # staged inputs, _INPUT_FIELDS order
+        (self._xq, self._xv, self._xa, self._xq0, self._xv0, self._xa0, self._xf) = self._x
+        self._qv, self._user = self._x[0:2], self._x[3:6]
+        self._q0v0 = self._x[3:5]
+        self._qd = np.zeros((3, n))                         # [q_d; q̇_d; q̈_d]
+        self._qdvd = self._qd[0:2]
+        self._ee = np.zeros((2, n))                         # [e; ė]
+        self._e0 = np.zeros((2, n))                         # [e0; ė0 = q̇ − q̇0]
+        self.out = ControlOutput(
+            tau=np.zeros(n), q_d=self._qd[0], v_d=self._qd[1], a_d=self._qd[2], e=self._ee[0],
+            e0=self._e0[0], p_hat=None if n_p_out is None else np.zeros(n_p_out),
+            eps=np.zeros(n) if with_eps else None, diagnostics={})
         # The model writes M, h into fixed buffers of this law's own ModelData: use them in place
         # (copied only if a model returns other arrays).
         self._M = self.data.M if hasattr(self.data, "M") else np.zeros((n, n))
         self._h = self.data.h if hasattr(self.data, "h") else np.zeros(n)
+        self._dynamics = getattr(robot, "dynamics", None)
+        # A configuration-independent B (planar chains, RobotModel.cuff_map_is_constant) is read
+        # once; otherwise cuff_map runs every cycle.
+        self._B = None
+        if getattr(robot, "cuff_map_is_constant", False):
+            self._B = np.array(robot.cuff_map(robot.create_data(), np.zeros(n)))
+            self._B.setflags(write=False)
         self._Bf = np.zeros(n)
-        self._fields = tuple(_INPUT_FIELDS)
-        self._shape_n, self._shape_m = (n,), (m,)
+        self._shape_n = (n,)
         self._r = np.zeros(n)   # the bracket of eq. 7 / 12: commanded joint acceleration
         self._t1 = np.zeros(n)
         self._t2 = np.zeros(n)
-        self._ed = np.zeros(n)  # ė
+        self._tt = np.zeros((2, n))
+        self._tt_k, self._tt_c = self._tt
+        self._ed = self._ee[1]  # ė
 
     def reset(self) -> None:
         """Re-arm the impedance generator from zero deviation (δ = δ̇ = 0)."""
@@ -68,50 +95,66 @@ class _ImpedanceLaw:
         self.generator.reset(np.subtract(q, q0), np.subtract(v, v0))
 
     def _begin(self, inp: ControlInput) -> ControlOutput:
-        """Validate, run eq. 5, e = q − q_d, e0 = q − q0, ė = q̇ − q̇_d."""
-        if self.check_inputs and not self._input_ok(inp):
-            check_input(inp, self.n, self.m, f"{type(self).__name__}.step(t={inp.t})")
-        o = self.out
-        self.generator.step(inp.q0, inp.v0, inp.a0, inp.f, o.q_d, o.v_d, o.a_d)
-        np.subtract(inp.q, o.q_d, out=o.e)
-        np.subtract(inp.q, inp.q0, out=o.e0)
-        np.subtract(inp.v, o.v_d, out=self._ed)
-        return o
+        """Validate and stage the input, run eq. 5, [e; ė] = [q; q̇] − [q_d; q̇_d] and
+        [e0; ė0] = [q; q̇] − [q0; q̇0]."""
+        if self.check_inputs:
+            if not self._stage_checked(inp):
+                check_input(inp, self.n, self.m, f"{type(self).__name__}.step(t={inp.t})")
+        else:
+            self._stage(inp)
+        self.generator.step_block(self._user, self._xf, self._qd)
+        np.subtract(self._qv, self._qdvd, out=self._ee)
+        np.subtract(self._qv, self._q0v0, out=self._e0)
+        return self.out
 
-    def _input_ok(self, inp: ControlInput) -> bool:
-        """Fast acceptance test equivalent to `check_input` passing: exact ndarrays of the right
-        shapes whose entries sum to a finite number (the same per-array test check_input makes:
-        a finite sum of sums implies finite sums). False means "let check_input decide"."""
-        n, m = self._shape_n, self._shape_m
-        total = 0.0
-        for name in self._fields:
-            arr = getattr(inp, name)
-            if type(arr) is not np.ndarray or arr.shape != (m if name == "f" else n):
+    def _stage(self, inp: ControlInput) -> None:
+        x = self._x
+        x[0] = inp.q
+        x[1] = inp.v
+        x[2] = inp.a
+        x[3] = inp.q0
+        x[4] = inp.v0
+        x[5] = inp.a0
+        x[6] = inp.f
+
+    def _stage_checked(self, inp: ControlInput) -> bool:
+        """Stage the input if it is what `check_input` accepts without a doubt: exact ndarrays of
+        shape (n,) (m = n) whose entries sum to finite numbers (check_input's own per-array test;
+        the row sums of the staged block are those sums, and a finite sum of them implies each is
+        finite). False means "let check_input decide" (before or after staging)."""
+        shape, x = self._shape_n, self._x
+        for i, arr in enumerate((inp.q, inp.v, inp.a, inp.q0, inp.v0, inp.a0, inp.f)):
+            if type(arr) is not np.ndarray or arr.shape != shape:
                 return False
-            total += _add_reduce(arr)
-        return math.isfinite(total)
+            x[i] = arr
+        return math.isfinite(_add_reduce(_add_reduce(x, 1)))
 
     def _model(self, inp: ControlInput, p: FloatArray | None) -> None:
         """M(q,p), h(q,v,p) into this law's buffers, B f (model views are transient: used before
         the next model call)."""
-        r, d = self.robot, self.data
-        M = r.mass_matrix(d, inp.q, p)
-        if M is not self._M:
-            np.copyto(self._M, M)
-        h = r.nonlinear(d, inp.q, inp.v, p)
+        r, d, q = self.robot, self.data, self._xq
+        if self._dynamics is not None:
+            M, h = self._dynamics(d, q, self._xv, p)   # one load selection for both terms
+            if M is not self._M:
+                np.copyto(self._M, M)
+        else:
+            M = r.mass_matrix(d, q, p)
+            if M is not self._M:
+                np.copyto(self._M, M)
+            h = r.nonlinear(d, q, self._xv, p)
         if h is not self._h:
             np.copyto(self._h, h)
-        np.dot(r.cuff_map(d, inp.q), inp.f, out=self._Bf)
+        B = self._B if self._B is not None else r.cuff_map(d, q)
+        np.dot(B, self._xf, out=self._Bf)
 
     def _eq7_bracket(self, inp: ControlInput) -> None:
         """r = q̈0 − M_d⁻¹ (C_d ė0 + K_d e0 − f)  (eqs. 7, 12), into self._r."""
-        np.subtract(inp.v, inp.v0, out=self._t1)
-        self._t1 *= self._cd
-        np.multiply(self._kd, self.out.e0, out=self._t2)
-        self._t1 += self._t2
-        self._t1 -= inp.f
-        self._t1 *= self._inv_md
-        np.subtract(inp.a0, self._t1, out=self._r)
+        np.multiply(self._kc_pair, self._e0, out=self._tt)  # [K_d e0; C_d ė0]
+        t1 = self._t1
+        np.add(self._tt_c, self._tt_k, out=t1)
+        t1 -= self._xf
+        t1 *= self._inv_md
+        np.subtract(self._xa0, t1, out=self._r)
 
     def _tau_from_bracket(self) -> None:
         """τ = M r − B f + h (eq. 7 form), into out.tau."""
@@ -262,7 +305,6 @@ class AdaptiveLaw(_ImpedanceLaw):
         self._kc = float(self.settings.k_c)
         self._eps_applied = self.settings.resolved_eps_form() == "applied"
         self.adaptation = self._make_adaptation()
-        self._p_used = np.zeros(n_p)
         self._s = np.zeros(self.n)
         self._kce = np.zeros(self.n)
         self._w_only = getattr(robot, "load_regressor_w", None)
@@ -290,13 +332,14 @@ class AdaptiveLaw(_ImpedanceLaw):
         ta = inp.tau_applied
         if (self._eps_applied and ta is not None and ta.shape == o.eps.shape
                 and math.isfinite(_add_reduce(ta))):
-            np.dot(self._M, inp.a, out=o.eps)
-            o.eps += self._h
-            o.eps -= ta
-            o.eps -= self._Bf
+            eps = o.eps
+            np.dot(self._M, self._xa, out=eps)
+            eps += self._h
+            eps -= ta
+            eps -= self._Bf
             return
         s, t2 = self._s, self._t2
-        np.subtract(inp.a, o.a_d, out=s)
+        np.subtract(self._xa, o.a_d, out=s)
         np.multiply(self._cn, self._ed, out=t2)
         s += t2
         np.multiply(self._kn, o.e, out=t2)
@@ -306,8 +349,8 @@ class AdaptiveLaw(_ImpedanceLaw):
 
     def _control(self, inp: ControlInput) -> None:
         o = self.out
-        np.copyto(self._p_used, self.adaptation.p_hat)
-        self._model(inp, self._p_used)
+        # p̂_k: the model reads it here, before the adaptation moves it.
+        self._model(inp, self.adaptation.p_hat)
         self._eq7_bracket(inp)
         self._tau_from_bracket()
         np.multiply(self._kc, o.e, out=self._kce)
@@ -317,14 +360,15 @@ class AdaptiveLaw(_ImpedanceLaw):
     def _regressor(self, inp: ControlInput) -> FloatArray:
         """W(q, q̇, q̈) of section 3 (Y0 is not needed by the adaptation)."""
         if self._w_only is not None:
-            return self._w_only(self.data, inp.q, inp.v, inp.a)
-        return self.robot.load_regressor(self.data, inp.q, inp.v, inp.a)[0]
+            return self._w_only(self.data, self._xq, self._xv, self._xa)
+        return self.robot.load_regressor(self.data, self._xq, self._xv, self._xa)[0]
 
     def _estimate_unusable(self) -> bool:
         """A non-finite p̂ (possible in the unguarded paper mode or Lu-Meng) cannot build M̂:
         report NaN torques and `diverged` instead of raising, so the daemon's safety decides."""
         p_hat = self.adaptation.p_hat
-        if math.isfinite(_add_reduce(p_hat)) or np.all(np.isfinite(p_hat)):
+        # sum() of the few Python floats: the cheapest finiteness test (NaN/inf propagate).
+        if math.isfinite(sum(p_hat.tolist())) or np.all(np.isfinite(p_hat)):
             return False
         self.out.tau.fill(np.nan)
         self.out.eps.fill(np.nan)

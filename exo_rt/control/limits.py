@@ -98,9 +98,18 @@ class CommandLimiter:
         self._r = np.zeros(n)
         self._pen = np.zeros(n)
         self._tmp = np.zeros(n)
-        self._lo = np.zeros(n)
-        self._hi = np.zeros(n)
+        # Rate window [applied − max_step, applied + max_step] as the rows of one addition.
+        self._pm_step = np.array([-self.max_step, self.max_step])
+        self._lohi = np.zeros((2, n))
+        self._lo, self._hi = self._lohi
+        self._neg_limit = -self.limit
         self._over = np.zeros(n, dtype=bool)
+        self._in_lo = np.zeros(n, dtype=bool)
+        self._in_hi = np.zeros(n, dtype=bool)
+        # Whether the nonfinite / wall outputs may hold anything but False / 0 (so the common
+        # all-clear step skips refilling them).
+        self._nonfinite_dirty = False
+        self._wall_dirty = True
 
     def reset(self, u0: FloatArray | None = None) -> None:
         """Previous applied setpoint := u0 (default 0), the rate limit's starting point."""
@@ -114,30 +123,58 @@ class CommandLimiter:
         for arr in (self.flags.nonfinite, self.flags.wall, self.flags.saturated,
                     self.flags.rate_limited):
             arr.fill(False)
+        self._nonfinite_dirty = False
 
-    def step(self, q: FloatArray, v: FloatArray, u_desired: FloatArray) -> FloatArray:
-        """Applied setpoints (view of `self.applied`) for desired u_desired at joint state q, v."""
+    def step(self, q: FloatArray, v: FloatArray, u_desired: FloatArray,
+             r: FloatArray | None = None) -> FloatArray:
+        """Applied setpoints (view of `self.applied`) for desired u_desired at joint state q, v.
+
+        r: the moment arms r(q) if the caller already has them (ControlPipeline computes them
+        once per cycle); only needed, and otherwise computed, when a joint is inside a wall.
+        """
         fl, u = self.flags, self.desired
         u[:] = u_desired
-        np.isfinite(u, out=fl.nonfinite)
-        np.logical_not(fl.nonfinite, out=fl.nonfinite)
-        if fl.nonfinite.any():
+        # A finite sum means every entry is finite (NaN/inf propagate): one reduction instead of
+        # the per-entry test in the common case; anything else takes the per-entry path.
+        if math.isfinite(_add_reduce(u)):
+            if self._nonfinite_dirty:
+                fl.nonfinite.fill(False)
+                self._nonfinite_dirty = False
+        else:
+            np.isfinite(u, out=fl.nonfinite)
+            np.logical_not(fl.nonfinite, out=fl.nonfinite)
             np.multiply(self.applied, self.settings.nonfinite_decay, out=self._tmp)
             np.copyto(u, self._tmp, where=fl.nonfinite)
-        self._walls(q, v, u)
+            self._nonfinite_dirty = True
+        self._walls(q, v, u, r)
         np.greater(np.abs(u, out=self._tmp), self.limit, out=fl.saturated)
-        np.clip(u, -self.limit, self.limit, out=u)
+        # minimum(maximum(.)) is np.clip's own definition, without its Python-level wrapper.
+        np.maximum(u, self._neg_limit, out=u)
+        np.minimum(u, self.limit, out=u)
         # Rate limit around the previous applied setpoint.
-        np.subtract(self.applied, self.max_step, out=self._lo)
-        np.add(self.applied, self.max_step, out=self._hi)
-        np.less(u, self._lo, out=fl.rate_limited)
-        np.greater(u, self._hi, out=self._over)
+        np.add(self.applied, self._pm_step, out=self._lohi)
+        lo, hi = self._lo, self._hi
+        np.less(u, lo, out=fl.rate_limited)
+        np.greater(u, hi, out=self._over)
         np.logical_or(fl.rate_limited, self._over, out=fl.rate_limited)
-        np.clip(u, self._lo, self._hi, out=self.applied)
+        np.maximum(u, lo, out=self.applied)
+        np.minimum(self.applied, hi, out=self.applied)
         return self.applied
 
-    def _walls(self, q: FloatArray, v: FloatArray, u: FloatArray) -> None:
+    def _walls(self, q: FloatArray, v: FloatArray, u: FloatArray, r: FloatArray | None) -> None:
         """Add the one-sided wall setpoint where a joint is inside its margin (flag `wall`)."""
+        # pen (below) is 0 for every joint exactly when inner_lo <= q <= inner_hi (x − y = 0 only
+        # for x = y); a NaN q fails the test and takes the full computation, as before.
+        np.greater_equal(q, self.inner_lo, out=self._in_lo)
+        np.less_equal(q, self.inner_hi, out=self._in_hi)
+        np.logical_and(self._in_lo, self._in_hi, out=self._in_lo)
+        if _and_reduce(self._in_lo):
+            if self._wall_dirty:
+                self.flags.wall.fill(False)
+                self.wall_torque.fill(0.0)
+                self._wall_dirty = False
+            return
+        self._wall_dirty = True
         pen, tw, s = self._pen, self.wall_torque, self.settings
         # pen > 0 below the lower inner bound, < 0 above the upper one, 0 between.
         np.subtract(self.inner_lo, q, out=pen)
@@ -155,6 +192,11 @@ class CommandLimiter:
         # Only push back into the range: never pull the joint toward the limit.
         np.copyto(tw, np.where(pen > 0, np.maximum(tw, 0.0), np.minimum(tw, 0.0)))
         tw *= self.flags.wall
-        moment_arms(self.actuators, q, self._r)
-        np.divide(tw, self._r, out=self._tmp)
+        if r is None:
+            r = moment_arms(self.actuators, q, self._r)
+        np.divide(tw, r, out=self._tmp)
         u += self._tmp
+
+
+_add_reduce = np.add.reduce
+_and_reduce = np.logical_and.reduce

@@ -26,7 +26,7 @@ from exo_rt.control.estimation import (EstimatorSettings, StateEstimator, UserMo
                                       UserMotionSettings)
 from exo_rt.control.limits import CommandLimiter, LimitFlags, LimiterSettings
 from exo_rt.control.types import ControlInput, ControlOutput, FloatArray
-from exo_rt.model.actuators import setpoints_from_torques, torques_from_setpoints
+from exo_rt.model.actuators import MomentArms
 
 
 class MeasurementLike(Protocol):
@@ -106,16 +106,25 @@ class ControlPipeline:
                             if user_motion is not None and user_motion.enabled else None)
         self.limiter = CommandLimiter(robot, dt, limiter)
         self._acts = tuple(robot.actuators)
-        self._inp = ControlInput.zeros(n, m)
-        self._inp.tau_applied = np.zeros(n)
+        # r(q) is needed three times per cycle at the same q (τ_applied, τ → setpoints, walls):
+        # computed once (exo_rt.model.actuators: τ = r u, u = τ / r).
+        self._arms = MomentArms(self._acts)
+        self._r = np.zeros(n)
+        # q0, q̇0, q̈0 as the rows of one block: the user-motion filter writes all three at once.
+        self._user = np.zeros((3, n))
+        self._inp = ControlInput(0.0, np.zeros(n), np.zeros(n), np.zeros(n), self._user[0],
+                                 self._user[1], self._user[2], np.zeros(m), np.zeros(n))
         at = applied_torque if applied_torque is not None else AppliedTorqueSettings()
         self.applied_torque = at
         om = np.array([2.0 * math.pi * a.bandwidth_hz for a in self._acts], dtype=np.float64)
         self._lag_keep = np.exp(-om * dt)                    # y⁺ = u + (y − u) e^{−ω dt}
         self._lag_mean = (1.0 - self._lag_keep) / (om * dt)  # mean of y − u over the period
-        self._drive_y = np.zeros(n)                          # the drive model's state
-        self._u_hist = np.zeros((at.delay_samples + 1, n))   # ring of per-period mean outputs
+        self._lag = np.array([self._lag_mean, self._lag_keep])
+        # Ring of [mean output over the period; drive state at its end] per period: one
+        # multiply-add of (2, n) rows advances both; the drive state is the newest slot's row 1.
+        self._ring = np.zeros((at.delay_samples + 1, 2, n))
         self._u_pos = 0
+        self._drive_y = self._ring[-1, 1]
         self._ytmp = np.zeros(n)
         self._u_desired = np.zeros(n)
         self._nan = np.full(n, np.nan)
@@ -130,9 +139,9 @@ class ControlPipeline:
         self.law.reset()
         self.limiter.reset(u0)
         # The drives are taken to be settled at u0 (how the simulator and the daemon arm them).
-        self._drive_y[:] = self.limiter.applied
-        self._u_hist[:] = self.limiter.applied
+        self._ring[:] = self.limiter.applied
         self._u_pos = 0
+        self._drive_y = self._ring[-1, 1]
 
     def arm(self, meas: MeasurementLike, u0: FloatArray | None = None) -> None:
         """Re-arm (as `reset`) with the desired motion starting at the measured state, so the
@@ -145,19 +154,19 @@ class ControlPipeline:
         """Push the period that just ended (setpoints = limiter.applied) and return the mean
         setpoint/drive output `delay_samples` periods before it (AppliedTorqueSettings)."""
         u = self.limiter.applied
-        y = self._ytmp
+        slot = self._ring[self._u_pos]
         if self.applied_torque.drive_lag:
+            y = self._ytmp
             np.subtract(self._drive_y, u, out=y)           # y0 − u
-            row = self._u_hist[self._u_pos]
-            np.multiply(y, self._lag_mean, out=row)
-            row += u                                      # mean over the period
-            y *= self._lag_keep
-            np.add(u, y, out=self._drive_y)               # state at the period's end
+            # [u + (y0 − u)·mean, u + (y0 − u)·e^{−ω dt}]: the period's mean, the end state
+            np.multiply(y, self._lag, out=slot)
+            slot += u
+            self._drive_y = slot[1]
         else:
-            self._u_hist[self._u_pos] = u
-        k = self._u_hist.shape[0]
+            slot[0] = u
+        k = self._ring.shape[0]
         self._u_pos = (self._u_pos + 1) % k
-        return self._u_hist[self._u_pos]                  # the oldest: delay_samples before
+        return self._ring[self._u_pos, 0]                 # the oldest: delay_samples before
 
     def step(self, meas: MeasurementLike) -> PipelineOutput:
         """One control period for the sample `meas` (module docstring)."""
@@ -172,23 +181,27 @@ class ControlPipeline:
             inp.v0[:] = meas.v0
             inp.a0[:] = meas.a0
         else:
-            q0, v0, a0 = self.user_filter.step(meas.q0, meas.v0, meas.a0)
-            inp.q0[:] = q0
-            inp.v0[:] = v0
-            inp.a0[:] = a0
+            self.user_filter.step(meas.q0, meas.v0, meas.a0, out=self._user)
         inp.f[:] = meas.f
+        r = self._arms.compute(inp.q, self._r)
         # The limiter still holds the setpoints applied over the period that just ended (after
         # reset: u0, what the actuators were started at).
-        torques_from_setpoints(self._acts, inp.q, self._advance_applied(), inp.tau_applied)
-        inp.adapt_hold = bool(self.limiter.flags.saturated.any())  # the previous command's
+        np.multiply(r, self._advance_applied(), out=inp.tau_applied)  # τ = r(q) u
+        inp.adapt_hold = bool(_or_reduce(self.limiter.flags.saturated))  # the previous command's
         ctrl = self.law.step(inp)
-        if np.all(np.isfinite(ctrl.tau)):
-            setpoints_from_torques(self._acts, inp.q, ctrl.tau, self._u_desired)
+        tau = ctrl.tau
+        # A finite sum means a finite τ; otherwise the per-entry test decides.
+        if math.isfinite(_add_reduce(tau)) or np.all(np.isfinite(tau)):
+            np.divide(tau, r, out=self._u_desired)                   # u = τ / r(q)
         else:
             # The limiter decides what a non-finite request becomes; keep it visible as NaN.
             self._u_desired[:] = self._nan
-        self.limiter.step(inp.q, inp.v, self._u_desired)
+        self.limiter.step(inp.q, inp.v, self._u_desired, r)
         o.t = inp.t
-        o.tau = ctrl.tau
+        o.tau = tau
         o.control = ctrl
         return o
+
+
+_add_reduce = np.add.reduce
+_or_reduce = np.logical_or.reduce

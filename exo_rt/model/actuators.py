@@ -116,6 +116,52 @@ def moment_arms(acts: Sequence[Actuator], q: np.ndarray, out: np.ndarray) -> np.
     return out
 
 
+class MomentArms:
+    """r_i(q_i) of one actuator tuple, the per-cycle form of `moment_arms`: the geometry is laid
+    out once and every intermediate has its buffer, so a call is ~11 ufuncs and no allocation.
+
+    Same arithmetic as `moment_arms`, bit for bit (tests/test_hot_paths.py): x and z, and the two
+    products of the numerator, are computed as the two rows of one (2, n) operation, using
+    a − b = a + (−b) exactly. Owns its buffers: one instance per user (not thread-safe).
+    """
+
+    def __init__(self, acts: Sequence[Actuator]) -> None:
+        acts_t = tuple(acts)
+        ax, az, bx, bz, is_motor = _arrays(acts_t)
+        n = len(acts_t)
+        self.n = n
+        self._shape = (n,)
+        self._b = np.array([bx, bz])           # rows: c·b → [c bx; c bz]
+        self._b_rot = np.array([bz, -bx])      # rows: s·b_rot → [s bz; −s bx]
+        self._lever = np.array([az, -ax])      # rows: [x az; −z ax]
+        self._a = np.array([ax, az])
+        self._is_motor = is_motor
+        self._any_motor = bool(is_motor.any())
+        self._c, self._s = np.zeros(n), np.zeros(n)
+        self._xz, self._t = np.zeros((2, n)), np.zeros((2, n))
+        self._num, self._len = np.zeros(n), np.zeros(n)
+
+    def compute(self, q: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """r(q) into ``out`` (n,) and return it; motors give 1."""
+        if not (type(q) is np.ndarray and q.shape == self._shape and out.shape == self._shape):
+            raise ValueError(f"MomentArms: q and out must have shape ({self.n},), got "
+                             f"{np.shape(q)} and {np.shape(out)}")
+        c, s, xz, t = self._c, self._s, self._xz, self._t
+        np.cos(q, out=c)
+        np.sin(q, out=s)
+        np.multiply(c, self._b, out=xz)
+        np.multiply(s, self._b_rot, out=t)
+        xz += t                                  # [x; z] = [c bx + s bz; c bz − s bx]
+        np.multiply(xz, self._lever, out=t)
+        np.add(t[0], t[1], out=self._num)        # x az − z ax
+        np.subtract(xz, self._a, out=t)          # [x − ax; z − az]
+        np.hypot(t[0], t[1], out=self._len)
+        np.divide(self._num, self._len, out=out)
+        if self._any_motor:
+            np.copyto(out, 1.0, where=self._is_motor)
+        return out
+
+
 def torques_from_setpoints(acts: Sequence[Actuator], q: np.ndarray, u: np.ndarray,
                            out: np.ndarray) -> np.ndarray:
     """tau_i = r_i(q_i) u_i into ``out`` (n,)."""

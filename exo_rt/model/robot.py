@@ -198,6 +198,22 @@ class RobotModel:
             data.h += self.passive_torque(q, v, data.passive)
         return data.h
 
+    def dynamics(self, data: ModelData, q: np.ndarray, v: np.ndarray,
+                 p: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """(M(q, p), h(q, q̇, p)) as `mass_matrix` then `nonlinear` compute them (the same
+        Pinocchio calls in the same order), with one check and one load selection: what every
+        law needs each cycle."""
+        self._check_vec(q, "q")
+        self._check_vec(v, "v")
+        model, pdata = self._select(data, p)
+        np.copyto(data.M, pin.crba(model, pdata, q))
+        if not self._crba_symmetric:
+            data.M[self._strict_lower] = data.M.T[self._strict_lower]
+        np.copyto(data.h, pin.nonLinearEffects(model, pdata, q, v))
+        if self._has_passive:
+            data.h += self.passive_torque(q, v, data.passive)
+        return data.M, data.h
+
     def cuff_map(self, data: ModelData, q: np.ndarray) -> np.ndarray:
         """B(q) (n, m): column i is the cuff i frame Jacobian row of its moment axis (pitch for
         exo7, LOCAL_WORLD_ALIGNED), so B f is the generalized force of the cuff moments f (eq. 6).
@@ -269,11 +285,14 @@ class RobotModel:
                 raise ValueError(f"{self.name}: has no load, p must be None or empty, "
                                  f"got shape {np.shape(p)}")
             return self._model, data.data
-        if np.shape(p) != (4,):
-            raise ValueError(f"{self.name}: load parameters p must have shape (4,), "
-                             f"got {np.shape(p)}")
+        if type(p) is np.ndarray and p.shape == (4,) and p.dtype == np.float64:
+            key = p.tobytes()  # the per-cycle case, without np.shape / asarray
+        else:
+            if np.shape(p) != (4,):
+                raise ValueError(f"{self.name}: load parameters p must have shape (4,), "
+                                 f"got {np.shape(p)}")
+            key = p.tobytes() if isinstance(p, np.ndarray) else np.asarray(p, np.float64).tobytes()
         # Resetting the inertia allocates: only when p changed (bytes compare is the cheapest).
-        key = p.tobytes() if isinstance(p, np.ndarray) else np.asarray(p, np.float64).tobytes()
         if key != data._p_bytes:
             data._model_p.inertias[self.load_joint_id] = self._load_inertia(p, "p", data.pi)
             data._p_bytes = key
