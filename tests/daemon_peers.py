@@ -8,19 +8,27 @@ Run inside a private namespace only (``NetnsSession``): ``python tests/daemon_pe
   button for three panel frames, 30 ms (estop/release set the level);
 * decodes EVERY DriveCmd/SYNC/CtrlState frame it sees, independently of the daemon: E2E check,
   and whether |Setpoint| exceeds the actuator's limit. It writes JSON lines to ``--out`` (one per
-  command frame: monotonic ns, last SYNC cycle, joint, mode, enable, setpoint, e2e status) and a
-  final summary line at SIGTERM/SIGINT. Record times are the kernel's receive stamps (monotonic
-  clock): under load this peer may lag the bus by seconds, and its processing time would misdate
-  the frames.
+  command frame: monotonic ns, last SYNC cycle (unwrapped past 16 bits), joint, mode, enable,
+  setpoint, e2e status and the frame's E2E counter ``c``; a ``udp_losses`` line whenever the
+  namespace's UDP receive losses change; an ``fb_gap`` line when one drive's feedback per bus
+  resumes after a silence, with the stamp of its last frame before it) and a final summary line
+  at SIGTERM/SIGINT. Record times are the kernel's receive stamps (monotonic clock): under load
+  this peer may lag the bus by seconds, and its processing time would misdate the frames. The
+  daemon's counter ``c`` advances once per command it sent, so consecutive counters prove that
+  no command between two records went unchecked, while the cycle numbers alone cannot tell a
+  cycle this peer missed from one the daemon skipped.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import os
 import re
 import select
 import signal
+import socket
 import sys
 import time
 from pathlib import Path
@@ -35,6 +43,20 @@ from exo_rt.loop.config import load_config
 from exo_rt.model import load_exo7
 
 
+# A peer starved for seconds (seen: 2 s behind the bus while another bench ran at SCHED_FIFO on
+# the same 2 cores; 4 MiB, which the kernel doubles, holds about 10,000 datagrams of 832 bytes of
+# kernel memory each, 2 s of the left bus, and the namespace lost 3,000 to 13,000) must still
+# decode every command afterwards: 64 MiB holds about 160,000 (measured), 30 s of the left bus.
+# The memory is only taken while a backlog exists.
+LISTENER_RCVBUF = 64 * 1024 * 1024
+# a silence of the feedback longer than this gets an ``fb_gap`` record (written when it ends):
+# more than any stall of a running bench (the emulator free-runs after 200 ms without SYNC)
+FEEDBACK_WATCHED = ("DriveFb_torso", "DriveFb_hip_r")
+FEEDBACK_GAP_NS = 250_000_000
+# SYNC cycles are 16-bit on the bus and unwrapped here, as the daemon's own cycle numbers: a
+# SYNC below the last one within this time is the wrap, later a new daemon (which needs seconds
+# to start)
+NEW_DAEMON_GAP_NS = 500_000_000
 PLANT_BENCH = Path(__file__).resolve().parents[1] / "configs" / "plant-bench.toml"
 
 
@@ -59,25 +81,54 @@ def rx_ns(msg: can.Message, off: int) -> int:
     return int(msg.timestamp * 1e9) + off if msg.timestamp else time.monotonic_ns()
 
 
+def rcvbuf(port: object) -> int | None:
+    sock = getattr(getattr(getattr(port, "bus", None), "_multicast", None), "_socket", None)
+    return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) if sock is not None else None
+
+
+def udp_losses() -> dict[str, int]:
+    """This namespace's UDP receive losses (/proc/self/net/snmp): datagrams dropped at a full
+    receive buffer (RcvbufErrors) or for want of memory (MemErrors), on any socket of the
+    namespace. Not the socket's own drop count: that also counts what its BPF filter drops."""
+    try:
+        rows = [line.split() for line in Path("/proc/self/net/snmp").read_text().splitlines()
+                if line.startswith("Udp:")]
+        table = dict(zip(rows[0][1:], rows[1][1:]))
+        return {k: int(table[k]) for k in ("RcvbufErrors", "MemErrors")}
+    except (OSError, ValueError, KeyError, IndexError):
+        return {}
+
+
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("config")
     ap.add_argument("--commands", required=True)
     ap.add_argument("--out", required=True)
+    ap.add_argument("--rcvbuf", type=int, default=LISTENER_RCVBUF,
+                    help="receive buffer per bus socket, bytes (SO_RCVBUFFORCE where allowed)")
+    ap.add_argument("--rt-priority", type=int, default=0,
+                    help="SCHED_FIFO priority taken once set up (0: keep the inherited policy)")
     a = ap.parse_args(argv)
     cfg = load_config(a.config)
     robot = load_exo7()
     limit = {act.joint: act.limit for act in robot.actuators}
     msgs = {m.name: m for p in cfg.dbc_paths for m in load_dbc(p).messages}
-    ports = [open_bus(e.bus) for e in cfg.buses]
+    ports = [open_bus(dataclasses.replace(e.bus, options={**e.bus.options, "receive_buffer_bytes": a.rcvbuf}))
+             for e in cfg.buses]
     panel_port = next(p for p, e in zip(ports, cfg.buses) if e.dbc_bus in (None, "left"))
     panel = Codec(msgs["Panel"])
     prot = E2EProtector(E2EProfile.from_codec(panel))
     watched = {m.frame_id: Codec(m) for n, m in msgs.items()
                if n.startswith("DriveCmd_") or n in ("SYNC", "CtrlState")}
+    # one drive's feedback per bus, not decoded: the start and end of each silence of the nodes
+    # (the emulator killed, restarted), dated by the kernel, however late this peer reads them
+    feedback = {m.frame_id for n, m in msgs.items() if n in FEEDBACK_WATCHED}
     for p in ports:
-        p.accept_only(watched)  # the drives' feedback is not ours to check: keep it in the kernel
-    checker = E2EChecker([E2EProfile.from_codec(c) for c in watched.values()], 1000)
+        p.accept_only([*watched, *feedback])  # the rest of the feedback: dropped in the kernel
+    profiles = {fid: E2EProfile.from_codec(c) for fid, c in watched.items()}
+    # per bus, and fresh when its SYNC cycle goes back (a new daemon, or the 16-bit wrap): a new
+    # daemon's first counter can equal the last one's, which one checker would call REPEATED
+    checkers = [E2EChecker(list(profiles.values()), 1000) for _ in ports]
     stop = False
 
     def on_signal(*_: object) -> None:
@@ -94,6 +145,8 @@ def main(argv: list[str]) -> int:
     next_panel = time.monotonic()
     next_flush = next_panel
     last_sync = [-1] * len(ports)  # per bus: a lagging drain must not label one bus's commands
+    sync_t = [0] * len(ports)  # per bus: receive stamp of the last SYNC
+    last_fb = [(0, -1)] * len(ports)  # per bus: (receive stamp, SYNC label) of the last feedback
     n_cmd = over = bad_e2e = 0
     def drain() -> None:
         """Every queued frame; each record's t is the kernel's receive stamp (SO_TIMESTAMPNS) on
@@ -105,16 +158,32 @@ def main(argv: list[str]) -> int:
             for msg in p.drain(256):
                 codec = watched.get(msg.arbitration_id)
                 if codec is None:
+                    if msg.arbitration_id in feedback:
+                        t = rx_ns(msg, off)
+                        t_last, sync_last = last_fb[pi]
+                        if t_last and t - t_last > FEEDBACK_GAP_NS:
+                            out.write(json.dumps({"t": t, "sync": last_sync[pi], "fb_gap": pi,
+                                                  "last_t": t_last, "last_sync": sync_last}) + "\n")
+                        last_fb[pi] = (t, last_sync[pi])
                     continue
-                st = checker.check(msg.arbitration_id, msg.data, max(last_sync[pi], 0))
                 try:
                     v = codec.decode(msg.data)
                 except Exception as exc:  # a frame the daemon sent that does not decode is a failure
                     out.write(json.dumps({"undecodable": codec.name, "error": str(exc)}) + "\n")
                     continue
                 if codec.name == "SYNC":
-                    last_sync[pi] = int(v["Cycle"])
+                    t = rx_ns(msg, off)
+                    prev = last_sync[pi]
+                    cycle = max(prev, 0) - (max(prev, 0) & 0xFFFF) + int(v["Cycle"])
+                    if cycle < prev:
+                        if t - sync_t[pi] < NEW_DAEMON_GAP_NS and prev - cycle > 0x8000:
+                            cycle += 0x10000  # the 16-bit Cycle wrapped: a run past 65.5 s
+                        else:  # a new daemon: its cycles start again, and so do its counters
+                            cycle = int(v["Cycle"])
+                            checkers[pi] = E2EChecker(list(profiles.values()), 1000)
+                    last_sync[pi], sync_t[pi] = cycle, t
                     continue
+                st = checkers[pi].check(msg.arbitration_id, msg.data, max(last_sync[pi], 0))
                 if codec.name == "CtrlState":
                     out.write(json.dumps({"t": rx_ns(msg, off), "sync": last_sync[pi], "ctrl": int(v["State"]),
                                           "fault": int(v["Fault"])}) + "\n")
@@ -125,13 +194,23 @@ def main(argv: list[str]) -> int:
                     over += 1
                 if st.name not in ("OK",):
                     bad_e2e += 1
+                # c: the daemon's E2E counter, +1 per command it sent: tells a cycle this peer
+                # missed from one the daemon never ran (both skip cycle numbers)
                 out.write(json.dumps({"t": rx_ns(msg, off), "sync": last_sync[pi], "j": joint,
                                       "mode": int(v["Mode"]), "en": int(v["Enable"]),
-                                      "u": v["Setpoint"], "e2e": st.name}) + "\n")
+                                      "u": v["Setpoint"], "e2e": st.name,
+                                      "c": profiles[msg.arbitration_id].counter.get(msg.data)}) + "\n")
 
-    print("READY", flush=True)
+    if a.rt_priority:  # after the imports: a start-up at real-time priority would starve the bench
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(a.rt_priority))
+        except (PermissionError, OSError) as exc:
+            print(f"rt priority {a.rt_priority} not applied: {exc}", file=sys.stderr, flush=True)
+    print("READY", json.dumps({"rcvbuf": [rcvbuf(p) for p in ports],
+                               "policy": os.sched_getscheduler(0)}), flush=True)
     fds = [p.bus.fileno() for p in ports]
     pressed: list[str] = []
+    drops: dict[str, int] | None = None  # the first check writes a record
     while not stop:
         now = time.monotonic()
         line = cmd_file.readline()
@@ -150,6 +229,10 @@ def main(argv: list[str]) -> int:
             buttons.update(Enable=0, Disable=0, Reset=0)
             held = -1
         if now >= next_flush:  # tests read the file while we run: at most 0.1 s behind
+            d = udp_losses()
+            if d != drops:  # a loss in the kernel: records around it are missing, not late
+                drops = d
+                out.write(json.dumps({"t": time.monotonic_ns(), "udp_losses": d}) + "\n")
             out.flush()
             next_flush = now + 0.1
         if now >= next_panel:
@@ -168,7 +251,7 @@ def main(argv: list[str]) -> int:
         select.select(fds, [], [], max(0.0, min(next_panel - time.monotonic(), 0.005)))
         drain()
     out.write(json.dumps({"summary": True, "commands": n_cmd, "over_limit": over,
-                          "bad_e2e": bad_e2e}) + "\n")
+                          "bad_e2e": bad_e2e, "udp_losses": udp_losses()}) + "\n")
     out.close()
     for p in ports:
         p.shutdown()

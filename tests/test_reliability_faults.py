@@ -19,8 +19,12 @@ its loopback is the namespace's own) for every case:
   counter the drive uses next (tests/test_reliability_fuzz.py ``posture``).
 
 Detection is counted in cycles the daemon executed (distinct SYNC cycles of the commands the
-independent listener decoded) from the first affected cycle, against the detector's own need
-(1 cycle; bus_timeout: heartbeat_timeout_cycles + 1 SYNCs). No timing asserts.
+independent listener decoded; it must have decoded every command the daemon sent, which the
+commands' E2E counters prove) from the first affected cycle, against the detector's own need
+(1 cycle; bus_timeout: heartbeat_timeout_cycles + 1 SYNCs, and not fewer than
+heartbeat_timeout_cycles - 1: silent nodes are never given up early). The kill is dated by the
+emulator's last feedback frame on the bus (kernel stamps), not by this process. No timing
+asserts.
 """
 
 from __future__ import annotations
@@ -39,8 +43,9 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from test_daemon_bench import (DAEMON_CFG, ROOT, Bench, _rt_prefix, _wait_log,  # noqa: E402
-                               daemon_config, plant_config)
-from test_reliability_fuzz import HERE as FUZZ, check_commands, rbench, stop_all  # noqa: E402,F401
+                               daemon_config)
+from test_reliability_fuzz import (HERE as FUZZ, check_commands, check_disabled_after_fault,  # noqa: E402,F401
+                                  press_and_wait, rbench, spawn_plant, stop_all, wait_listener)
 
 pytestmark = [pytest.mark.netns, pytest.mark.slow, pytest.mark.timeout(400)]
 HEARTBEAT = 150  # configs/exo7-bench-fd.toml heartbeat_timeout_cycles
@@ -107,38 +112,33 @@ def check_fault_events(ev: list[dict], fault: str) -> dict:
     return faults[0]
 
 
-def assert_safe_state(st: dict, recs: list[dict], fault: str, first: int, need: int) -> dict:
+def assert_safe_state(st: dict, recs: list[dict], fault: str, first: int, need: int,
+                      at_least: int = 0) -> dict:
     trans = st["transitions"]
     k_safe = next(k for k, _, new, r in trans if new == "safe_stop" and r == f"fault {fault}")
     k_fault = next(k for k, old, new, _ in trans if k > k_safe and old == "safe_stop" and new == "fault")
-    # cycle numbers advance by >= 1 per executed cycle, so their span bounds the executed count;
-    # beyond that the listener's records count them (it must have no gap there)
-    span = k_safe - first
+    # The listener decoded every command the daemon sent (check_commands with the stats: one per
+    # joint per executed cycle, counters consecutive), so the commands' distinct cycle numbers
+    # are exactly the cycles executed. Gaps between cycle numbers are cycles the daemon never
+    # ran (lockstep: a cycle that waits 3 periods for feedback skips 3-4 numbers; a descheduled
+    # daemon skips up to ~110 at once, seen), not frames the listener missed: the max gap seen
+    # once in CI (117) was taken for a starved listener, which the counters now rule out.
+    check_commands(recs, st)
     ran = executed_between(recs, first, k_safe)
+    assert first <= k_safe and at_least <= ran <= need - 1 + 3, (fault, first, k_safe, ran, need, at_least)
     syncs = sorted({r["sync"] for r in recs if "j" in r and first <= r["sync"] <= k_safe})
-    assert first <= k_safe and (span <= need - 1 + 3 or ran <= need - 1 + 3), (fault, first, k_safe, ran, need)
-    if span > need - 1 + 3:
-        # lockstep: a cycle that waits 3 periods for feedback skips 3-4 cycle numbers; a starved
-        # listener misses more (seen: 62 numbers, ~15 cycles, at a load average of 8); beyond 100
-        # the count would say too little to be a measurement
-        gaps = [b - a for a, b in zip(syncs, syncs[1:])]
-        assert syncs and syncs[0] - first <= 100 and max(gaps) <= 100, (syncs[:5], max(gaps))
     max_gap = max([b - a for a, b in zip(syncs, syncs[1:])] or [0])
-    # the listener process can be starved on these 2 shared cores (seen: 3000 cycles missing at a
-    # load average of 8.8); then the daemon's own transitions are the evidence, and it is reported
     ramp = [r for r in recs if "j" in r and k_safe <= r["sync"] < k_fault and r["j"] == "hip_l"]
-    listener_saw_ramp = bool(ramp)
-    assert all(r["mode"] == 3 for r in ramp), ramp[:3]
+    assert ramp and all(r["mode"] == 3 for r in ramp), ramp[:3]
     us = [abs(r["u"]) for r in ramp]
     assert all(y <= x + 1e-6 for x, y in zip(us, us[1:])), us
-    after = [r for r in recs if "j" in r and k_fault < r["sync"] <= k_fault + 5]
-    assert all(r["en"] == 0 for r in after), after[:3]
+    disabled = check_disabled_after_fault(recs, trans, k_fault)
     # recovery: the only way back to running after the fault is reset, then enable
     back = [(old, new, r) for k, old, new, r in trans if k > k_fault]
     assert back[:2] == [("fault", "ready", "operator reset"), ("ready", "running", "operator enable")], back
     return {"first_affected": first, "safe_stop": k_safe, "fault": k_fault, "executed_cycles": ran,
-            "cycle_number_span": span, "need": need, "listener_max_gap": max_gap, "listener_saw_ramp": listener_saw_ramp,
-            "listener_saw_disabled": bool(after)}
+            "cycle_number_span": k_safe - first, "need": need, "max_cycle_number_gap": max_gap,
+            "ramp_commands": len(ramp), "disabled_commands_in_fault": disabled}
 
 
 def _report(name: str, **values: Any) -> None:
@@ -156,8 +156,7 @@ def test_adaptation_divergence_reaches_the_safe_state(rbench: Bench) -> None:
         pos = b.arm(d)
         pos = _wait_log(d, "fault adaptation", 30, pos)
         pos = _wait_log(d, "safe_stop -> fault", 5, pos)
-        b.press("enable")  # enable alone never leaves fault
-        time.sleep(0.4)
+        press_and_wait(b, "enable")  # enable alone never leaves fault
         assert "fault -> " not in d.errors()[pos:]
         pos = b.reset_enable(d, pos)
         time.sleep(0.2)
@@ -166,8 +165,7 @@ def test_adaptation_divergence_reaches_the_safe_state(rbench: Bench) -> None:
         time.sleep(0.5)
         for e in echo.values():
             e.stop()
-    recs = b.records(b.t_start)
-    check_commands(recs)
+    recs = wait_listener(b, st)
     ad = echo["adapt"].samples()
     k_run = next(k for k, _, new, _ in st["transitions"] if new == "running")
     over = [s for s in ad if s["seq"] >= k_run and max(abs(x) for x in s["p_hat"]) > 12.0]
@@ -213,18 +211,13 @@ def test_joint_limit_posture_reaches_the_safe_state(rbench: Bench) -> None:
         time.sleep(0.5)
         for e in echo.values():
             e.stop()
-    recs = b.records(b.t_start)
-    check_commands(recs)
+    recs = wait_listener(b, st)
     # the frame left after the injector saw SYNC sync_before: the first cycle that can use it
     res = assert_safe_state(st, recs, "limit", inj["sync_first"], need=1)
     ev = check_fault_events(echo["events"].samples(), "limit")
     _report("joint limit", **res, injected=inj, event=ev, e2e_errors=st["e2e_errors"])
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "flaky on this 2-core VM: the independent listener can miss > 100 cycle numbers around the "
-    "kill, and the detection count then is no measurement (seen once in a fresh-clone CI run, "
-    "max gap 117); the daemon's own transitions still show the safe state and the refused reset"))
 def test_emulator_killed_and_restarted(rbench: Bench) -> None:
     b = rbench
     cfg, port = with_telemetry(daemon_config(b.tmp, "kill", "proposed"))
@@ -232,23 +225,19 @@ def test_emulator_killed_and_restarted(rbench: Bench) -> None:
     try:
         pos = b.arm(d)
         time.sleep(0.5)
-        t_kill = time.monotonic_ns()
-        b.plant.kill()  # SIGKILL: no goodbye frame, no truth file
+        os.kill(b.plant.pid, signal.SIGKILL)  # no goodbye frame, no truth file
+        t_killed = time.monotonic_ns()
+        assert b.plant.wait(timeout=10) == -signal.SIGKILL
         pos = _wait_log(d, "fault bus_timeout", 20, pos)
         pos = _wait_log(d, "safe_stop -> fault", 5, pos)
         b.press("reset")  # refused: the nodes are still silent
-        time.sleep(0.5)
-        assert "fault -> ready" not in d.errors()[pos:]
-        assert "reset refused" in d.errors()[pos:]
-        plant = b.ns.spawn([*_rt_prefix(), sys.executable, "-m", "plant_emulator.cli", "--config",
-                            str(plant_config(b.tmp)), "--control", str(b.sock)], name="plant2",
-                           cwd=str(ROOT))
-        plant.wait_for_output("READY", timeout=60)
-        b.plant = plant
+        refused = _wait_log(d, "reset refused", 20, pos)
+        assert "fault -> ready" not in d.errors()[pos:refused]
+        pos = refused
+        b.plant = spawn_plant(b.ns, b.tmp, b.sock, "plant2")
         time.sleep(1.5)  # nodes are back: the daemon stays in fault by itself
         assert "fault -> ready" not in d.errors()[pos:]
-        b.press("enable")
-        time.sleep(0.4)
+        press_and_wait(b, "enable")  # enable alone does nothing in fault
         assert "fault -> " not in d.errors()[pos:]
         pos = b.reset_enable(d, pos)
         time.sleep(0.5)
@@ -257,10 +246,20 @@ def test_emulator_killed_and_restarted(rbench: Bench) -> None:
         time.sleep(0.5)
         for e in echo.values():
             e.stop()
-    recs = b.records(b.t_start)
-    check_commands(recs)
-    first = min(r["sync"] for r in recs if "j" in r and r["t"] > t_kill)
-    res = assert_safe_state(st, recs, "bus_timeout", first, need=HEARTBEAT + 1)
+    recs = wait_listener(b, st)
+    # The first affected cycle is dated by the emulator's last frame on the bus, not by the kill
+    # as this process saw it: this process can be descheduled around os.kill (seen: 154 cycles
+    # counted from a time taken just before it, the emulator's last frame 6 cycles later). The
+    # first command after that frame is of the cycle it answered (its command waits for it) or,
+    # answered late, of the next one (whose SYNC takes the late frame in): the daemon then needs
+    # heartbeat_timeout_cycles + 1 or heartbeat_timeout_cycles cycles to the safe stop, one fewer
+    # if the kill fell inside the emulator's burst of frames (another node's last frame one cycle
+    # older than the watched drive's).
+    gaps = [r for r in recs if "fb_gap" in r and r["last_t"] <= t_killed < r["t"]]
+    assert sorted(r["fb_gap"] for r in gaps) == [0, 1], gaps  # both buses went silent, came back
+    t_last = max(r["last_t"] for r in gaps)
+    first = min(r["sync"] for r in recs if "j" in r and r["t"] > t_last)
+    res = assert_safe_state(st, recs, "bus_timeout", first, need=HEARTBEAT + 1, at_least=HEARTBEAT - 1)
     ev = check_fault_events(echo["events"].samples(), "bus_timeout")
     silent = re.search(r"silent nodes .*", d.errors())
     _report("emulator killed", **res, event=ev, daemon_log=silent.group(0)[:300] if silent else None,

@@ -319,6 +319,45 @@ pytestmark = [pytest.mark.netns, pytest.mark.slow, pytest.mark.timeout(400)]
 HERE = Path(__file__).resolve()
 
 
+# Real-time priorities, taken once a process is set up (a Python start-up at SCHED_FIFO takes a
+# core for seconds; seen: the restarted emulator's). The listener is the observer: above the
+# daemon's [rt] priority (20) and the emulator's, so that neither they nor another bench at
+# SCHED_FIFO on the same 2 cores starve it (seen at priority 10: 2 s behind the bus, its
+# buffer overflowed, > 100 cycles of commands never checked, presses and panel heartbeats late).
+PLANT_PRIO = 20
+LISTENER_PRIO = 30
+
+
+def set_rt(pid: int, prio: int) -> bool:
+    """SCHED_FIFO ``prio`` for every thread of ``pid`` (threads made later inherit it); False
+    where this machine does not allow it (then as _rt_prefix: the default policy)."""
+    try:
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(prio))
+    except (PermissionError, FileNotFoundError, ProcessLookupError, OSError):
+        return False
+    return True
+
+
+def spawn_plant(ns: Any, tmp: Path, sock: Path, name: str = "plant") -> Any:
+    """The bench emulator, at real-time priority once READY and its control socket answers."""
+    from plant_emulator.faults.control import send_control
+
+    plant = ns.spawn([sys.executable, "-m", "plant_emulator.cli", "--config", str(plant_config(tmp)),
+                      "--control", str(sock)], name=name, cwd=str(ROOT))
+    plant.wait_for_output("READY", timeout=60)
+    deadline = time.monotonic() + 10  # the control socket is bound after READY is printed
+    while True:
+        try:
+            if send_control(sock, {"cmd": "status"})["ok"]:
+                break
+        except Exception:
+            assert time.monotonic() < deadline and plant.poll() is None, plant.errors()[-2000:]
+            time.sleep(0.05)
+    set_rt(plant.pid, PLANT_PRIO)
+    return plant
+
+
 @pytest.fixture(scope="module")
 def rbench(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Bench]:
     """Emulator + peer for the module (as tests/test_daemon_bench.py's ``bench``)."""
@@ -332,12 +371,10 @@ def rbench(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Bench]:
     sock, listen, truth = tmp / "plant.sock", tmp / "listen.jsonl", tmp / "truth.npz"
     ns = NetnsSession()
     try:
-        plant = ns.spawn([*_rt_prefix(), sys.executable, "-m", "plant_emulator.cli", "--config",
-                          str(plant_config(tmp)), "--control", str(sock)], name="plant", cwd=str(ROOT))
-        plant.wait_for_output("READY", timeout=60)
-        peer = ns.spawn([*_rt_prefix(10), sys.executable, str(ROOT / "tests" / "daemon_peers.py"),
-                         str(DAEMON_CFG), "--commands", str(cmd), "--out", str(listen)], name="peer",
-                        cwd=str(ROOT))
+        plant = spawn_plant(ns, tmp, sock)
+        prio = ["--rt-priority", str(LISTENER_PRIO)] if _rt_prefix() else []
+        peer = ns.spawn([sys.executable, str(ROOT / "tests" / "daemon_peers.py"), str(DAEMON_CFG),
+                         "--commands", str(cmd), "--out", str(listen), *prio], name="peer", cwd=str(ROOT))
         peer.wait_for_output("READY", timeout=60)
         yield Bench(ns, tmp, plant, peer, sock, cmd, listen, truth)
     finally:
@@ -373,14 +410,67 @@ def _limits() -> dict[str, float]:
     return {a.joint: a.limit for a in load_exo7().actuators}
 
 
-def check_commands(recs: list[dict]) -> int:
-    """Every command frame the independent listener decoded: E2E intact, within the limits."""
+def _tail_records(path: Path, nbytes: int = 1 << 19) -> list[dict]:
+    with path.open("rb") as fh:
+        start = max(0, path.stat().st_size - nbytes)
+        fh.seek(start)
+        lines = fh.read().decode(errors="replace").splitlines()[1 if start else 0:]
+    out = []
+    for line in lines:
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            pass
+    return out
+
+
+def udp_losses(b: Bench) -> dict:
+    """The namespace's UDP receive losses the listener saw last (any socket in the namespace)."""
+    recs = [r for r in _tail_records(b.listen) if "udp_losses" in r]
+    return recs[-1]["udp_losses"] if recs else {}
+
+
+def wait_listener(b: Bench, st: dict, timeout: float = 60.0) -> list[dict]:
+    """The listener's records of this daemon, once it decoded the daemon's last cycle on every
+    joint. It may lag the bus by seconds (its file then stops growing for a while: a quiet file
+    is no sign of the end); its receive buffer holds far more than that."""
+    k_end = st["transitions"][-1][0]  # safe_stop -> stopped; commands follow it
+    joints = set(_limits())
+    end = time.monotonic() + timeout
+    while True:
+        tail = [r for r in _tail_records(b.listen) if "j" in r and r["t"] >= b.t_start]
+        if {r["j"] for r in tail if r["sync"] >= k_end} >= joints:
+            break
+        assert time.monotonic() < end, ("listener never reached the daemon's last cycle", k_end,
+                                        tail[-1:], udp_losses(b))
+        time.sleep(0.1)
+    b.settle_listener()  # the rest of the final cycles' records
+    return b.records(b.t_start)
+
+
+def check_commands(recs: list[dict], st: dict | None = None) -> int:
+    """Every command frame the independent listener decoded: E2E intact, within the limits; with
+    the daemon's stats, also that the listener decoded EVERY command the daemon sent (one per
+    joint per executed cycle, the counters consecutive from the first), so no command went
+    unchecked however long the listener was starved."""
     lim = _limits()
     cmds = [r for r in recs if "j" in r]
     assert not [r for r in recs if "undecodable" in r]
     bad = [r for r in cmds if not (abs(r["u"]) <= lim[r["j"]] + 1e-9)]
     assert not bad, bad[:5]
     assert all(r["e2e"] in ("OK", "SKIPPED") for r in cmds), [r for r in cmds if r["e2e"] not in ("OK", "SKIPPED")][:5]
+    if st is not None:
+        cycles = int(st["timing"]["cycles"])
+        failed = sum(p["send_failed"] for p in st["bus"]["ports"].values())
+        for j in lim:
+            mine = [r for r in cmds if r["j"] == j]
+            steps = [(b["c"] - a["c"]) & 0xFF for a, b in zip(mine, mine[1:])]
+            missed = [(a["sync"], b["sync"], s) for a, b, s in zip(mine, mine[1:], steps) if s != 1]
+            first = mine[0]["c"] if mine else None
+            assert cycles - failed <= len(mine) <= cycles and first == 0 and (failed or not missed), (
+                j, "commands decoded", len(mine), "cycles executed", cycles, "send failures", failed,
+                "first counter", first, "counter gaps (sync, sync, step)", missed[:5],
+                "udp losses", [r for r in recs if "udp_losses" in r][-1:])
     return len(cmds)
 
 
@@ -388,9 +478,29 @@ def _report(name: str, **values: Any) -> None:
     print(f"\n[{name}] " + json.dumps(values, default=float))
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "accounting off by a few frames in one fresh-clone CI run (left bus: 989 frames counted as "
-    "unknown ids against 985 29-bit frames sent); cause not found yet; exact in the other runs"))
+DRIVES = ("drive_torso", "drive_hip_l", "drive_knee_l", "drive_ankle_l", "drive_hip_r", "drive_knee_r",
+          "drive_ankle_r")
+
+
+def start_daemon_quiet(b: Bench, cfg: Path, name: str) -> tuple[Any, Path]:
+    """The daemon started while the drives send nothing, until its kernel filter is attached.
+
+    The daemon joins the bus groups (open_bus) before it attaches its acceptance filter
+    (HardwareInterface._build), and a datagram queued in that window reaches its Python whatever
+    its id. Between daemons the emulator free-runs and its drives send DriveDiag (no target for
+    the daemon) every 100 ms, one per drive: measured, 1 start in 10 received them, 4 on the left
+    bus (4 drives) and 3 on the right, counted as unknown ids (the 989 vs 985 seen once).
+    "buses open" is logged after the filter is attached."""
+    for node in DRIVES:
+        b.control({"fault": "silent", "node": node})
+    try:
+        d, stats_path = b.start_daemon(cfg, name)
+        _wait_log(d, "buses open", 60)
+    finally:
+        b.control({"cmd": "clear"})
+    return d, stats_path
+
+
 def test_mixed_fuzz_keeps_running_and_every_frame_is_accounted_for(rbench: Bench) -> None:
     b = rbench
     cfg = daemon_config(b.tmp, "fuzz-mixed", "proposed")
@@ -399,7 +509,7 @@ def test_mixed_fuzz_keeps_running_and_every_frame_is_accounted_for(rbench: Bench
     # accounting was exact in that run too. The heartbeat is not what this phase tests.
     cfg.write_text(re.sub(r"(?m)^heartbeat_timeout_cycles = .*$", "heartbeat_timeout_cycles = 600",
                           cfg.read_text()))
-    d, stats_path = b.start_daemon(cfg, "fuzz-mixed")
+    d, stats_path = start_daemon_quiet(b, cfg, "fuzz-mixed")
     try:
         b.arm(d)
         time.sleep(0.5)
@@ -412,14 +522,14 @@ def test_mixed_fuzz_keeps_running_and_every_frame_is_accounted_for(rbench: Bench
     k_run = max(k for k, _, new, _ in trans if new == "running")
     after = [t for t in trans if t[0] >= k_run]
     assert after[1][1:] == ["running", "safe_stop", "shutdown"], after  # never faulted
-    n_cmds = check_commands(b.records(b.t_start))
+    n_cmds = check_commands(wait_listener(b, st), st)
     bus = st["bus"]
     acc = bus["rx_accounting"]
     nodes = acc["e2e_nodes"]
     tb = _tables(str(cfg))
     names = [e.bus.name for e in tb["cfg"].buses]
     node_bus = {fid >> 5: tb["bus_of"][fid] for fid in tb["known"]}
-    report = {}
+    report, problems = {}, []
     for pi, name in enumerate(names):
         port = bus["ports"][name]
         mine = [str(n) for n, bi in node_bus.items() if bi == pi]
@@ -433,14 +543,21 @@ def test_mixed_fuzz_keeps_running_and_every_frame_is_accounted_for(rbench: Bench
                         "recv_failed": acc["recv_failed"][name], "error_frames": port["error_frames"],
                         "injected": sent}
         # every injected feedback-id frame was E2E-rejected (CORRUPTED: wrong length or CRC) ...
-        assert cls["corrupted"] == corrupted_injected, (name, cls, corrupted_injected)
+        if cls["corrupted"] != corrupted_injected:
+            problems.append((name, "corrupted", cls["corrupted"], "injected", corrupted_injected))
         # ... every unknown id that passed the kernel filter (29-bit) is the difference ...
-        assert unknown == sent["ext29"], (name, unknown, sent)
+        if unknown != sent["ext29"]:
+            problems.append((name, "unknown ids", unknown, "29-bit sent", sent["ext29"]))
         # ... every illegal length of a kernel-accepted id failed in python-can's unpack ...
-        assert acc["recv_failed"][name] == sent["illegal_len_known"] + 0, (name, acc, sent)
+        if acc["recv_failed"][name] != sent["illegal_len_known"]:
+            problems.append((name, "recv_failed", acc["recv_failed"][name], "illegal lengths sent",
+                             sent["illegal_len_known"]))
         # ... and every error frame was counted, none of them bus-off
-        assert port["error_frames"] == sent["error"], (name, port, sent)
-        assert sent["send_failed"] == 0
+        if port["error_frames"] != sent["error"]:
+            problems.append((name, "error frames", port["error_frames"], "sent", sent["error"]))
+        if sent["send_failed"]:
+            problems.append((name, "injector send failures", sent["send_failed"]))
+    assert not problems, (problems, report)  # both buses in the message: a shift shows as +n/-n
     assert inj["sent"] == MIXED_FRAMES
     _report("fuzz mixed", injector_s=round(inj["elapsed_s"], 1), frames=inj["sent"], per_bus=report,
             commands_checked=n_cmds, cycles=st["timing"]["cycles"], overruns=st["timing"]["overruns"],
@@ -453,9 +570,51 @@ ALLOWED_FUZZ_FAULTS = {"fault e2e", "fault sensor_fault", "fault drive_fault", "
                        "fault limit", "operator disable"}
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "flaky on this 2-core VM: one fresh-clone CI run ended with an empty record list for the "
-    "bus-off phase (listener starved); not yet made robust"))
+def _records_from(path: Path, offset: int) -> list[dict]:
+    with path.open("rb") as fh:
+        fh.seek(offset)
+        lines = fh.read().decode(errors="replace").splitlines()
+    out = []
+    for line in lines:  # the first may be the end of a line written before ``offset``
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            pass
+    return out
+
+
+def press_and_wait(b: Bench, word: str, cycles: int = 50, timeout: float = 30.0) -> int:
+    """Press ``word``, then wait until the listener sent the panel frames carrying it and the
+    daemon ran ``cycles`` more cycles (commands received after those frames left): a reaction
+    that did not come then is absent, not late. Returns when the press left (monotonic ns)."""
+    offset = b.listen.stat().st_size
+    b.press(word)
+    end = time.monotonic() + timeout
+    while True:
+        recs = _records_from(b.listen, offset)
+        i = next((i for i, r in enumerate(recs) if r.get("press") == word), None)
+        if i is not None:
+            t = recs[i]["t"]
+            if len({r["sync"] for r in recs[i + 1:] if "j" in r and r["t"] > t}) >= cycles:
+                return t
+        assert time.monotonic() < end, (word, "pressed" if i is not None else "never pressed", cycles)
+        time.sleep(0.05)
+
+
+def check_disabled_after_fault(recs: list[dict], trans: list, k_fault: int) -> int:
+    """Every command from the cycle after ``k_fault`` (safe_stop -> fault) up to the next
+    transition disables the drives; returns how many. By cycle numbers, not a fixed count of
+    them: a stalled daemon skips cycle numbers (seen: 40-110 at once, its commands' counters
+    consecutive), so 'the next 5 cycle numbers' can hold no command at all."""
+    k_next = next(k for k, *_ in trans if k > k_fault)
+    cmds = [r for r in recs if "j" in r and k_fault < r["sync"]]
+    window = [r for r in cmds if r["sync"] < k_next]
+    assert all(r["en"] == 0 for r in window), [r for r in window if r["en"] != 0][:3]
+    # none only if the daemon's next executed cycle after the fault was the next transition's
+    assert window or min(r["sync"] for r in cmds) == k_next, (k_fault, k_next, cmds[:3])
+    return len(window)
+
+
 def test_safety_ids_fault_to_the_safe_state_then_bus_off(rbench: Bench) -> None:
     b = rbench
     cfg = daemon_config(b.tmp, "fuzz-safety", "proposed")
@@ -475,9 +634,9 @@ def test_safety_ids_fault_to_the_safe_state_then_bus_off(rbench: Bench) -> None:
         pos = _wait_log(d, "fault bus_off", 10, pos)
         pos = _wait_log(d, "safe_stop -> fault", 5, pos)
         b.press("reset")
-        time.sleep(0.5)
-        assert "fault -> ready" not in d.errors()[pos:]
-        assert "reset refused" in d.errors()[pos:]
+        pos_refused = _wait_log(d, "reset refused", 20, pos)
+        assert "fault -> ready" not in d.errors()[pos:pos_refused], d.errors()[pos:]
+        pos = pos_refused
         run_injector(b, cfg, "inject-restarted", "--phase", "restarted", "--frames", "1")
         time.sleep(0.2)
         pos = b.reset_enable(d, pos)
@@ -490,13 +649,12 @@ def test_safety_ids_fault_to_the_safe_state_then_bus_off(rbench: Bench) -> None:
     assert "fault bus_off" in reasons
     k_safe = [k for k, _, new, _ in trans if new == "safe_stop"]
     k_fault = [k for k, _, new, _ in trans if new == "fault"]
-    recs = b.records(b.t_start)
-    n_cmds = check_commands(recs)
-    for kf in k_fault[:2]:  # drives disabled right after each fault
-        after = [r for r in recs if "j" in r and kf < r["sync"] <= kf + 5]
-        assert after and all(r["en"] == 0 for r in after), after[:3]
+    recs = wait_listener(b, st)
+    n_cmds = check_commands(recs, st)
+    # the start-up one (the drives latched their watchdog), the fuzz's, bus-off
+    disabled = [check_disabled_after_fault(recs, trans, kf) for kf in k_fault]
     assert [t[2] for t in trans].count("running") >= 3  # armed, re-armed after each fault
     assert trans[-1][2] == "stopped" and trans[-2][1:] == ["running", "safe_stop", "shutdown"], trans
     _report("fuzz safety", transitions=trans, injected=inj["per_bus"], first_fault=reasons[0], safe_stops=reasons,
             safe_stop_cycles=k_safe, fault_cycles=k_fault, commands_checked=n_cmds,
-            e2e_errors=st["e2e_errors"], gate=st["gate"])
+            disabled_commands_after_faults=disabled, e2e_errors=st["e2e_errors"], gate=st["gate"])
