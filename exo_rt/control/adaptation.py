@@ -188,7 +188,7 @@ def _inv(P: FloatArray) -> FloatArray:
     only its finite results are kept; anything else goes through np.linalg.inv, so a singular or
     non-finite P behaves exactly as before (LinAlgError or the same NaN matrix)."""
     if _raw_inv is not None and math.isfinite(_add_reduce(P, axis=None)):
-        res = _raw_inv(P, signature="d->d")
+        res = _raw_inv(P)  # float64 in, so numpy picks the d->d loop
         if math.isfinite(_add_reduce(res, axis=None)):
             return res
     return np.linalg.inv(P)
@@ -207,16 +207,16 @@ def _all_finite2(a: FloatArray, b: FloatArray) -> bool:
     return math.isfinite(_add_reduce(a, axis=None) + _add_reduce(b, axis=None))
 
 
-def _diverged(p: FloatArray, eps: FloatArray, p_bound: float, eps_bound: float,
-              tmp: FloatArray | None = None) -> bool:
-    """max|p| > p_bound or max|ε| > eps_bound or p not finite, as numpy's NaN-propagating max
-    decides it (a NaN in ε makes its max NaN, hence not above the bound). tmp: an optional
-    buffer shaped like eps for |ε|."""
+def _p_diverged(p: FloatArray, p_bound: float) -> bool:
+    """p not finite or max|p| > p_bound."""
     pl = p.tolist()  # a few entries: Python floats beat three numpy reductions
     if not all(map(math.isfinite, pl)):
         return True
-    if pl and max(map(abs, pl)) > p_bound:
-        return True
+    return bool(pl) and max(map(abs, pl)) > p_bound
+
+
+def _eps_above(eps: FloatArray, eps_bound: float, tmp: FloatArray | None = None) -> bool:
+    """max|ε| > eps_bound with numpy's NaN-propagating max (NaN: False)."""
     if eps.size == 0:
         return False
     # maximum.reduce is what ndarray.max runs, minus its Python-level wrapper.
@@ -295,13 +295,16 @@ class LSAdaptation:
         self._p_metric = settings.projection_metric == "covariance"
         self.filter = (RegressorFilter(settings.filter, dt, n, n_p)
                        if settings.filter is not None else None)
-        self.p_hat = np.zeros(n_p)
-        self.H = np.zeros((n_p, n_p))
-        self.P = np.zeros((n_p, n_p))
+        # The estimator state [p̂ | H | P] in one buffer (views below): the last good state is one
+        # copy, and p̂, H are checked together with one reduction.
+        k2 = n_p * n_p
+        self._state = np.zeros(n_p + 2 * k2)
+        self._good = np.zeros_like(self._state)
+        self.p_hat = self._state[:n_p]
+        self.H = self._state[n_p:n_p + k2].reshape(n_p, n_p)
+        self.P = self._state[n_p + k2:].reshape(n_p, n_p)
+        self._p_and_H = self._state[:n_p + k2]
         self.info = np.zeros((n_p, n_p))
-        self._good_p = np.zeros(n_p)
-        self._good_H = np.zeros((n_p, n_p))
-        self._good_P = np.zeros((n_p, n_p))
         self._wtw = np.zeros((n_p, n_p))
         self._sym = np.zeros((n_p, n_p))
         self._PT, self._HT = self.P.T, self.H.T  # fixed views: P and H are only written in place
@@ -311,6 +314,7 @@ class LSAdaptation:
         self._u = np.zeros(n)
         self._eps_f = np.zeros(n)
         self._abs_eps = np.zeros(n)
+        self._eps_bound_sq = settings.eps_bound * settings.eps_bound
         self.frozen = False
         self.frozen_count = 0
         self.projected = False
@@ -345,14 +349,10 @@ class LSAdaptation:
             self.filter.reset()
 
     def _save_good(self) -> None:
-        np.copyto(self._good_p, self.p_hat)
-        np.copyto(self._good_H, self.H)
-        np.copyto(self._good_P, self.P)
+        np.copyto(self._good, self._state)
 
     def _revert(self) -> None:
-        self.p_hat[:] = self._good_p
-        self.H[:] = self._good_H
-        self.P[:] = self._good_P
+        np.copyto(self._state, self._good)
         self.frozen = True
         self.frozen_count += 1
 
@@ -401,8 +401,7 @@ class LSAdaptation:
             self._revert()
             return self.p_hat
         wtw, P, H, p_hat = self._wtw, self.P, self.H, self.p_hat
-        if self._reset_on:
-            self._watch_for_change(eps_f)
+        e2 = self._watch_for_change(eps_f) if self._reset_on else math.nan
         W_fT = W_f.T
         np.dot(W_fT, W_f, out=wtw)
         wtw *= dt
@@ -432,16 +431,21 @@ class LSAdaptation:
                     p_hat[1] = 0.0
                     self.projected = True
                 self.projected = project_physical(p_hat) or self.projected
-            if not _all_finite2(p_hat, H):
+            # p̂ and H are adjacent in the state buffer: one sum covers both (NaN/inf propagate).
+            if not math.isfinite(_add_reduce(self._p_and_H)):
                 self._revert()
                 return p_hat
         self._save_good()
         s = self.settings
-        self.diverged = _diverged(p_hat, eps_f, s.p_bound, s.eps_bound, self._abs_eps)
+        # max|ε_f| > eps_bound would make |ε_f|² ≥ eps_bound² (a rounded sum of squares is at
+        # least its largest rounded term), so below that only p̂ can have diverged.
+        self.diverged = _p_diverged(p_hat, s.p_bound) or (
+            not e2 < self._eps_bound_sq and _eps_above(eps_f, s.eps_bound, self._abs_eps))
         return p_hat
 
-    def _watch_for_change(self, eps_f: FloatArray) -> bool:
-        """Covariance reset when the prediction error jumps (AdaptationSettings docstring)."""
+    def _watch_for_change(self, eps_f: FloatArray) -> float:
+        """Covariance reset when the prediction error jumps (AdaptationSettings docstring).
+        Returns |ε_f|²."""
         s = self.settings
         e2 = float(np.dot(eps_f, eps_f))
         self._e2_fast += self._a_fast * (e2 - self._e2_fast)
@@ -452,8 +456,7 @@ class LSAdaptation:
             self.P[:] = self._P0
             self.resets += 1
             self._since_reset = 0.0
-            return True
-        return False
+        return e2
 
     def lyapunov(self, p_true: FloatArray) -> float:
         """V = p̃ᵀ H⁻¹ p̃ (eq. 28), p̃ = p̂ − p."""

@@ -14,6 +14,7 @@ Each step really solves with M̂ and reports cond(M̂) in diagnostics["cond_M_ha
 
 from __future__ import annotations
 
+import math
 from typing import Any, Sequence
 
 import numpy as np
@@ -67,8 +68,7 @@ class LuMengAdaptation:
         if self.filter is not None:
             if self._swapped:
                 np.dot(phi, self.p_hat, out=self._u)
-                np.subtract(z, self._u, out=self._u)
-                u_f, phi = self.filter.step(self._u, phi)
+                u_f, phi = self.filter.step_difference(z, self._u, phi)
                 np.dot(phi, self.p_hat, out=self._zf)
                 self._zf += u_f
                 z = self._zf
@@ -77,8 +77,9 @@ class LuMengAdaptation:
         np.dot(phi.T, z, out=self._g)
         self._g *= self._gdt
         self.p_hat -= self._g
-        self.diverged = bool(not np.all(np.isfinite(self.p_hat))
-                             or np.max(np.abs(self.p_hat)) > self.settings.p_bound)
+        pl = self.p_hat.tolist()  # four Python floats: cheaper than numpy's reductions
+        self.diverged = (not all(map(math.isfinite, pl))
+                         or max(map(abs, pl)) > self.settings.p_bound)
         return self.p_hat
 
 
@@ -104,9 +105,11 @@ class LuMengLaw(AdaptiveLaw):
         super().__init__(robot, dt, impedance, settings, check_inputs)
         n, n_p = self.n, self.adaptation.n_p
         self._rhs = np.zeros((n, n_p + 1))
+        self._rhs_W, self._rhs_e = self._rhs[:, :n_p], self._rhs[:, n_p]
         self._phi = np.zeros((n, n_p))
         self._z = np.zeros(n)
         self._md = 1.0 / self._inv_md
+        self._md_col = self._md[:, None]
         self._eps_applied = False  # its z is built from eq. 18's s = ë + C_n ė + K_n e
 
     def _make_adaptation(self) -> Any:
@@ -126,20 +129,18 @@ class LuMengLaw(AdaptiveLaw):
             self._estimate_unusable()
             d["cond_M_hat"] = float("inf")
             return self.out
-        W, _ = self.robot.load_regressor(self.data, inp.q, inp.v, inp.a)
         n_p = self.adaptation.n_p
-        self._rhs[:, :n_p] = W
-        np.multiply(self._kc, self.out.e, out=self._rhs[:, n_p])
+        self._rhs_W[...] = self._regressor(inp)  # W alone: Y0 is not used here
+        np.multiply(self._kc, self.out.e, out=self._rhs_e)
         try:
-            d["cond_M_hat"] = float(np.linalg.cond(self._M))
-            x = np.linalg.solve(self._M, self._rhs)  # the inverse inertia the paper avoids
+            d["cond_M_hat"], x = _cond_and_solve(self._M, self._rhs)
             d["singular"] = False
         except np.linalg.LinAlgError:
             # Exactly singular (solve) or so far gone that the SVD does not converge (cond).
             d["cond_M_hat"] = float("inf")
             x = np.full_like(self._rhs, np.nan)
             d["singular"] = True
-        np.multiply(self._md[:, None], x[:, :n_p], out=self._phi)
+        np.multiply(self._md_col, x[:, :n_p], out=self._phi)
         np.add(self._s, x[:, n_p], out=self._z)
         self._z *= self._md
         ad = self.adaptation
@@ -148,3 +149,34 @@ class LuMengLaw(AdaptiveLaw):
         d["diverged"] = ad.diverged
         d["frozen"], d["frozen_count"], d["projected"] = False, 0, False
         return self.out
+
+
+# The gufuncs behind np.linalg.svd(compute_uv=False) and np.linalg.solve, minus their Python-level
+# checks (~10 us per cycle together).
+_linalg = getattr(np.linalg, "_umath_linalg", None)
+_raw_svd = getattr(_linalg, "svd", None)
+_raw_solve = getattr(_linalg, "solve", None)
+_add_reduce = np.add.reduce
+
+
+def _cond_and_solve(M: FloatArray, rhs: FloatArray) -> tuple[float, FloatArray]:
+    """(float(np.linalg.cond(M)), np.linalg.solve(M, rhs)), bit for bit.
+
+    The raw gufuncs run on a finite M with floating-point errors ignored, as inside numpy's
+    wrappers; a result is kept only when it is the plain case (finite singular values with a
+    non-zero smallest one, a finite solution). Anything else is recomputed by np.linalg itself,
+    so non-convergence and exact singularity raise LinAlgError as before.
+    """
+    if _raw_svd is None or _raw_solve is None or not math.isfinite(_add_reduce(M, axis=None)):
+        return float(np.linalg.cond(M)), np.linalg.solve(M, rhs)
+    with np.errstate(all="ignore"):
+        sv = _raw_svd(M, signature="d->d")
+        x = _raw_solve(M, rhs, signature="dd->d")
+    s_max, s_min = float(sv[0]), float(sv[-1])
+    if math.isfinite(s_max) and math.isfinite(s_min) and s_min > 0.0:
+        cond = s_max / s_min
+    else:
+        cond = float(np.linalg.cond(M))
+    if not math.isfinite(_add_reduce(x, axis=None)):
+        x = np.linalg.solve(M, rhs)
+    return cond, x

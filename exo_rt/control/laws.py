@@ -56,6 +56,7 @@ class _ImpedanceLaw:
         self._x = np.zeros((len(_INPUT_FIELDS), n))      # staged inputs, _INPUT_FIELDS order
         (self._xq, self._xv, self._xa, self._xq0, self._xv0, self._xa0, self._xf) = self._x
         self._qv, self._user = self._x[0:2], self._x[3:6]
+        self._own_input = ControlInput(0.0, *self._x_rows())
         self._q0v0 = self._x[3:5]
         self._qd = np.zeros((3, n))                         # [q_d; q̇_d; q̈_d]
         self._qdvd = self._qd[0:2]
@@ -107,8 +108,26 @@ class _ImpedanceLaw:
         np.subtract(self._qv, self._q0v0, out=self._e0)
         return self.out
 
+    def _x_rows(self) -> tuple[FloatArray, ...]:
+        return (self._xq, self._xv, self._xa, self._xq0, self._xv0, self._xa0, self._xf)
+
+    @property
+    def staging_block(self) -> FloatArray:
+        """The (7, n) block the inputs are staged in, rows in `_INPUT_FIELDS` order."""
+        return self._x
+
+    def staging_input(self) -> ControlInput:
+        """A ControlInput whose q … f are this law's staging rows (`staging_block`). A caller
+        that fills it in place (ControlPipeline) spares `step` the copies; any other ControlInput
+        is staged by copy. tau_applied / adapt_hold are the caller's to set."""
+        return ControlInput(0.0, *self._x_rows())
+
     def _stage(self, inp: ControlInput) -> None:
         x = self._x
+        own = self._own_input
+        if (inp.q is own.q and inp.v is own.v and inp.a is own.a and inp.q0 is own.q0
+                and inp.v0 is own.v0 and inp.a0 is own.a0 and inp.f is own.f):
+            return
         x[0] = inp.q
         x[1] = inp.v
         x[2] = inp.a
@@ -123,6 +142,10 @@ class _ImpedanceLaw:
         the row sums of the staged block are those sums, and a finite sum of them implies each is
         finite). False means "let check_input decide" (before or after staging)."""
         shape, x = self._shape_n, self._x
+        own = self._own_input
+        if (inp.q is own.q and inp.v is own.v and inp.a is own.a and inp.q0 is own.q0
+                and inp.v0 is own.v0 and inp.a0 is own.a0 and inp.f is own.f):
+            return math.isfinite(_add_reduce(_add_reduce(x, 1)))  # already staged in place
         for i, arr in enumerate((inp.q, inp.v, inp.a, inp.q0, inp.v0, inp.a0, inp.f)):
             if type(arr) is not np.ndarray or arr.shape != shape:
                 return False

@@ -110,10 +110,16 @@ class ControlPipeline:
         # computed once (exo_rt.model.actuators: τ = r u, u = τ / r).
         self._arms = MomentArms(self._acts)
         self._r = np.zeros(n)
-        # q0, q̇0, q̈0 as the rows of one block: the user-motion filter writes all three at once.
-        self._user = np.zeros((3, n))
-        self._inp = ControlInput(0.0, np.zeros(n), np.zeros(n), np.zeros(n), self._user[0],
-                                 self._user[1], self._user[2], np.zeros(m), np.zeros(n))
+        # The law's own staging rows when it offers them (no copies inside law.step); q0, q̇0,
+        # q̈0 are rows 3..5 of that block, so the user-motion filter writes all three at once.
+        if hasattr(law, "staging_input"):
+            self._inp = law.staging_input()
+            self._user = law.staging_block[3:6]
+        else:
+            self._user = np.zeros((3, n))
+            self._inp = ControlInput(0.0, np.zeros(n), np.zeros(n), np.zeros(n), self._user[0],
+                                     self._user[1], self._user[2], np.zeros(m))
+        self._inp.tau_applied = np.zeros(n)
         at = applied_torque if applied_torque is not None else AppliedTorqueSettings()
         self.applied_torque = at
         om = np.array([2.0 * math.pi * a.bandwidth_hz for a in self._acts], dtype=np.float64)
