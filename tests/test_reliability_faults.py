@@ -45,7 +45,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_daemon_bench import (DAEMON_CFG, ROOT, Bench, _rt_prefix, _wait_log,  # noqa: E402
                                daemon_config)
 from test_reliability_fuzz import (HERE as FUZZ, check_commands, check_disabled_after_fault,  # noqa: E402,F401
-                                  press_and_wait, rbench, spawn_plant, stop_all, wait_listener)
+                                  injector_rt, press_and_wait, rbench, spawn_plant, start_daemon,
+                                  STARTUP_PRIO, stop_all, wait_listener)
 
 pytestmark = [pytest.mark.netns, pytest.mark.slow, pytest.mark.timeout(400)]
 HEARTBEAT = 150  # configs/exo7-bench-fd.toml heartbeat_timeout_cycles
@@ -70,9 +71,9 @@ class Echo:
     """``exo-telemetry echo KEY`` inside the namespace, connected to the daemon's endpoint."""
 
     def __init__(self, b: Bench, key: str, port: int) -> None:
-        self.h = b.ns.spawn([sys.executable, "-m", "exo_rt.telemetry.cli", "echo", key, "--mode",
-                             "client", "--connect", f"tcp/127.0.0.1:{port}"], name=f"echo-{key}",
-                            cwd=str(ROOT))
+        self.h = b.ns.spawn([*_rt_prefix(STARTUP_PRIO), sys.executable, "-m", "exo_rt.telemetry.cli", "echo",
+                             key, "--mode", "client", "--connect", f"tcp/127.0.0.1:{port}"],
+                            name=f"echo-{key}", cwd=str(ROOT))
         end = time.monotonic() + 30
         while "ready" not in self.h.errors():
             assert self.h.poll() is None and time.monotonic() < end, self.h.errors()[-2000:]
@@ -94,7 +95,7 @@ class Echo:
 
 
 def start(b: Bench, cfg: Path, name: str, port: int, keys: tuple[str, ...] = ("events",)):
-    d, stats = b.start_daemon(cfg, name)
+    d, stats = start_daemon(b, cfg, name)
     _wait_log(d, "buses open", 60)  # telemetry is open (and listening) before the buses
     return d, stats, {k: Echo(b, k, port) for k in keys}
 
@@ -190,8 +191,8 @@ def test_joint_limit_posture_reaches_the_safe_state(rbench: Bench) -> None:
         # fresh injection is made (up to 3); detection is counted from the injection that acted.
         for attempt in range(3):
             out = b.tmp / f"posture{attempt}.json"
-            h = b.ns.spawn([*_rt_prefix(5), sys.executable, str(FUZZ), "posture", str(cfg), "--joint",
-                            "knee_l", "--position", "2.5", "--out", str(out)],
+            h = b.ns.spawn([*_rt_prefix(STARTUP_PRIO), sys.executable, str(FUZZ), "posture", str(cfg),
+                            "--joint", "knee_l", "--position", "2.5", "--out", str(out), *injector_rt()],
                            name=f"posture{attempt}", cwd=str(ROOT))
             assert h.wait(timeout=60) == 0, h.errors()[-2000:]
             inj = json.loads(out.read_text())
@@ -212,8 +213,11 @@ def test_joint_limit_posture_reaches_the_safe_state(rbench: Bench) -> None:
         for e in echo.values():
             e.stop()
     recs = wait_listener(b, st)
-    # the frame left after the injector saw SYNC sync_before: the first cycle that can use it
-    res = assert_safe_state(st, recs, "limit", inj["sync_first"], need=1)
+    # the frame left after the injector saw SYNC sync_first - 1: the first cycle that can use it
+    # (the injector reads the bus's 16-bit Cycle: a session can outlast 65.5 s under load)
+    k_safe = next(k for k, _, new, r in st["transitions"] if new == "safe_stop" and r == "fault limit")
+    first = k_safe - ((k_safe - inj["sync_first"]) & 0xFFFF)
+    res = assert_safe_state(st, recs, "limit", first, need=1)
     ev = check_fault_events(echo["events"].samples(), "limit")
     _report("joint limit", **res, injected=inj, event=ev, e2e_errors=st["e2e_errors"])
 

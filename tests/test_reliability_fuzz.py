@@ -133,6 +133,7 @@ def _inject(a: argparse.Namespace) -> int:
                            bitrate_switch=True), kind
 
     plan = _plan(a, rng, len(ports), known_ids, bus_of, unknown11) if a.phase == "mixed" else []
+    take_rt(a.rt_priority)
     t0 = time.monotonic()
     sent = 0
     tick = 0
@@ -251,6 +252,7 @@ def _posture(a: argparse.Namespace) -> int:
     port = open_bus(tb["cfg"].buses[pi].bus)
     sync_id = msgs["SYNC"].frame_id
     port.accept_only([sync_id, fb.frame_id])
+    take_rt(a.rt_priority)
     print("READY", flush=True)
     last_sync = -1
     sync_codec = type(codec)(msgs["SYNC"])
@@ -262,17 +264,21 @@ def _posture(a: argparse.Namespace) -> int:
     # stands in that cycle's measurement. On 2 busy cores ours can still lose a race (land before
     # the drive's frame c), so 5 in a row; the first affected cycle is the first attempt's.
     while time.monotonic() < end and len(out["attempts"]) < 5:
-        msg = port.recv(0.1)
+        first = port.recv(0.1)
+        if first is None:
+            continue
+        # the newest of the drive's frames queued: one forged from an older one (this process was
+        # descheduled meanwhile) carries a counter the drive has sent already, and is dropped
+        msg = None
+        for m in [first, *port.drain(4096)]:
+            if m.arbitration_id == sync_id:
+                last_sync = int(sync_codec.decode(m.data)["Cycle"])
+            elif (len(m.data) == prof.length and last_sync >= 0 and prof.crc.get(m.data) == prof.compute_crc(m.data)
+                  and not any(x["counter"] == prof.counter.get(m.data) for x in out["attempts"])):
+                msg = m  # (not our own frame, looped back)
         if msg is None:
             continue
-        if msg.arbitration_id == sync_id:
-            last_sync = int(sync_codec.decode(msg.data)["Cycle"])
-            continue
-        if len(msg.data) != prof.length or last_sync < 0 or prof.crc.get(msg.data) != prof.compute_crc(msg.data):
-            continue
         c = prof.counter.get(msg.data)
-        if any(x["counter"] == c for x in out["attempts"]):
-            continue  # our own frame, looped back
         try:
             vals = codec.decode(msg.data)
             vals["Position"] = a.position
@@ -302,8 +308,19 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--joint", default="knee_l")
     ap.add_argument("--position", type=float, default=2.5)
     ap.add_argument("--out", required=True)
+    ap.add_argument("--rt-priority", type=int, default=0,
+                    help="SCHED_FIFO priority taken once set up (0: keep the inherited policy)")
     a = ap.parse_args(argv)
     return _inject(a) if a.role == "inject" else _posture(a)
+
+
+def take_rt(prio: int) -> None:
+    """SCHED_FIFO ``prio`` for this process from now on (after its imports and set-up)."""
+    if prio:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+        except OSError as exc:
+            print(f"rt priority {prio} not applied: {exc}", file=sys.stderr, flush=True)
 
 
 if __name__ == "__main__":
@@ -319,13 +336,26 @@ pytestmark = [pytest.mark.netns, pytest.mark.slow, pytest.mark.timeout(400)]
 HERE = Path(__file__).resolve()
 
 
-# Real-time priorities, taken once a process is set up (a Python start-up at SCHED_FIFO takes a
-# core for seconds; seen: the restarted emulator's). The listener is the observer: above the
-# daemon's [rt] priority (20) and the emulator's, so that neither they nor another bench at
-# SCHED_FIFO on the same 2 cores starve it (seen at priority 10: 2 s behind the bus, its
-# buffer overflowed, > 100 cycles of commands never checked, presses and panel heartbeats late).
+# Every process a test starts here starts up (imports, set-up) at SCHED_FIFO STARTUP_PRIO: below
+# the bench, whose running processes it must not take a core from for the second or two of a
+# Python start-up (the restarted emulator did, at 20), and above SCHED_OTHER, which gets only
+# the 5 % real-time throttling leaves when the bench's real-time tasks fill both cores (seen:
+# 14 s to start an injector with another bench running). Once set up each takes its own
+# priority. The listener is the observer: above the daemon's [rt] priority (20) and the
+# emulator's, so that neither they nor another bench at SCHED_FIFO on the same 2 cores starve it
+# (seen at priority 10: 2 s behind the bus, its buffer overflowed, > 100 cycles of commands never
+# checked, presses and panel heartbeats late).
+STARTUP_PRIO = 5
 PLANT_PRIO = 20
 LISTENER_PRIO = 30
+# the injectors: above the bench too, so that the mixed phase keeps its pace (seen at 5 under
+# load: 52 s for its 33 s of frames) and a forged posture frame follows the drive frame it
+# answers before the drive's next one (seen at 5 under load: none of a run's 15 took effect)
+INJECTOR_PRIO = 25
+
+
+def injector_rt() -> list[str]:
+    return ["--rt-priority", str(INJECTOR_PRIO)] if _rt_prefix() else []
 
 
 def set_rt(pid: int, prio: int) -> bool:
@@ -339,12 +369,22 @@ def set_rt(pid: int, prio: int) -> bool:
     return True
 
 
+def start_daemon(b: Bench, cfg: Path, name: str) -> tuple[Any, Path]:
+    """Bench.start_daemon with the start-up at STARTUP_PRIO; the daemon takes its [rt] priority
+    itself. The listener's records of this daemon start at ``b.t_start``."""
+    stats = b.tmp / f"{name}.json"
+    b.t_start = time.monotonic_ns()
+    d = b.ns.spawn([*_rt_prefix(STARTUP_PRIO), sys.executable, "-m", "exo_rt.cli", "run", "--config", str(cfg),
+                    "--stats-json", str(stats)], name=name, cwd=str(ROOT))
+    return d, stats
+
+
 def spawn_plant(ns: Any, tmp: Path, sock: Path, name: str = "plant") -> Any:
     """The bench emulator, at real-time priority once READY and its control socket answers."""
     from plant_emulator.faults.control import send_control
 
-    plant = ns.spawn([sys.executable, "-m", "plant_emulator.cli", "--config", str(plant_config(tmp)),
-                      "--control", str(sock)], name=name, cwd=str(ROOT))
+    plant = ns.spawn([*_rt_prefix(STARTUP_PRIO), sys.executable, "-m", "plant_emulator.cli", "--config",
+                      str(plant_config(tmp)), "--control", str(sock)], name=name, cwd=str(ROOT))
     plant.wait_for_output("READY", timeout=60)
     deadline = time.monotonic() + 10  # the control socket is bound after READY is printed
     while True:
@@ -373,8 +413,9 @@ def rbench(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Bench]:
     try:
         plant = spawn_plant(ns, tmp, sock)
         prio = ["--rt-priority", str(LISTENER_PRIO)] if _rt_prefix() else []
-        peer = ns.spawn([sys.executable, str(ROOT / "tests" / "daemon_peers.py"), str(DAEMON_CFG),
-                         "--commands", str(cmd), "--out", str(listen), *prio], name="peer", cwd=str(ROOT))
+        peer = ns.spawn([*_rt_prefix(STARTUP_PRIO), sys.executable, str(ROOT / "tests" / "daemon_peers.py"),
+                         str(DAEMON_CFG), "--commands", str(cmd), "--out", str(listen), *prio], name="peer",
+                        cwd=str(ROOT))
         peer.wait_for_output("READY", timeout=60)
         yield Bench(ns, tmp, plant, peer, sock, cmd, listen, truth)
     finally:
@@ -397,8 +438,8 @@ def stop_all(ns: Any) -> None:
 
 def run_injector(b: Bench, cfg: Path, name: str, *args: str, timeout: float = 120) -> dict:
     out = b.tmp / f"{name}.json"
-    h = b.ns.spawn([*_rt_prefix(5), sys.executable, str(HERE), "inject", str(cfg), "--out", str(out), *args],
-                   name=name, cwd=str(ROOT))
+    h = b.ns.spawn([*_rt_prefix(STARTUP_PRIO), sys.executable, str(HERE), "inject", str(cfg), "--out", str(out),
+                    *injector_rt(), *args], name=name, cwd=str(ROOT))
     h.wait_for_output("READY", timeout=60)
     assert h.wait(timeout=timeout) == 0, h.errors()[-3000:]
     return json.loads(out.read_text())
@@ -494,7 +535,7 @@ def start_daemon_quiet(b: Bench, cfg: Path, name: str) -> tuple[Any, Path]:
     for node in DRIVES:
         b.control({"fault": "silent", "node": node})
     try:
-        d, stats_path = b.start_daemon(cfg, name)
+        d, stats_path = start_daemon(b, cfg, name)
         _wait_log(d, "buses open", 60)
     finally:
         b.control({"cmd": "clear"})
@@ -618,7 +659,7 @@ def check_disabled_after_fault(recs: list[dict], trans: list, k_fault: int) -> i
 def test_safety_ids_fault_to_the_safe_state_then_bus_off(rbench: Bench) -> None:
     b = rbench
     cfg = daemon_config(b.tmp, "fuzz-safety", "proposed")
-    d, stats_path = b.start_daemon(cfg, "fuzz-safety")
+    d, stats_path = start_daemon(b, cfg, "fuzz-safety")
     try:
         pos = b.arm(d)
         time.sleep(0.5)
