@@ -3,6 +3,10 @@
 - RobotModel.cuff_map: B cached at construction when the structure proves it constant (planar
   chains); the generic Jacobian path for everything else.
 - RobotModel.load_regressor_w: W alone, equal to load_regressor's W.
+- RobotModel.dynamics: M and h in one call, equal to mass_matrix and nonlinear.
+- actuators.MomentArms: r(q) with preallocated buffers, equal to moment_arms.
+
+The control step's own shortcuts are in tests/test_control_hot_paths.py.
 """
 
 from __future__ import annotations
@@ -114,3 +118,35 @@ def test_shape_checks_still_name_the_argument() -> None:
         robot.cuff_map(data, np.zeros(6))
     with pytest.raises(ValueError, match="a must have shape"):
         robot.load_regressor_w(data, np.zeros(7), np.zeros(7), [0.0] * 6)
+
+
+def test_moment_arms_object_equals_moment_arms() -> None:
+    from exo_rt.model.actuators import MomentArms, moment_arms
+
+    robot = load_exo7()
+    arms, out, ref = MomentArms(robot.actuators), np.zeros(7), np.zeros(7)
+    rng = np.random.default_rng(13)
+    for k in range(200):
+        q = rng.uniform(robot.joint_limits[:, 0] - 0.5, robot.joint_limits[:, 1] + 0.5)
+        if k % 50 == 7:
+            q[1] = np.nan
+        got = arms.compute(q, out)
+        assert got is out
+        moment_arms(robot.actuators, q, ref)
+        assert np.array_equal(out, ref, equal_nan=True)
+        assert np.array_equal(np.signbit(out), np.signbit(ref))
+    with pytest.raises(ValueError, match="shape"):
+        arms.compute(np.zeros(6), out)
+
+
+@pytest.mark.parametrize("make", [load_exo7, load_onedof])
+def test_dynamics_equals_mass_matrix_and_nonlinear(make) -> None:
+    robot = make()
+    d1, d2 = robot.create_data(), robot.create_data()
+    rng = np.random.default_rng(17)
+    for _ in range(30):
+        q, v = _random_q(robot, rng), rng.normal(size=robot.nv)
+        p = None if robot.n_load_params == 0 else robot.p_true * rng.uniform(0.5, 1.5, 4)
+        M, h = robot.dynamics(d1, q, v, p)
+        np.testing.assert_array_equal(M, robot.mass_matrix(d2, q, p))
+        np.testing.assert_array_equal(h, robot.nonlinear(d2, q, v, p))

@@ -183,15 +183,24 @@ _add_reduce = np.add.reduce
 _raw_inv = getattr(getattr(np.linalg, "_umath_linalg", None), "inv", None)
 
 
-def _inv(P: FloatArray) -> FloatArray:
+def _inv(P: FloatArray, P_flat: FloatArray | None = None) -> FloatArray:
     """np.linalg.inv(P) (a new array), bit for bit. The raw gufunc only runs on a finite P and
     only its finite results are kept; anything else goes through np.linalg.inv, so a singular or
-    non-finite P behaves exactly as before (LinAlgError or the same NaN matrix)."""
-    if _raw_inv is not None and math.isfinite(_add_reduce(P, axis=None)):
+    non-finite P behaves exactly as before (LinAlgError or the same NaN matrix). P_flat: an
+    optional 1-D view of P (its entries summed as Python floats, cheaper for a 4x4)."""
+    if _raw_inv is not None and _finite_sum(P if P_flat is None else P_flat):
         res = _raw_inv(P)  # float64 in, so numpy picks the d->d loop
-        if math.isfinite(_add_reduce(res, axis=None)):
+        if _finite_sum(res.ravel()):
             return res
     return np.linalg.inv(P)
+
+
+def _finite_sum(a: FloatArray) -> bool:
+    """Is the sum of the entries finite (NaN/inf propagate)? For a small 1-D array the Python
+    sum of its floats is the cheapest form (the same sum, in another order)."""
+    if a.ndim == 1 and a.size <= 16:
+        return math.isfinite(sum(a.tolist()))
+    return math.isfinite(_add_reduce(a, axis=None))
 
 
 def _symmetrise(A: FloatArray, A_T: FloatArray, tmp: FloatArray) -> None:
@@ -203,8 +212,10 @@ def _symmetrise(A: FloatArray, A_T: FloatArray, tmp: FloatArray) -> None:
 
 def _all_finite2(a: FloatArray, b: FloatArray) -> bool:
     """The guard's test: is the sum of all entries of a and b finite (NaN/inf propagate)?
-    np.add.reduce is what ndarray.sum runs, minus its Python-level wrapper."""
-    return math.isfinite(_add_reduce(a, axis=None) + _add_reduce(b, axis=None))
+    np.add.reduce is what ndarray.sum runs, minus its Python-level wrapper; a small 1-D `a`
+    (ε) is summed as Python floats (the same sum, in another order)."""
+    sa = sum(a.tolist()) if a.ndim == 1 and a.size <= 16 else _add_reduce(a, axis=None)
+    return math.isfinite(sa + _add_reduce(b, axis=None))
 
 
 def _p_diverged(p: FloatArray, p_bound: float) -> bool:
@@ -304,6 +315,7 @@ class LSAdaptation:
         self.H = self._state[n_p:n_p + k2].reshape(n_p, n_p)
         self.P = self._state[n_p + k2:].reshape(n_p, n_p)
         self._p_and_H = self._state[:n_p + k2]
+        self._P_flat = self._state[n_p + k2:]
         self.info = np.zeros((n_p, n_p))
         self._wtw = np.zeros((n_p, n_p))
         self._sym = np.zeros((n_p, n_p))
@@ -413,11 +425,12 @@ class LSAdaptation:
             P *= self._keep
             P += self._bP0
         P += wtw
-        _symmetrise(P, self._PT, self._sym)
+        sym = self._sym
+        _symmetrise(P, self._PT, sym)
         # H = P⁻¹, symmetrised straight from the inverse (same rounding as copying it first).
-        res = _inv(P)
-        np.add(res, res.T, out=self._sym)
-        np.multiply(self._sym, 0.5, out=H)
+        res = _inv(P, self._P_flat)
+        np.add(res, res.T, out=sym)
+        np.multiply(sym, 0.5, out=H)
         np.dot(W_fT, eps_f, out=self._wte)
         dp = self._dp
         np.dot(H, self._wte, out=dp)

@@ -98,10 +98,8 @@ class CommandLimiter:
         self._r = np.zeros(n)
         self._pen = np.zeros(n)
         self._tmp = np.zeros(n)
-        # Rate window [applied − max_step, applied + max_step] as the rows of one addition.
-        self._pm_step = np.array([-self.max_step, self.max_step])
-        self._lohi = np.zeros((2, n))
-        self._lo, self._hi = self._lohi
+        self._lo = np.zeros(n)
+        self._hi = np.zeros(n)
         self._neg_limit = -self.limit
         self._over = np.zeros(n, dtype=bool)
         self._in_lo = np.zeros(n, dtype=bool)
@@ -133,10 +131,10 @@ class CommandLimiter:
         once per cycle); only needed, and otherwise computed, when a joint is inside a wall.
         """
         fl, u = self.flags, self.desired
-        u[:] = u_desired
-        # A finite sum means every entry is finite (NaN/inf propagate): one reduction instead of
-        # the per-entry test in the common case; anything else takes the per-entry path.
-        if math.isfinite(_add_reduce(u)):
+        u[...] = u_desired
+        # A finite sum means every entry is finite (NaN/inf propagate): a sum of the few Python
+        # floats instead of the per-entry test in the common case; else the per-entry path.
+        if math.isfinite(sum(u.tolist())):
             if self._nonfinite_dirty:
                 fl.nonfinite.fill(False)
                 self._nonfinite_dirty = False
@@ -152,8 +150,9 @@ class CommandLimiter:
         np.maximum(u, self._neg_limit, out=u)
         np.minimum(u, self.limit, out=u)
         # Rate limit around the previous applied setpoint.
-        np.add(self.applied, self._pm_step, out=self._lohi)
         lo, hi = self._lo, self._hi
+        np.subtract(self.applied, self.max_step, out=lo)
+        np.add(self.applied, self.max_step, out=hi)
         np.less(u, lo, out=fl.rate_limited)
         np.greater(u, hi, out=self._over)
         np.logical_or(fl.rate_limited, self._over, out=fl.rate_limited)
@@ -168,7 +167,7 @@ class CommandLimiter:
         np.greater_equal(q, self.inner_lo, out=self._in_lo)
         np.less_equal(q, self.inner_hi, out=self._in_hi)
         np.logical_and(self._in_lo, self._in_hi, out=self._in_lo)
-        if _and_reduce(self._in_lo):
+        if all(self._in_lo.tolist()):
             if self._wall_dirty:
                 self.flags.wall.fill(False)
                 self.wall_torque.fill(0.0)
@@ -197,6 +196,3 @@ class CommandLimiter:
         np.divide(tw, r, out=self._tmp)
         u += self._tmp
 
-
-_add_reduce = np.add.reduce
-_and_reduce = np.logical_and.reduce

@@ -125,12 +125,9 @@ class ControlPipeline:
         om = np.array([2.0 * math.pi * a.bandwidth_hz for a in self._acts], dtype=np.float64)
         self._lag_keep = np.exp(-om * dt)                    # y⁺ = u + (y − u) e^{−ω dt}
         self._lag_mean = (1.0 - self._lag_keep) / (om * dt)  # mean of y − u over the period
-        self._lag = np.array([self._lag_mean, self._lag_keep])
-        # Ring of [mean output over the period; drive state at its end] per period: one
-        # multiply-add of (2, n) rows advances both; the drive state is the newest slot's row 1.
-        self._ring = np.zeros((at.delay_samples + 1, 2, n))
+        self._drive_y = np.zeros(n)                          # the drive model's state
+        self._u_hist = np.zeros((at.delay_samples + 1, n))   # ring of per-period mean outputs
         self._u_pos = 0
-        self._drive_y = self._ring[-1, 1]
         self._ytmp = np.zeros(n)
         self._u_desired = np.zeros(n)
         self._nan = np.full(n, np.nan)
@@ -145,9 +142,9 @@ class ControlPipeline:
         self.law.reset()
         self.limiter.reset(u0)
         # The drives are taken to be settled at u0 (how the simulator and the daemon arm them).
-        self._ring[:] = self.limiter.applied
+        self._drive_y[:] = self.limiter.applied
+        self._u_hist[:] = self.limiter.applied
         self._u_pos = 0
-        self._drive_y = self._ring[-1, 1]
 
     def arm(self, meas: MeasurementLike, u0: FloatArray | None = None) -> None:
         """Re-arm (as `reset`) with the desired motion starting at the measured state, so the
@@ -160,44 +157,45 @@ class ControlPipeline:
         """Push the period that just ended (setpoints = limiter.applied) and return the mean
         setpoint/drive output `delay_samples` periods before it (AppliedTorqueSettings)."""
         u = self.limiter.applied
-        slot = self._ring[self._u_pos]
+        y = self._ytmp
         if self.applied_torque.drive_lag:
-            y = self._ytmp
             np.subtract(self._drive_y, u, out=y)           # y0 − u
-            # [u + (y0 − u)·mean, u + (y0 − u)·e^{−ω dt}]: the period's mean, the end state
-            np.multiply(y, self._lag, out=slot)
-            slot += u
-            self._drive_y = slot[1]
+            row = self._u_hist[self._u_pos]
+            np.multiply(y, self._lag_mean, out=row)
+            row += u                                      # mean over the period
+            y *= self._lag_keep
+            np.add(u, y, out=self._drive_y)               # state at the period's end
         else:
-            slot[0] = u
-        k = self._ring.shape[0]
+            self._u_hist[self._u_pos] = u
+        k = self._u_hist.shape[0]
         self._u_pos = (self._u_pos + 1) % k
-        return self._ring[self._u_pos, 0]                 # the oldest: delay_samples before
+        return self._u_hist[self._u_pos]                  # the oldest: delay_samples before
 
     def step(self, meas: MeasurementLike) -> PipelineOutput:
         """One control period for the sample `meas` (module docstring)."""
         inp, o = self._inp, self.out
         v_est, a_est = self.estimator.step(meas.q, meas.v)
         inp.t = float(meas.t)
-        inp.q[:] = meas.q
-        inp.v[:] = v_est
-        inp.a[:] = a_est
+        inp.q[...] = meas.q
+        inp.v[...] = v_est
+        inp.a[...] = a_est
         if self.user_filter is None:
-            inp.q0[:] = meas.q0
-            inp.v0[:] = meas.v0
-            inp.a0[:] = meas.a0
+            inp.q0[...] = meas.q0
+            inp.v0[...] = meas.v0
+            inp.a0[...] = meas.a0
         else:
             self.user_filter.step(meas.q0, meas.v0, meas.a0, out=self._user)
-        inp.f[:] = meas.f
+        inp.f[...] = meas.f
         r = self._arms.compute(inp.q, self._r)
         # The limiter still holds the setpoints applied over the period that just ended (after
         # reset: u0, what the actuators were started at).
         np.multiply(r, self._advance_applied(), out=inp.tau_applied)  # τ = r(q) u
-        inp.adapt_hold = bool(_or_reduce(self.limiter.flags.saturated))  # the previous command's
+        # The previous command's flags (a few Python bools beat a numpy reduction).
+        inp.adapt_hold = True in self.limiter.flags.saturated.tolist()
         ctrl = self.law.step(inp)
         tau = ctrl.tau
-        # A finite sum means a finite τ; otherwise the per-entry test decides.
-        if math.isfinite(_add_reduce(tau)) or np.all(np.isfinite(tau)):
+        # A finite sum means a finite τ (NaN/inf propagate); otherwise the per-entry test decides.
+        if math.isfinite(sum(tau.tolist())) or np.all(np.isfinite(tau)):
             np.divide(tau, r, out=self._u_desired)                   # u = τ / r(q)
         else:
             # The limiter decides what a non-finite request becomes; keep it visible as NaN.
@@ -208,6 +206,3 @@ class ControlPipeline:
         o.control = ctrl
         return o
 
-
-_add_reduce = np.add.reduce
-_or_reduce = np.logical_or.reduce

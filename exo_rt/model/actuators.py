@@ -135,8 +135,7 @@ class MomentArms:
         self._b_rot = np.array([bz, -bx])      # rows: s·b_rot → [s bz; −s bx]
         self._lever = np.array([az, -ax])      # rows: [x az; −z ax]
         self._a = np.array([ax, az])
-        self._is_motor = is_motor
-        self._any_motor = bool(is_motor.any())
+        self._motors = np.flatnonzero(is_motor)  # an index array: the cheapest masked write
         self._c, self._s = np.zeros(n), np.zeros(n)
         self._xz, self._t = np.zeros((2, n)), np.zeros((2, n))
         self._num, self._len = np.zeros(n), np.zeros(n)
@@ -157,8 +156,8 @@ class MomentArms:
         np.subtract(xz, self._a, out=t)          # [x − ax; z − az]
         np.hypot(t[0], t[1], out=self._len)
         np.divide(self._num, self._len, out=out)
-        if self._any_motor:
-            np.copyto(out, 1.0, where=self._is_motor)
+        if self._motors.size:
+            out[self._motors] = 1.0
         return out
 
 
