@@ -269,13 +269,13 @@ def _posture(a: argparse.Namespace) -> int:
             continue
         # the newest of the drive's frames queued: one forged from an older one (this process was
         # descheduled meanwhile) carries a counter the drive has sent already, and is dropped
-        msg = None
+        msg, msg_sync = None, -1
         for m in [first, *port.drain(4096)]:
             if m.arbitration_id == sync_id:
                 last_sync = int(sync_codec.decode(m.data)["Cycle"])
             elif (len(m.data) == prof.length and last_sync >= 0 and prof.crc.get(m.data) == prof.compute_crc(m.data)
                   and not any(x["counter"] == prof.counter.get(m.data) for x in out["attempts"])):
-                msg = m  # (not our own frame, looped back)
+                msg, msg_sync = m, last_sync  # (not our own frame, looped back)
         if msg is None:
             continue
         c = prof.counter.get(msg.data)
@@ -288,8 +288,9 @@ def _posture(a: argparse.Namespace) -> int:
         ok = port.send(can.Message(arbitration_id=fb.frame_id, is_extended_id=False, data=data,
                                    is_fd=True, bitrate_switch=True))
         out["sent"] = out["sent"] or ok
-        out["attempts"].append({"sync": last_sync, "counter": (c + 1) & prof.counter.mask, "ok": ok})
-        out.setdefault("sync_first", last_sync + 1)  # the next cycle is the first that can use it
+        # its SYNC label: SYNCs queued after the drive's frame belong to later cycles
+        out["attempts"].append({"sync": msg_sync, "counter": (c + 1) & prof.counter.mask, "ok": ok})
+        out.setdefault("sync_first", msg_sync + 1)  # the next cycle is the first that can use it
         out["status"] = vals.get("Status")
     Path(a.out).write_text(json.dumps(out))
     print("DONE " + json.dumps(out), flush=True)
