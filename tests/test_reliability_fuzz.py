@@ -25,6 +25,11 @@ received + error frames + receive failures, and received = E2E-classified frames
 nodes (ok + skipped + repeated + stale + corrupted) + unknown ids; the daemon keeps no counter of
 its own for unknown ids that pass the kernel filter (29-bit ids, fail-open), nor one that tells a
 wrong length from a wrong CRC (both CORRUPTED), so those come from the injector's own counts.
+The daemon starts with the emulator's drives silent until its kernel filter is attached
+(``start_daemon_quiet``): frames queued before that reach its Python whatever their id.
+
+The listener (tests/daemon_peers.py) must have decoded every command the daemon sent
+(``check_commands`` with the daemon's stats), so its records are the full command stream.
 """
 
 from __future__ import annotations
@@ -644,10 +649,11 @@ def press_and_wait(b: Bench, word: str, cycles: int = 50, timeout: float = 30.0)
 
 
 def check_disabled_after_fault(recs: list[dict], trans: list, k_fault: int) -> int:
-    """Every command from the cycle after ``k_fault`` (safe_stop -> fault) up to the next
-    transition disables the drives; returns how many. By cycle numbers, not a fixed count of
-    them: a stalled daemon skips cycle numbers (seen: 40-110 at once, its commands' counters
-    consecutive), so 'the next 5 cycle numbers' can hold no command at all."""
+    """Every command from the cycle after ``k_fault`` (a transition into fault) up to the next
+    transition disables the drives; returns how many. To the next transition, not over a fixed
+    count of cycle numbers: the daemon skips cycle numbers (lockstep waits, stalls of 40-110 at
+    once, its commands' counters consecutive), and 'the next 5 cycle numbers' held no command at
+    all after 2 of 64 faults measured (the next one 8 and 25 numbers later)."""
     k_next = next(k for k, *_ in trans if k > k_fault)
     cmds = [r for r in recs if "j" in r and k_fault < r["sync"]]
     window = [r for r in cmds if r["sync"] < k_next]
