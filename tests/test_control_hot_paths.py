@@ -353,3 +353,22 @@ def test_pipeline_equals_the_generic_actuator_and_limiter_calls(exo7) -> None:
         assert _same(out.inp.tau_applied, tau_applied) and out.inp.adapt_hold == hold
         assert _same(out.tau, tau) and _same(out.u_desired, ud) and _same(out.u_applied, ua)
         u = out.u_applied
+
+
+@pytest.mark.parametrize("filter_form", ["swapped", "eq34"])
+def test_skipped_symmetrisation_of_P_changes_nothing(filter_form: str) -> None:
+    """`step` skips (P + Pᵀ)/2 when P provably stays symmetric; a twin forced to symmetrise
+    gives the same bits, and P is exactly symmetric at every step."""
+    rng = np.random.default_rng(12)
+    settings = AdaptationSettings(mode="safeguarded", filter_form=filter_form)
+    fast, slow = LSAdaptation(settings, DT, 7), LSAdaptation(settings, DT, 7)
+    assert fast._P_stays_symmetric
+    slow._P_stays_symmetric = False
+    p_true = np.array([50.0, 1.0, 16.0, 5.12])
+    for k in range(500):
+        W = rng.normal(size=(7, 4)) * 3.0
+        eps = W @ (fast.p_hat - p_true) + rng.normal(size=7) * 0.1
+        fast.step(eps, W, hold=(k % 9 == 0))
+        slow.step(eps, W, hold=(k % 9 == 0))
+        assert _same(fast.p_hat, slow.p_hat) and _same(fast.H, slow.H) and _same(fast.P, slow.P)
+        assert np.array_equal(fast.P, fast.P.T)

@@ -198,7 +198,7 @@ def _inv(P: FloatArray, P_flat: FloatArray | None = None) -> FloatArray:
 def _finite_sum(a: FloatArray) -> bool:
     """Is the sum of the entries finite (NaN/inf propagate)? For a small 1-D array the Python
     sum of its floats is the cheapest form (the same sum, in another order)."""
-    if a.ndim == 1 and a.size <= 16:
+    if a.ndim == 1 and a.size <= 32:
         return math.isfinite(sum(a.tolist()))
     return math.isfinite(_add_reduce(a, axis=None))
 
@@ -208,6 +208,20 @@ def _symmetrise(A: FloatArray, A_T: FloatArray, tmp: FloatArray) -> None:
     overlap copy (A_T is a view of A)."""
     np.add(A, A_T, out=tmp)
     np.multiply(tmp, 0.5, out=A)
+
+
+def _gram_is_symmetric(n: int, n_p: int) -> bool:
+    """Whether np.dot(Wᵀ, W) comes out exactly symmetric for W laid out as RegressorFilter's W_f
+    (columns 1.. of an (n, n_p + 1) array). numpy forms AᵀA with BLAS syrk and mirrors the
+    triangle, so it does; probed once, so a numpy that did not keeps the explicit
+    symmetrisation of P."""
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        W = (rng.normal(size=(n, n_p + 1)) * 10.0 ** rng.uniform(-3, 3, size=(n, n_p + 1)))[:, 1:]
+        G = np.dot(W.T, W)
+        if not np.array_equal(G, G.T):
+            return False
+    return True
 
 
 def _all_finite2(a: FloatArray, b: FloatArray) -> bool:
@@ -306,6 +320,10 @@ class LSAdaptation:
         self._p_metric = settings.projection_metric == "covariance"
         self.filter = (RegressorFilter(settings.filter, dt, n, n_p)
                        if settings.filter is not None else None)
+        # P stays exactly symmetric when P0 is and every W_fᵀ W_f is: then (P + Pᵀ)/2 is P
+        # itself, and `step` (whose W_f is the filter's) skips computing it.
+        self._P_stays_symmetric = (bool(np.array_equal(self._P0, self._P0.T))
+                                   and _gram_is_symmetric(n, n_p))
         # The estimator state [p̂ | H | P] in one buffer (views below): the last good state is one
         # copy, and p̂, H are checked together with one reduction.
         k2 = n_p * n_p
@@ -385,14 +403,14 @@ class LSAdaptation:
             return self.update(eps, W)
         if not self._swapped:
             eps_f, W_f = filt.step(eps, W)
-            return self.update(eps_f, W_f)
+            return self._update(eps_f, W_f, self._P_stays_symmetric)
         p_hat = self.p_hat
         np.dot(W, p_hat, out=self._wp)
         u_f, W_f = filt.step_difference(eps, self._wp, W)  # u = ε − W p̂ = −W p: no p̂ inside
         eps_f = self._eps_f
         np.dot(W_f, p_hat, out=eps_f)
         eps_f += u_f
-        return self.update(eps_f, W_f)
+        return self._update(eps_f, W_f, self._P_stays_symmetric)
 
     def _advance_filter_only(self, eps: FloatArray, W: FloatArray) -> None:
         if self.filter is None or not _all_finite2(eps, W):
@@ -405,6 +423,11 @@ class LSAdaptation:
 
     def update(self, eps_f: FloatArray, W_f: FloatArray) -> FloatArray:
         """One information-form step of eq. 27 on an already filtered pair; returns p̂."""
+        return self._update(eps_f, W_f, False)
+
+    def _update(self, eps_f: FloatArray, W_f: FloatArray, P_symmetric: bool) -> FloatArray:
+        """`update`; P_symmetric: W_f is the filter's output and P provably stays symmetric
+        (`_P_stays_symmetric`), so its symmetrisation is skipped."""
         dt = self.dt
         safeguarded = self._safeguarded
         self.frozen = False
@@ -426,7 +449,8 @@ class LSAdaptation:
             P += self._bP0
         P += wtw
         sym = self._sym
-        _symmetrise(P, self._PT, sym)
+        if not P_symmetric:
+            _symmetrise(P, self._PT, sym)
         # H = P⁻¹, symmetrised straight from the inverse (same rounding as copying it first).
         res = _inv(P, self._P_flat)
         np.add(res, res.T, out=sym)
@@ -445,7 +469,7 @@ class LSAdaptation:
                     self.projected = True
                 self.projected = project_physical(p_hat) or self.projected
             # p̂ and H are adjacent in the state buffer: one sum covers both (NaN/inf propagate).
-            if not math.isfinite(_add_reduce(self._p_and_H)):
+            if not _finite_sum(self._p_and_H):
                 self._revert()
                 return p_hat
         self._save_good()

@@ -56,6 +56,8 @@ class _ImpedanceLaw:
         self._x = np.zeros((len(_INPUT_FIELDS), n))      # staged inputs, _INPUT_FIELDS order
         (self._xq, self._xv, self._xa, self._xq0, self._xv0, self._xa0, self._xf) = self._x
         self._qv, self._user = self._x[0:2], self._x[3:6]
+        # Σ 1·x over the block: a sum of every input entry in one BLAS call (NaN/inf propagate).
+        self._x_flat, self._x_ones = self._x.reshape(-1), np.ones(self._x.size)
         self._own_input = ControlInput(0.0, *self._x_rows())
         self._q0v0 = self._x[3:5]
         self._qd = np.zeros((3, n))                         # [q_d; q̇_d; q̈_d]
@@ -139,18 +141,18 @@ class _ImpedanceLaw:
     def _stage_checked(self, inp: ControlInput) -> bool:
         """Stage the input if it is what `check_input` accepts without a doubt: exact ndarrays of
         shape (n,) (m = n) whose entries sum to finite numbers (check_input's own per-array test;
-        the row sums of the staged block are those sums, and a finite sum of them implies each is
-        finite). False means "let check_input decide" (before or after staging)."""
+        the sum over the staged block is the sum of those sums, in another order, and a finite
+        total implies finite entries). False means "let check_input decide" (before or after
+        staging)."""
         shape, x = self._shape_n, self._x
         own = self._own_input
-        if (inp.q is own.q and inp.v is own.v and inp.a is own.a and inp.q0 is own.q0
+        if not (inp.q is own.q and inp.v is own.v and inp.a is own.a and inp.q0 is own.q0
                 and inp.v0 is own.v0 and inp.a0 is own.a0 and inp.f is own.f):
-            return math.isfinite(_add_reduce(_add_reduce(x, 1)))  # already staged in place
-        for i, arr in enumerate((inp.q, inp.v, inp.a, inp.q0, inp.v0, inp.a0, inp.f)):
-            if type(arr) is not np.ndarray or arr.shape != shape:
-                return False
-            x[i] = arr
-        return math.isfinite(_add_reduce(_add_reduce(x, 1)))
+            for i, arr in enumerate((inp.q, inp.v, inp.a, inp.q0, inp.v0, inp.a0, inp.f)):
+                if type(arr) is not np.ndarray or arr.shape != shape:
+                    return False
+                x[i] = arr
+        return math.isfinite(np.dot(self._x_flat, self._x_ones))
 
     def _model(self, inp: ControlInput, p: FloatArray | None) -> None:
         """M(q,p), h(q,v,p) into this law's buffers, B f (model views are transient: used before
@@ -188,7 +190,6 @@ class _ImpedanceLaw:
 
 
 _INPUT_FIELDS = ("q", "v", "a", "q0", "v0", "a0", "f")
-_add_reduce = np.add.reduce
 
 
 def _load_vector(robot: Any, p: Any, where: str) -> FloatArray | None:
@@ -354,7 +355,7 @@ class AdaptiveLaw(_ImpedanceLaw):
         o = self.out
         ta = inp.tau_applied
         if (self._eps_applied and ta is not None and ta.shape == o.eps.shape
-                and math.isfinite(_add_reduce(ta))):
+                and math.isfinite(sum(ta.tolist()))):
             eps = o.eps
             np.dot(self._M, self._xa, out=eps)
             eps += self._h

@@ -108,6 +108,8 @@ class CommandLimiter:
         # all-clear step skips refilling them).
         self._nonfinite_dirty = False
         self._wall_dirty = True
+        self._shape = (n,)
+        self._applied_finite = True  # lo, hi of the rate window are finite (the fast path's need)
 
     def reset(self, u0: FloatArray | None = None) -> None:
         """Previous applied setpoint := u0 (default 0), the rate limit's starting point."""
@@ -118,6 +120,7 @@ class CommandLimiter:
             if u.shape != (self.n,) or not np.all(np.isfinite(u)):
                 raise ValueError(f"CommandLimiter.reset: u0 must be {self.n} finite numbers")
             np.clip(u, -self.limit, self.limit, out=self.applied)
+        self._applied_finite = True  # zeros, or u0 checked finite
         for arr in (self.flags.nonfinite, self.flags.wall, self.flags.saturated,
                     self.flags.rate_limited):
             arr.fill(False)
@@ -130,6 +133,39 @@ class CommandLimiter:
         r: the moment arms r(q) if the caller already has them (ControlPipeline computes them
         once per cycle); only needed, and otherwise computed, when a joint is inside a wall.
         """
+        if (type(u_desired) is np.ndarray and u_desired.shape == self._shape
+                and self._applied_finite and math.isfinite(sum(u_desired.tolist()))
+                and self._inside(q)):
+            return self._step_clear(u_desired)
+        return self._step_general(q, v, u_desired, r)
+
+    def _step_clear(self, u_desired: FloatArray) -> FloatArray:
+        """`_step_general` when u_desired, the previous applied setpoint and q are finite and no
+        joint is inside a wall: u = u_desired, and a clamp of a finite value changes it exactly
+        when it lies outside the bounds, so each flag is "its clamp changed the value"."""
+        fl, u, applied = self.flags, self.desired, self.applied
+        if self._nonfinite_dirty:
+            fl.nonfinite.fill(False)
+            self._nonfinite_dirty = False
+        if self._wall_dirty:
+            fl.wall.fill(False)
+            self.wall_torque.fill(0.0)
+            self._wall_dirty = False
+        # minimum(maximum(.)) is np.clip's own definition, without its Python-level wrapper.
+        np.maximum(u_desired, self._neg_limit, out=u)
+        np.minimum(u, self.limit, out=u)
+        np.not_equal(u, u_desired, out=fl.saturated)      # |u| > limit
+        lo, hi = self._lo, self._hi
+        np.subtract(applied, self.max_step, out=lo)
+        np.add(applied, self.max_step, out=hi)
+        np.maximum(u, lo, out=applied)
+        np.minimum(applied, hi, out=applied)
+        np.not_equal(applied, u, out=fl.rate_limited)     # u < lo or u > hi
+        return applied
+
+    def _step_general(self, q: FloatArray, v: FloatArray, u_desired: FloatArray,
+                      r: FloatArray | None) -> FloatArray:
+        """The four stages of the module docstring for any input."""
         fl, u = self.flags, self.desired
         u[...] = u_desired
         # A finite sum means every entry is finite (NaN/inf propagate): a sum of the few Python
@@ -146,7 +182,6 @@ class CommandLimiter:
             self._nonfinite_dirty = True
         self._walls(q, v, u, r)
         np.greater(np.abs(u, out=self._tmp), self.limit, out=fl.saturated)
-        # minimum(maximum(.)) is np.clip's own definition, without its Python-level wrapper.
         np.maximum(u, self._neg_limit, out=u)
         np.minimum(u, self.limit, out=u)
         # Rate limit around the previous applied setpoint.
@@ -158,16 +193,21 @@ class CommandLimiter:
         np.logical_or(fl.rate_limited, self._over, out=fl.rate_limited)
         np.maximum(u, lo, out=self.applied)
         np.minimum(self.applied, hi, out=self.applied)
+        self._applied_finite = math.isfinite(sum(self.applied.tolist()))
         return self.applied
+
+    def _inside(self, q: FloatArray) -> bool:
+        """inner_lo <= q <= inner_hi for every joint (False for a NaN q)."""
+        np.greater_equal(q, self.inner_lo, out=self._in_lo)
+        np.less_equal(q, self.inner_hi, out=self._in_hi)
+        np.logical_and(self._in_lo, self._in_hi, out=self._in_lo)
+        return all(self._in_lo.tolist())
 
     def _walls(self, q: FloatArray, v: FloatArray, u: FloatArray, r: FloatArray | None) -> None:
         """Add the one-sided wall setpoint where a joint is inside its margin (flag `wall`)."""
         # pen (below) is 0 for every joint exactly when inner_lo <= q <= inner_hi (x − y = 0 only
         # for x = y); a NaN q fails the test and takes the full computation, as before.
-        np.greater_equal(q, self.inner_lo, out=self._in_lo)
-        np.less_equal(q, self.inner_hi, out=self._in_hi)
-        np.logical_and(self._in_lo, self._in_hi, out=self._in_lo)
-        if all(self._in_lo.tolist()):
+        if self._inside(q):
             if self._wall_dirty:
                 self.flags.wall.fill(False)
                 self.wall_torque.fill(0.0)
