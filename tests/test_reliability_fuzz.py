@@ -471,28 +471,31 @@ def _tail_records(path: Path, nbytes: int = 1 << 19) -> list[dict]:
     return out
 
 
-def udp_losses(b: Bench) -> dict:
-    """The namespace's UDP receive losses the listener saw last (any socket in the namespace)."""
-    recs = [r for r in _tail_records(b.listen) if "udp_losses" in r]
-    return recs[-1]["udp_losses"] if recs else {}
-
-
 def wait_listener(b: Bench, st: dict, timeout: float = 60.0) -> list[dict]:
     """The listener's records of this daemon, once it decoded the daemon's last cycle on every
-    joint. It may lag the bus by seconds (its file then stops growing for a while: a quiet file
-    is no sign of the end); its receive buffer holds far more than that."""
+    joint and, per joint, as many commands as the daemon executed cycles. It may lag the bus by
+    seconds (its file then stops growing for a while: a quiet file is no sign of the end); its
+    receive buffer holds far more than that. Returns what it has at the timeout (check_commands
+    then names what is missing)."""
     k_end = st["transitions"][-1][0]  # safe_stop -> stopped; commands follow it
+    cycles = int(st["timing"]["cycles"])
+    cycles -= sum(p["send_failed"] for p in st["bus"]["ports"].values())  # never on the bus
     joints = set(_limits())
     end = time.monotonic() + timeout
-    while True:
+    while time.monotonic() < end:  # the tail first: parsing the whole file takes 0.5 s
         tail = [r for r in _tail_records(b.listen) if "j" in r and r["t"] >= b.t_start]
         if {r["j"] for r in tail if r["sync"] >= k_end} >= joints:
             break
-        assert time.monotonic() < end, ("listener never reached the daemon's last cycle", k_end,
-                                        tail[-1:], udp_losses(b))
         time.sleep(0.1)
-    b.settle_listener()  # the rest of the final cycles' records
-    return b.records(b.t_start)
+    while True:
+        recs = b.records(b.t_start)
+        n = {j: 0 for j in joints}
+        for r in recs:
+            if "j" in r:
+                n[r["j"]] += 1
+        if min(n.values()) >= cycles or time.monotonic() >= end:
+            return recs
+        time.sleep(0.2)
 
 
 def check_commands(recs: list[dict], st: dict | None = None) -> int:
