@@ -372,3 +372,28 @@ def test_skipped_symmetrisation_of_P_changes_nothing(filter_form: str) -> None:
         slow.step(eps, W, hold=(k % 9 == 0))
         assert _same(fast.p_hat, slow.p_hat) and _same(fast.H, slow.H) and _same(fast.P, slow.P)
         assert np.array_equal(fast.P, fast.P.T)
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+def test_step_guard_on_the_filter_block_equals_the_generic_guard() -> None:
+    """`step` checks the filter's whole output block [u_f | W_f] with ε_f; the generic `update`
+    checks ε_f and W_f. Same decisions, including a poisoned filter state."""
+    rng = np.random.default_rng(21)
+    settings = AdaptationSettings(mode="safeguarded")
+    fast, ref = LSAdaptation(settings, DT, 7), LSAdaptation(settings, DT, 7)
+    p_true = np.array([50.0, 1.0, 16.0, 5.12])
+    for k in range(300):
+        W = rng.normal(size=(7, 4)) * 3.0
+        eps = W @ (fast.p_hat - p_true) + rng.normal(size=7) * 0.1
+        if k in (100, 200):
+            for ad in (fast, ref):  # the filter state itself goes bad (as an overflow would)
+                ad.filter._bank.block[0, 2 + (k == 200), 1] = np.nan if k == 100 else np.inf
+        fast.step(eps, W)
+        np.dot(W, ref.p_hat, out=ref._wp)
+        u_f, W_f = ref.filter.step_difference(eps, ref._wp, W)
+        eps_f = np.dot(W_f, ref.p_hat)
+        eps_f += u_f
+        ref.update(eps_f, W_f)
+        assert _same(fast.p_hat, ref.p_hat) and _same(fast.H, ref.H) and _same(fast.P, ref.P), k
+        assert (fast.frozen, fast.frozen_count) == (ref.frozen, ref.frozen_count), k
+    assert fast.frozen_count > 0

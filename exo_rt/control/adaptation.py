@@ -232,10 +232,10 @@ def _all_finite2(a: FloatArray, b: FloatArray) -> bool:
     return math.isfinite(sa + _add_reduce(b, axis=None))
 
 
-def _p_diverged(p: FloatArray, p_bound: float) -> bool:
-    """p not finite or max|p| > p_bound."""
+def _p_diverged(p: FloatArray, p_bound: float, known_finite: bool = False) -> bool:
+    """p not finite or max|p| > p_bound (known_finite: p was just checked finite)."""
     pl = p.tolist()  # a few entries: Python floats beat three numpy reductions
-    if not all(map(math.isfinite, pl)):
+    if not known_finite and not all(map(math.isfinite, pl)):
         return True
     return bool(pl) and max(map(abs, pl)) > p_bound
 
@@ -324,6 +324,7 @@ class LSAdaptation:
         # itself, and `step` (whose W_f is the filter's) skips computing it.
         self._P_stays_symmetric = (bool(np.array_equal(self._P0, self._P0.T))
                                    and _gram_is_symmetric(n, n_p))
+        self._ones_out = np.ones(n * (n_p + 1))
         # The estimator state [p̂ | H | P] in one buffer (views below): the last good state is one
         # copy, and p̂, H are checked together with one reduction.
         k2 = n_p * n_p
@@ -403,14 +404,14 @@ class LSAdaptation:
             return self.update(eps, W)
         if not self._swapped:
             eps_f, W_f = filt.step(eps, W)
-            return self._update(eps_f, W_f, self._P_stays_symmetric)
+            return self._update(eps_f, W_f, True)
         p_hat = self.p_hat
         np.dot(W, p_hat, out=self._wp)
         u_f, W_f = filt.step_difference(eps, self._wp, W)  # u = ε − W p̂ = −W p: no p̂ inside
         eps_f = self._eps_f
         np.dot(W_f, p_hat, out=eps_f)
         eps_f += u_f
-        return self._update(eps_f, W_f, self._P_stays_symmetric)
+        return self._update(eps_f, W_f, True)
 
     def _advance_filter_only(self, eps: FloatArray, W: FloatArray) -> None:
         if self.filter is None or not _all_finite2(eps, W):
@@ -425,16 +426,24 @@ class LSAdaptation:
         """One information-form step of eq. 27 on an already filtered pair; returns p̂."""
         return self._update(eps_f, W_f, False)
 
-    def _update(self, eps_f: FloatArray, W_f: FloatArray, P_symmetric: bool) -> FloatArray:
-        """`update`; P_symmetric: W_f is the filter's output and P provably stays symmetric
-        (`_P_stays_symmetric`), so its symmetrisation is skipped."""
+    def _update(self, eps_f: FloatArray, W_f: FloatArray, from_filter: bool) -> FloatArray:
+        """`update`. from_filter: W_f is this filter's last output, so (a) its whole output block
+        [ε_f or u_f | W_f] is checked with one sum (u_f = ε_f − W_f p̂ is finite when ε_f and
+        W_f are) and (b) when P provably stays symmetric (`_P_stays_symmetric`) its
+        symmetrisation, the identity then, is skipped."""
         dt = self.dt
         safeguarded = self._safeguarded
         self.frozen = False
         self.projected = False
-        if safeguarded and not _all_finite2(eps_f, W_f):
-            self._revert()
-            return self.p_hat
+        if safeguarded:
+            if from_filter:
+                ok = math.isfinite(sum(eps_f.tolist())
+                                   + np.dot(self.filter.out_flat, self._ones_out))
+            else:
+                ok = _all_finite2(eps_f, W_f)
+            if not ok:
+                self._revert()
+                return self.p_hat
         wtw, P, H, p_hat = self._wtw, self.P, self.H, self.p_hat
         e2 = self._watch_for_change(eps_f) if self._reset_on else math.nan
         W_fT = W_f.T
@@ -449,7 +458,7 @@ class LSAdaptation:
             P += self._bP0
         P += wtw
         sym = self._sym
-        if not P_symmetric:
+        if not (from_filter and self._P_stays_symmetric):
             _symmetrise(P, self._PT, sym)
         # H = P⁻¹, symmetrised straight from the inverse (same rounding as copying it first).
         res = _inv(P, self._P_flat)
@@ -476,7 +485,7 @@ class LSAdaptation:
         s = self.settings
         # max|ε_f| > eps_bound would make |ε_f|² ≥ eps_bound² (a rounded sum of squares is at
         # least its largest rounded term), so below that only p̂ can have diverged.
-        self.diverged = _p_diverged(p_hat, s.p_bound) or (
+        self.diverged = _p_diverged(p_hat, s.p_bound, safeguarded) or (
             not e2 < self._eps_bound_sq and _eps_above(eps_f, s.eps_bound, self._abs_eps))
         return p_hat
 

@@ -159,10 +159,14 @@ class RegressorFilter:
         # other buffer, so views of the current one stay valid until the next step (no copy).
         self._outs = tuple((x[:, 0], x[:, 1:]) for x, _ in self._bank._views)
         self.eps_f, self.W_f = self._outs[self._bank._cur]
+        # [ε_f | W_f] of the last step as one flat contiguous view (a single finiteness sum).
+        self._flat_outs = tuple(x.reshape(-1) for x, _ in self._bank._views)
+        self.out_flat = self._flat_outs[self._bank._cur]
 
     def reset(self) -> None:
         self._bank.reset()
         self.eps_f, self.W_f = self._outs[self._bank._cur]
+        self.out_flat = self._flat_outs[self._bank._cur]
 
     def discrete_poles(self) -> FloatArray:
         """Eigenvalues of the per-channel transition matrix (= exp(roots(Λ)·dt) for exact ZOH)."""
@@ -175,6 +179,7 @@ class RegressorFilter:
         """Filtered (ε_f, W_f) at this sample, views into the filter (valid until the next step)."""
         bank = self._bank
         self.eps_f, self.W_f = out = self._outs[bank._cur]
+        self.out_flat = self._flat_outs[bank._cur]
         self._u_eps[...] = eps
         self._u_W[...] = W
         bank.advance(self._u)
@@ -185,6 +190,7 @@ class RegressorFilter:
         """`step(eps − wp, W)` with the difference written straight into the input stage."""
         bank = self._bank
         self.eps_f, self.W_f = out = self._outs[bank._cur]
+        self.out_flat = self._flat_outs[bank._cur]
         np.subtract(eps, wp, out=self._u_eps)
         self._u_W[...] = W
         bank.advance(self._u)

@@ -68,8 +68,8 @@ class _ImpedanceLaw:
             tau=np.zeros(n), q_d=self._qd[0], v_d=self._qd[1], a_d=self._qd[2], e=self._ee[0],
             e0=self._e0[0], p_hat=None if n_p_out is None else np.zeros(n_p_out),
             eps=np.zeros(n) if with_eps else None, diagnostics={})
-        # The model writes M, h into fixed buffers of this law's own ModelData: use them in place
-        # (copied only if a model returns other arrays).
+        # M, h of the current cycle: the model's own arrays (RobotModel.dynamics) or this law's
+        # ModelData buffers (copied into only if a model returns other arrays).
         self._M = self.data.M if hasattr(self.data, "M") else np.zeros((n, n))
         self._h = self.data.h if hasattr(self.data, "h") else np.zeros(n)
         self._dynamics = getattr(robot, "dynamics", None)
@@ -159,16 +159,15 @@ class _ImpedanceLaw:
         the next model call)."""
         r, d, q = self.robot, self.data, self._xq
         if self._dynamics is not None:
-            M, h = self._dynamics(d, q, self._xv, p)   # one load selection for both terms
-            if M is not self._M:
-                np.copyto(self._M, M)
+            # one load selection for both terms; the returned arrays are used as they are
+            self._M, self._h = self._dynamics(d, q, self._xv, p)
         else:
             M = r.mass_matrix(d, q, p)
             if M is not self._M:
                 np.copyto(self._M, M)
             h = r.nonlinear(d, q, self._xv, p)
-        if h is not self._h:
-            np.copyto(self._h, h)
+            if h is not self._h:
+                np.copyto(self._h, h)
         B = self._B if self._B is not None else r.cuff_map(d, q)
         np.dot(B, self._xf, out=self._Bf)
 

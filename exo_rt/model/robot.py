@@ -202,17 +202,19 @@ class RobotModel:
                  p: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         """(M(q, p), h(q, q̇, p)) as `mass_matrix` then `nonlinear` compute them (the same
         Pinocchio calls in the same order), with one check and one load selection: what every
-        law needs each cycle."""
+        law needs each cycle. Returns the arrays Pinocchio's bindings return (data.M and data.h
+        are not written: the per-cycle caller needs no second copy); like every term here,
+        valid until the next model call on `data`."""
         self._check_vec(q, "q")
         self._check_vec(v, "v")
         model, pdata = self._select(data, p)
-        np.copyto(data.M, pin.crba(model, pdata, q))
+        M = pin.crba(model, pdata, q)
         if not self._crba_symmetric:
-            data.M[self._strict_lower] = data.M.T[self._strict_lower]
-        np.copyto(data.h, pin.nonLinearEffects(model, pdata, q, v))
+            M[self._strict_lower] = M.T[self._strict_lower]
+        h = pin.nonLinearEffects(model, pdata, q, v)
         if self._has_passive:
-            data.h += self.passive_torque(q, v, data.passive)
-        return data.M, data.h
+            h += self.passive_torque(q, v, data.passive)
+        return M, h
 
     def cuff_map(self, data: ModelData, q: np.ndarray) -> np.ndarray:
         """B(q) (n, m): column i is the cuff i frame Jacobian row of its moment axis (pitch for
