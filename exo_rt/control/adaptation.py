@@ -21,7 +21,8 @@ from typing import Literal, Sequence
 import numpy as np
 
 from exo_rt.control.filters import FilterParams, RegressorFilter
-from exo_rt.control.types import FloatArray
+from exo_rt.control.types import FloatArray, fast_dot as _dot
+
 
 LOAD_PARAM_NAMES: tuple[str, ...] = ("m_l", "j_l", "h_g m_l", "h_g^2 m_l")
 
@@ -380,10 +381,10 @@ class LSAdaptation:
             self.filter.reset()
 
     def _save_good(self) -> None:
-        np.copyto(self._good, self._state)
+        self._good[...] = self._state
 
     def _revert(self) -> None:
-        np.copyto(self._state, self._good)
+        self._state[...] = self._good
         self.frozen = True
         self.frozen_count += 1
 
@@ -406,10 +407,10 @@ class LSAdaptation:
             eps_f, W_f = filt.step(eps, W)
             return self._update(eps_f, W_f, True)
         p_hat = self.p_hat
-        np.dot(W, p_hat, out=self._wp)
+        _dot(W, p_hat, out=self._wp)
         u_f, W_f = filt.step_difference(eps, self._wp, W)  # u = ε − W p̂ = −W p: no p̂ inside
         eps_f = self._eps_f
-        np.dot(W_f, p_hat, out=eps_f)
+        _dot(W_f, p_hat, out=eps_f)
         eps_f += u_f
         return self._update(eps_f, W_f, True)
 
@@ -417,7 +418,7 @@ class LSAdaptation:
         if self.filter is None or not _all_finite2(eps, W):
             return
         if self._swapped:
-            np.dot(W, self.p_hat, out=self._wp)
+            _dot(W, self.p_hat, out=self._wp)
             self.filter.step_difference(eps, self._wp, W)
         else:
             self.filter.step(eps, W)
@@ -438,7 +439,7 @@ class LSAdaptation:
         if safeguarded:
             if from_filter:
                 ok = math.isfinite(sum(eps_f.tolist())
-                                   + np.dot(self.filter.out_flat, self._ones_out))
+                                   + _dot(self.filter.out_flat, self._ones_out))
             else:
                 ok = _all_finite2(eps_f, W_f)
             if not ok:
@@ -447,7 +448,7 @@ class LSAdaptation:
         wtw, P, H, p_hat = self._wtw, self.P, self.H, self.p_hat
         e2 = self._watch_for_change(eps_f) if self._reset_on else math.nan
         W_fT = W_f.T
-        np.dot(W_fT, W_f, out=wtw)
+        _dot(W_fT, W_f, out=wtw)
         wtw *= dt
         if self._info_forget:
             self.info *= self._info_keep
@@ -464,9 +465,9 @@ class LSAdaptation:
         res = _inv(P, self._P_flat)
         np.add(res, res.T, out=sym)
         np.multiply(sym, 0.5, out=H)
-        np.dot(W_fT, eps_f, out=self._wte)
+        _dot(W_fT, eps_f, out=self._wte)
         dp = self._dp
-        np.dot(H, self._wte, out=dp)
+        _dot(H, self._wte, out=dp)
         dp *= dt
         p_hat -= dp
         if safeguarded:
@@ -493,7 +494,7 @@ class LSAdaptation:
         """Covariance reset when the prediction error jumps (AdaptationSettings docstring).
         Returns |ε_f|²."""
         s = self.settings
-        e2 = float(np.dot(eps_f, eps_f))
+        e2 = float(_dot(eps_f, eps_f))
         self._e2_fast += self._a_fast * (e2 - self._e2_fast)
         self._e2_slow += self._a_slow * (e2 - self._e2_slow)
         self._since_reset += self.dt

@@ -22,7 +22,8 @@ import numpy as np
 from exo_rt.control.adaptation import AdaptationSettings
 from exo_rt.control.filters import RegressorFilter
 from exo_rt.control.laws import AdaptiveLaw
-from exo_rt.control.types import ControlInput, ControlOutput, FloatArray, ImpedanceParams
+from exo_rt.control.types import (ControlInput, ControlOutput, FloatArray, ImpedanceParams,
+                                  fast_dot as _dot)
 
 
 class LuMengAdaptation:
@@ -67,14 +68,14 @@ class LuMengAdaptation:
     def step(self, z: FloatArray, phi: FloatArray) -> FloatArray:
         if self.filter is not None:
             if self._swapped:
-                np.dot(phi, self.p_hat, out=self._u)
+                _dot(phi, self.p_hat, out=self._u)
                 u_f, phi = self.filter.step_difference(z, self._u, phi)
-                np.dot(phi, self.p_hat, out=self._zf)
+                _dot(phi, self.p_hat, out=self._zf)
                 self._zf += u_f
                 z = self._zf
             else:
                 z, phi = self.filter.step(z, phi)
-        np.dot(phi.T, z, out=self._g)
+        _dot(phi.T, z, out=self._g)
         self._g *= self._gdt
         self.p_hat -= self._g
         pl = self.p_hat.tolist()  # four Python floats: cheaper than numpy's reductions
@@ -145,7 +146,7 @@ class LuMengLaw(AdaptiveLaw):
         self._z *= self._md
         ad = self.adaptation
         ad.step(self._z, self._phi)
-        np.copyto(self.out.p_hat, ad.p_hat)
+        self.out.p_hat[...] = ad.p_hat
         d["diverged"] = ad.diverged
         d["frozen"], d["frozen_count"], d["projected"] = False, 0, False
         return self.out

@@ -44,7 +44,7 @@ import math
 import numpy as np
 
 from exo_rt.control.filters import SecondOrderBank
-from exo_rt.control.types import FloatArray
+from exo_rt.control.types import FloatArray, fast_dot as _dot
 
 
 ESTIMATOR_MODES = ("filter", "difference")
@@ -238,14 +238,14 @@ class UserMotionFilter:
         z[1] = v0
         z[2] = a0
         if self._started:
-            np.dot(self._F, self._x, out=self._xp)
+            _dot(self._F, self._x, out=self._xp)
             np.subtract(z, self._xp, out=z)          # innovation
-            np.dot(self._K, z, out=self._x)
+            _dot(self._K, z, out=self._x)
             self._x += self._xp
         else:
             self._x[:] = z
             self._started = True
         y = self._y if out is None else out
-        np.dot(self._G, self._x, out=y)
+        _dot(self._G, self._x, out=y)
         return y[0], y[1], y[2]
 

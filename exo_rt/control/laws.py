@@ -19,7 +19,7 @@ import numpy as np
 from exo_rt.control.adaptation import AdaptationSettings, LSAdaptation
 from exo_rt.control.impedance import DesiredImpedance
 from exo_rt.control.types import (ControlInput, ControlOutput, FloatArray, ImpedanceParams,
-                                  check_input)
+                                  check_input, fast_dot as _dot)
 
 
 class _ImpedanceLaw:
@@ -152,7 +152,7 @@ class _ImpedanceLaw:
                 if type(arr) is not np.ndarray or arr.shape != shape:
                     return False
                 x[i] = arr
-        return math.isfinite(np.dot(self._x_flat, self._x_ones))
+        return math.isfinite(_dot(self._x_flat, self._x_ones))
 
     def _model(self, inp: ControlInput, p: FloatArray | None) -> None:
         """M(q,p), h(q,v,p) into this law's buffers, B f (model views are transient: used before
@@ -169,7 +169,7 @@ class _ImpedanceLaw:
             if h is not self._h:
                 np.copyto(self._h, h)
         B = self._B if self._B is not None else r.cuff_map(d, q)
-        np.dot(B, self._xf, out=self._Bf)
+        _dot(B, self._xf, out=self._Bf)
 
     def _eq7_bracket(self, inp: ControlInput) -> None:
         """r = q̈0 − M_d⁻¹ (C_d ė0 + K_d e0 − f)  (eqs. 7, 12), into self._r."""
@@ -183,7 +183,7 @@ class _ImpedanceLaw:
     def _tau_from_bracket(self) -> None:
         """τ = M r − B f + h (eq. 7 form), into out.tau."""
         tau = self.out.tau
-        np.dot(self._M, self._r, out=tau)
+        _dot(self._M, self._r, out=tau)
         tau -= self._Bf
         tau += self._h
 
@@ -356,7 +356,7 @@ class AdaptiveLaw(_ImpedanceLaw):
         if (self._eps_applied and ta is not None and ta.shape == o.eps.shape
                 and math.isfinite(sum(ta.tolist()))):
             eps = o.eps
-            np.dot(self._M, self._xa, out=eps)
+            _dot(self._M, self._xa, out=eps)
             eps += self._h
             eps -= ta
             eps -= self._Bf
@@ -367,7 +367,7 @@ class AdaptiveLaw(_ImpedanceLaw):
         s += t2
         np.multiply(self._kn, o.e, out=t2)
         s += t2  # s = ë + C_n ė + K_n e, kept for the Lu-Meng baseline
-        np.dot(self._M, s, out=o.eps)
+        _dot(self._M, s, out=o.eps)
         o.eps += self._kce
 
     def _control(self, inp: ControlInput) -> None:
@@ -406,7 +406,7 @@ class AdaptiveLaw(_ImpedanceLaw):
         self._control(inp)
         ad = self.adaptation
         ad.step(self.out.eps, self._regressor(inp), hold=inp.adapt_hold)
-        np.copyto(self.out.p_hat, ad.p_hat)
+        self.out.p_hat[...] = ad.p_hat
         d = self._diag
         d["frozen"] = ad.frozen
         d["frozen_count"] = ad.frozen_count

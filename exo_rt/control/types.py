@@ -14,6 +14,10 @@ import numpy as np
 
 FloatArray = np.ndarray
 
+# np.dot without its Python-level __array_function__ dispatcher: the same C function, for the
+# per-cycle code that calls it some 16 times a cycle.
+fast_dot = getattr(np.dot, "_implementation", np.dot)
+
 
 def as_vector(value: float | FloatArray, n: int, name: str, where: str) -> FloatArray:
     """A finite float64 vector of length n from a scalar or a length-n sequence (else ValueError)."""

@@ -19,6 +19,10 @@ import pinocchio as pin
 
 from .actuators import Actuator
 
+# np.dot without its Python-level __array_function__ dispatcher (the same C function).
+_dot = getattr(np.dot, "_implementation", np.dot)
+
+
 _CUFF_COMPONENTS = {"tx": 0, "ty": 1, "tz": 2, "rx": 3, "ry": 4, "rz": 5}
 
 
@@ -263,7 +267,7 @@ class RobotModel:
         self._check_vec(a, "a")
         if self.load is not None:
             reg = pin.computeJointTorqueRegressor(self._model, data.data, q, v, a)
-            np.dot(reg[:, self._load_cols], self.load.P, out=data.W)
+            _dot(reg[:, self._load_cols], self.load.P, out=data.W)
         return data.W
 
     def passive_torque(self, q: np.ndarray, v: np.ndarray, out: np.ndarray) -> np.ndarray:
@@ -305,7 +309,7 @@ class RobotModel:
         assert self.load is not None
         p = np.asarray(p, dtype=np.float64)
         # out: a preallocated (10,) buffer on the per-cycle path (p̂ changes every cycle)
-        pi = self.load.P @ p if out is None else np.dot(self.load.P, p, out=out)
+        pi = self.load.P @ p if out is None else _dot(self.load.P, p, out=out)
         pi += self._pi_known
         # sum() of a 4-list is the cheapest finiteness test (NaN/inf propagate through it)
         if not math.isfinite(sum(p.tolist())) or abs(pi[0]) < 1e-12:
