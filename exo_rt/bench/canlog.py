@@ -17,8 +17,11 @@ import json
 import select
 import signal
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
+
+TAP_RCVBUF = 64 * 1024 * 1024
 
 
 def run(config: Path, out_dir: Path) -> int:
@@ -39,7 +42,12 @@ def run(config: Path, out_dir: Path) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     recorders = [CanRecorder(out_dir / f"bus-{e.bus.name}.blf", queue_size=1 << 20) for e in cfg.buses]
-    ports = [open_bus(e.bus, recorder=r) for e, r in zip(cfg.buses, recorders)]
+    # Below the loop's priority the tap is starved while the daemon and the emulator run; a
+    # buffer of seconds of traffic lets it catch up instead of losing frames (4 MiB lost 4,000 of
+    # 233,000 on one bus in a 20 s run; exo_rt.bench.orchestrate priorities).
+    buses = [replace(e.bus, options={**e.bus.options, "receive_buffer_bytes": TAP_RCVBUF})
+             if e.bus.interface == "udp_multicast" else e.bus for e in cfg.buses]
+    ports = [open_bus(b, recorder=r) for b, r in zip(buses, recorders)]
     counts = [0] * len(ports)
     try:
         fds = {p.bus.fileno(): i for i, p in enumerate(ports)}  # type: ignore[attr-defined]

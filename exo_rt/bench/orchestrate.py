@@ -25,6 +25,27 @@ from exo_rt.bench.configs import RunConfigs, write_run_configs
 from exo_rt.bench.transport import Child, Launcher, Transport, choose, launcher_for
 
 PY = sys.executable
+# The emulator answers every SYNC within the daemon's collection window only if the scheduler
+# lets it: at the daemon's own SCHED_FIFO priority (configs/exo7-bench-fd.toml [rt]), as
+# tests/test_daemon_bench.py runs it. Without it, other load on the 2 cores left up to 97 of
+# 4,000 cycles without their feedback and ls_safeguarded on that feedback was unstable. The CAN
+# tap just below, so the log stays complete. Panel, ctl and monitor at 5: below the loop, but
+# above SCHED_OTHER, which the prioritised loop and emulator can starve for tens of seconds
+# (seen: the panel heartbeat's start-up took 27 s, then a ctl reset timed out).
+PLANT_PRIORITY = 20
+TAP_PRIORITY = 10
+HELPER_PRIORITY = 5
+
+
+def rt_prefix(priority: int) -> list[str]:
+    """``chrt -f PRIORITY`` where this machine permits it, else nothing (reported)."""
+    chrt = shutil.which("chrt")
+    if chrt is None:
+        return []
+    import subprocess
+
+    ok = subprocess.run([chrt, "-f", str(priority), "true"], capture_output=True).returncode == 0
+    return [chrt, "-f", str(priority)] if ok else []
 STOP_WAIT_S = 15.0
 
 
@@ -64,6 +85,7 @@ class RunRecord:
     transport: Transport
     configs: RunConfigs
     launcher_identity: dict[str, Any] = field(default_factory=dict)
+    priorities: dict[str, Any] = field(default_factory=dict)  # SCHED_FIFO per helper process
     phase: str = "starting"
     walk_started: float | None = None
     walk_seconds: float = 0.0
@@ -134,7 +156,7 @@ class Bench:
         rec = self.record
         assert rec is not None
         self._n_ctl += 1
-        child = self._spawn(f"ctl-{action}-{self._n_ctl}", [PY, "-m", "exo_rt.cli", "ctl", action,
+        child = self._spawn(f"ctl-{action}-{self._n_ctl}", [*rt_prefix(HELPER_PRIORITY), PY, "-m", "exo_rt.cli", "ctl", action,
                                                              "--config", str(rec.configs.daemon)])
         deadline = time.monotonic() + 30.0
         while child.poll() is None:
@@ -153,13 +175,18 @@ class Bench:
         rec.stats_json = o.out / "daemon-stats.json"
         rec.mcap = o.out / "telemetry.mcap"
         rec.phase = "emulator"
-        plant = self._spawn("plant", [PY, "-m", "plant_emulator.cli", "--config", str(rec.configs.plant),
+        plant_rt, tap_rt = rt_prefix(PLANT_PRIORITY), rt_prefix(TAP_PRIORITY)
+        rec.priorities = {"plant": PLANT_PRIORITY if plant_rt else None, "canlog": TAP_PRIORITY if tap_rt else None,
+                          "panel, ctl, monitor": HELPER_PRIORITY if tap_rt else None}
+        if not plant_rt:
+            self.say("SCHED_FIFO not permitted: the emulator runs unprioritised (expect late feedback)")
+        plant = self._spawn("plant", [*plant_rt, PY, "-m", "plant_emulator.cli", "--config", str(rec.configs.plant),
                                       "--truth", str(rec.truth)])
         _wait_until(lambda: "READY" in plant.output(), plant, "READY", 60.0, self.stop)
         self.say("emulator ready")
         if o.can_log:
             rec.phase = "can tap"
-            tap = self._spawn("canlog", [PY, "-m", "exo_rt.bench.canlog", "--config", str(rec.configs.daemon),
+            tap = self._spawn("canlog", [*tap_rt, PY, "-m", "exo_rt.bench.canlog", "--config", str(rec.configs.daemon),
                                          "--out-dir", str(rec.configs.can_log_stem.parent)])
             _wait_until(lambda: "READY" in tap.output(), tap, "READY", 60.0, self.stop)
         rec.phase = "daemon"
@@ -168,13 +195,13 @@ class Bench:
         _wait_until(lambda: "buses open" in daemon.errors(), daemon, "'buses open' in its log", 60.0, self.stop)
         self.say("daemon running its loop")
         rec.phase = "monitor"
-        mon = self._spawn("monitor", [PY, "-m", "exo_rt.bench.monitor", "--connect",
+        mon = self._spawn("monitor", [*rt_prefix(HELPER_PRIORITY), PY, "-m", "exo_rt.bench.monitor", "--connect",
                                       f"tcp/127.0.0.1:{rec.transport.zenoh_port}",
                                       "--device", rec.configs.device_id, "--out", str(rec.mcap)])
         _wait_until(lambda: "READY" in mon.output(), mon, "READY", 60.0, self.stop)
         self.panel_cmds = o.out / "panel.cmd"
         self.panel_cmds.write_text("")
-        panel = self._spawn("panel", [PY, "-m", "exo_rt.bench.panel", "--config", str(rec.configs.daemon),
+        panel = self._spawn("panel", [*rt_prefix(HELPER_PRIORITY), PY, "-m", "exo_rt.bench.panel", "--config", str(rec.configs.daemon),
                                       "--commands", str(self.panel_cmds)])
         _wait_until(lambda: "READY" in panel.output(), panel, "READY", 60.0, self.stop)
         self.say("telemetry monitor and panel heartbeat up")
