@@ -25,7 +25,12 @@ def _peer() -> None:
 
     cfg = BusConfig(name="t", interface="udp_multicast", channel="239.74.163.2", fd=True)
     rx, everything, tx = open_bus(cfg), open_bus(cfg), open_bus(cfg)
+    for fid in (0x002, 0x048):  # queued before the filter exists: thrown away, counted
+        tx.send(can.Message(arbitration_id=fid, is_extended_id=False, is_fd=True, data=bytes(12)))
+    time.sleep(0.1)
+    everything.drain(1000)
     applied = rx.accept_only(ACCEPTED)
+    prefilter = rx.stats.prefilter_dropped
     for fid in SENT * 3:
         tx.send(can.Message(arbitration_id=fid, is_extended_id=False, is_fd=True, data=bytes(12)))
     tx.send(can.Message(arbitration_id=0x40, is_error_frame=True, is_extended_id=False, data=bytes(8)))
@@ -36,7 +41,8 @@ def _peer() -> None:
     time.sleep(0.2)
     got = [(m.arbitration_id, m.is_error_frame) for m in rx.drain(1000)]
     n_all = len(everything.drain(1000))
-    print(json.dumps({"applied": applied, "got": got, "all": n_all, "errors": rx.stats.error_frames}))
+    print(json.dumps({"applied": applied, "got": got, "all": n_all, "errors": rx.stats.error_frames,
+                      "prefilter": prefilter}))
     for p in (rx, everything, tx):
         p.shutdown()
 
@@ -45,7 +51,7 @@ def test_filter_keeps_listed_ids_and_error_frames_only() -> None:
     res = run_in_netns([sys.executable, __file__], timeout=60)
     assert res.returncode == 0, res.stderr
     out = json.loads(res.stdout.splitlines()[-1])
-    assert out["applied"]
+    assert out["applied"] and out["prefilter"] == 2
     data = [fid for fid, err in out["got"] if not err]
     assert data[:15] == [fid for fid in SENT * 3 if fid in ACCEPTED]
     assert data[15:] == [0x1ABCDE, 0x049]  # layouts the filter does not know: kept

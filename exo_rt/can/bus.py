@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import collections
 import errno
+import socket
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping
 
@@ -141,6 +142,7 @@ class PortStats:
     error_frames: int = 0
     bus_off: int = 0
     events_dropped: int = 0
+    prefilter_dropped: int = 0  # queued before the acceptance filter: discarded, never decoded
 
 
 def classify_error_frame(msg: can.Message) -> str:
@@ -249,11 +251,28 @@ class CanPort:
             if sock is None:
                 return False
             attach_filter(sock, udp_multicast_filter(ids))
+            self._drop_queued(lambda: sock.recv(65536, socket.MSG_DONTWAIT))
             return True
         if self.config.interface == "socketcan":
             self.bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids])
+            self._drop_queued(lambda: self.bus.recv(0.0))
             return True
         return False
+
+    def _drop_queued(self, recv_one: Any) -> None:
+        """A kernel filter only applies to what arrives after it: frames already queued since
+        the bus opened (any id) are thrown away, counted, so every frame Python later sees has
+        passed the filter (seen: DriveDiag frames of a free-running emulator as unknown ids)."""
+        while True:
+            try:
+                got = recv_one()
+            except (BlockingIOError, InterruptedError):
+                return
+            except (OSError, can.CanError):
+                return
+            if got is None:
+                return
+            self.stats.prefilter_dropped += 1
 
     def shutdown(self) -> None:
         if not self._closed:

@@ -432,7 +432,8 @@ class HardwareInterface:
             "rx_accounting": {"recv_failed": {p.config.name: p.stats.recv_failed for p in self.ports}, "e2e_nodes": {str(n): vars(c) for n, c in self.checker.counters.items()}},
             "ports": {p.config.name: {"sent": p.stats.sent, "received": p.stats.received,
                                       "send_failed": p.stats.send_failed,
-                                      "error_frames": p.stats.error_frames} for p in self.ports},
+                                      "error_frames": p.stats.error_frames,
+                                      "prefilter_dropped": p.stats.prefilter_dropped} for p in self.ports},
         }
 
     def pop_events(self) -> list[Any]:
