@@ -52,6 +52,7 @@ class SecondOrderBank:
     c, k, g broadcast against the channel shape (e.g. per joint rows). `advance(u)` moves every
     channel by one period with u held; x and xd are the states at the current sample (views
     into the current state buffer: re-read them after `advance`, writing into them is fine).
+    extra_rows: scratch rows stored after [x; ẋ] in each state buffer (`block`, `rows`).
     """
 
     def __init__(self, c: FloatArray, k: FloatArray, g: FloatArray, dt: float, shape: tuple[int, ...],

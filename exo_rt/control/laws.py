@@ -77,7 +77,7 @@ class _ImpedanceLaw:
         # once; otherwise cuff_map runs every cycle.
         self._B = None
         if getattr(robot, "cuff_map_is_constant", False):
-            self._B = np.array(robot.cuff_map(robot.create_data(), np.zeros(n)))
+            self._B = np.array(robot.cuff_map(self.data, np.zeros(n)))
             self._B.setflags(write=False)
         self._Bf = np.zeros(n)
         self._shape_n = (n,)
@@ -124,12 +124,16 @@ class _ImpedanceLaw:
         is staged by copy. tau_applied / adapt_hold are the caller's to set."""
         return ControlInput(0.0, *self._x_rows())
 
-    def _stage(self, inp: ControlInput) -> None:
-        x = self._x
+    def _is_staged(self, inp: ControlInput) -> bool:
+        """Whether inp's arrays are this law's own staging rows (filled in place)."""
         own = self._own_input
-        if (inp.q is own.q and inp.v is own.v and inp.a is own.a and inp.q0 is own.q0
-                and inp.v0 is own.v0 and inp.a0 is own.a0 and inp.f is own.f):
+        return (inp.q is own.q and inp.v is own.v and inp.a is own.a and inp.q0 is own.q0
+                and inp.v0 is own.v0 and inp.a0 is own.a0 and inp.f is own.f)
+
+    def _stage(self, inp: ControlInput) -> None:
+        if self._is_staged(inp):
             return
+        x = self._x
         x[0] = inp.q
         x[1] = inp.v
         x[2] = inp.a
@@ -145,9 +149,7 @@ class _ImpedanceLaw:
         total implies finite entries). False means "let check_input decide" (before or after
         staging)."""
         shape, x = self._shape_n, self._x
-        own = self._own_input
-        if not (inp.q is own.q and inp.v is own.v and inp.a is own.a and inp.q0 is own.q0
-                and inp.v0 is own.v0 and inp.a0 is own.a0 and inp.f is own.f):
+        if not self._is_staged(inp):
             for i, arr in enumerate((inp.q, inp.v, inp.a, inp.q0, inp.v0, inp.a0, inp.f)):
                 if type(arr) is not np.ndarray or arr.shape != shape:
                     return False

@@ -205,4 +205,3 @@ class ControlPipeline:
         o.tau = tau
         o.control = ctrl
         return o
-
