@@ -407,8 +407,12 @@ def test_faults_reach_the_safe_state_and_recover_only_by_reset_and_enable(bench:
         assert ran <= need - 1 + 3, (name, first, k_safe, ran, need)
         k_fault = _transition_after(trans, k_safe, "fault")[0]
         assert k_fault > k_safe
-        after = [r for r in recs if "j" in r and k_fault < r["sync"] <= k_fault + 5]
-        assert after and all(r["en"] == 0 for r in after), (name, after[:3])
+        # every command from the fault to the next transition (the operator's reset) disables
+        # the drives; by cycle window, not k_fault + 5: a descheduled daemon can skip more
+        # cycle numbers than that (seen in CI: none in (k_fault, k_fault + 5])
+        k_next = min((k for k, *_ in trans if k > k_fault), default=math.inf)
+        after = [r for r in recs if "j" in r and k_fault < r["sync"] < k_next]
+        assert after and all(r["en"] == 0 for r in after), (name, k_fault, k_next, after[:3])
         ramp = [r for r in recs if "j" in r and k_safe <= r["sync"] < k_fault and r["j"] == "hip_l"]
         assert ramp and all(r["mode"] == 3 for r in ramp), name
         us = [abs(r["u"]) for r in ramp]

@@ -213,10 +213,12 @@ def test_joint_limit_posture_reaches_the_safe_state(rbench: Bench) -> None:
         for e in echo.values():
             e.stop()
     recs = wait_listener(b, st)
-    # the frame left after the injector saw SYNC sync_first - 1: the first cycle that can use it
-    # (the injector reads the bus's 16-bit Cycle: a session can outlast 65.5 s under load)
+    # the frame left after the injector saw SYNC sync_first - 1. That cycle's collection window
+    # can still be open (lockstep: the daemon waits for its feedback), so it is the first cycle
+    # that can use the frame (seen in CI: the safe stop at sync_first - 1); counting from it is
+    # the stricter bound. The injector reads the bus's 16-bit Cycle: a session can outlast 65.5 s.
     k_safe = next(k for k, _, new, r in st["transitions"] if new == "safe_stop" and r == "fault limit")
-    first = k_safe - ((k_safe - inj["sync_first"]) & 0xFFFF)
+    first = k_safe - ((k_safe - (inj["sync_first"] - 1)) & 0xFFFF)
     res = assert_safe_state(st, recs, "limit", first, need=1)
     ev = check_fault_events(echo["events"].samples(), "limit")
     _report("joint limit", **res, injected=inj, event=ev, e2e_errors=st["e2e_errors"])
