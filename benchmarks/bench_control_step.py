@@ -1,9 +1,18 @@
 """Compute time of one control step, split into model terms, law and adaptation, as ratios
 against the bare Pinocchio calls measured in the same run. Writes
-benchmarks/results/control_step.json. Not a test."""
+benchmarks/results/control_step.json. Not a test.
+
+Each figure is the best of `rounds` rounds of `reps` calls, timed with the process CPU clock: the
+machine is shared, and the best round of CPU time is what the code costs when it is not
+preempted. Stateful items restart each round (pipeline / law / adaptation reset), so every round
+times the same sequence of steps (the first `reps` after a reset, as a single round did before).
+
+    .venv/bin/python benchmarks/bench_control_step.py [--reps N] [--rounds R]
+"""
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 import time
@@ -18,15 +27,21 @@ from plant_emulator.physics.plant import Plant, PlantConfig
 from plant_emulator.physics.sensors import SensorConfig
 
 
-def _per_call(fn, reps: int) -> float:
-    fn()
-    a = time.perf_counter()
-    for _ in range(reps):
+def _per_call(fn, reps: int, rounds: int = 1, reset=None) -> float:
+    """us per call of fn, best of `rounds` rounds (reset() before each round, if given)."""
+    best = float("inf")
+    for _ in range(rounds):
+        if reset is not None:
+            reset()
         fn()
-    return 1e6 * (time.perf_counter() - a) / reps
+        a = time.process_time()
+        for _ in range(reps):
+            fn()
+        best = min(best, time.process_time() - a)
+    return 1e6 * best / reps
 
 
-def main(reps: int = 3000) -> dict:
+def main(reps: int = 3000, rounds: int = 5) -> dict:
     robot = load_exo7()
     data = robot.create_data()
     q = np.linspace(-0.3, 0.4, 7)
@@ -35,17 +50,20 @@ def main(reps: int = 3000) -> dict:
     p = np.asarray(robot.p_true)
     model, pdata = robot.model, robot.model.createData()
     bare = {
-        "pin.crba": _per_call(lambda: pin.crba(model, pdata, q), reps),
-        "pin.nonLinearEffects": _per_call(lambda: pin.nonLinearEffects(model, pdata, q, v), reps),
-        "pin.computeJointTorqueRegressor": _per_call(lambda: pin.computeJointTorqueRegressor(model, pdata, q, v, a), reps),
-        "pin.computeJointJacobians": _per_call(lambda: pin.computeJointJacobians(model, pdata, q), reps),
+        "pin.crba": _per_call(lambda: pin.crba(model, pdata, q), reps, rounds),
+        "pin.nonLinearEffects": _per_call(lambda: pin.nonLinearEffects(model, pdata, q, v), reps,
+                                          rounds),
+        "pin.computeJointTorqueRegressor": _per_call(
+            lambda: pin.computeJointTorqueRegressor(model, pdata, q, v, a), reps, rounds),
+        "pin.computeJointJacobians": _per_call(lambda: pin.computeJointJacobians(model, pdata, q),
+                                               reps, rounds),
     }
     bare_sum = sum(bare.values())
     terms = {
-        "mass_matrix": _per_call(lambda: robot.mass_matrix(data, q, p), reps),
-        "nonlinear": _per_call(lambda: robot.nonlinear(data, q, v, p), reps),
-        "cuff_map": _per_call(lambda: robot.cuff_map(data, q), reps),
-        "load_regressor": _per_call(lambda: robot.load_regressor(data, q, v, a), reps),
+        "mass_matrix": _per_call(lambda: robot.mass_matrix(data, q, p), reps, rounds),
+        "nonlinear": _per_call(lambda: robot.nonlinear(data, q, v, p), reps, rounds),
+        "cuff_map": _per_call(lambda: robot.cuff_map(data, q), reps, rounds),
+        "load_regressor": _per_call(lambda: robot.load_regressor(data, q, v, a), reps, rounds),
     }
     plant = Plant(robot, PlantConfig(sensors=SensorConfig.ideal()), seed=0)
     plant.reset(0.0)
@@ -54,16 +72,17 @@ def main(reps: int = 3000) -> dict:
     for name in ("proposed", "ls_safeguarded", "lu_meng"):
         law = make_law(name, robot, 1e-3)
         pipe = ControlPipeline(robot, law)
-        pipe.reset()
-        laws[f"pipeline[{name}]"] = _per_call(lambda: pipe.step(meas), reps)
-        law.reset()
+        laws[f"pipeline[{name}]"] = _per_call(lambda: pipe.step(meas), reps, rounds, pipe.reset)
         inp = pipe.out.inp
-        laws[f"law.step[{name}]"] = _per_call(lambda: law.step(inp), reps)
+        laws[f"law.step[{name}]"] = _per_call(lambda: law.step(inp), reps, rounds, law.reset)
     ad = make_law("ls_safeguarded", robot, 1e-3).adaptation
     W, _ = robot.load_regressor(data, q, v, a)
+    W = W.copy()
     eps = np.ones(7) * 0.1
-    laws["adaptation.step[ls_safeguarded]"] = _per_call(lambda: ad.step(eps, W), reps)
-    res = {"us_per_call": {**bare, **terms, **laws},
+    laws["adaptation.step[ls_safeguarded]"] = _per_call(lambda: ad.step(eps, W), reps, rounds,
+                                                        ad.reset)
+    res = {"method": f"process CPU time, best of {rounds} rounds of {reps} calls per item",
+           "us_per_call": {**bare, **terms, **laws},
            "ratio_to_bare_pinocchio_sum": {k: v / bare_sum for k, v in {**terms, **laws}.items()},
            "bare_pinocchio_sum_us": bare_sum}
     out = Path(__file__).parent / "results" / "control_step.json"
@@ -74,4 +93,8 @@ def main(reps: int = 3000) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--reps", type=int, default=3000)
+    ap.add_argument("--rounds", type=int, default=5)
+    args = ap.parse_args()
+    main(args.reps, args.rounds)
