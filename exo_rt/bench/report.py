@@ -105,7 +105,13 @@ def bench_trace(truth: dict[str, np.ndarray], state: np.ndarray, adapt: np.ndarr
     if rows.size == 0:
         return tr
     t_all = truth["t"]
-    a_all = np.gradient(truth["v"], t_all, axis=0) if t_all.size > 1 else np.zeros_like(truth["v"])
+    # from the enable on: before it the emulator holds the plant at t = 0 (repeated times)
+    i0 = int(rows[0])
+    a_all = np.zeros_like(truth["v"])
+    if t_all.size - i0 > 1:
+        with np.errstate(divide="ignore", invalid="ignore"):  # a free-run repeat of t, if any
+            a_all[i0:] = np.nan_to_num(np.gradient(truth["v"][i0:], t_all[i0:], axis=0),
+                                       nan=0.0, posinf=0.0, neginf=0.0)
     k = rows.size
     t_enable = t_all[rows[0]]
     tr.t[:k] = t_all[rows] - t_enable
