@@ -17,9 +17,7 @@ import argparse
 import json
 import os
 import re
-import shutil
 import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -27,18 +25,13 @@ from typing import Any
 
 import numpy as np
 
+from _procs import rt_prefix, wait_log
+
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "loop.json"
 LAYOUTS = {1000: ("exo7-bench-fd.toml", "plant-bench.toml"), 500: ("exo7-classic.toml", "plant-bench-classic.toml")}
 PRIO = 20
 WATCHDOG_MS = 250.0  # VM stalls of 15-100 ms (configs/exo7-bench-fd.toml): not drive faults here
-
-
-def _rt() -> list[str]:
-    chrt = shutil.which("chrt")
-    if chrt and subprocess.run([chrt, "-f", str(PRIO), "true"], capture_output=True).returncode == 0:
-        return [chrt, "-f", str(PRIO)]
-    return []
 
 
 def baseline(period_s: float, seconds: float) -> dict[str, float]:
@@ -78,18 +71,6 @@ def _configs(tmp: Path, rate: int, law: str | None) -> tuple[Path, Path]:
     return d, p
 
 
-def _wait(handle: Any, text: str, timeout: float, start: int = 0) -> int:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        i = handle.errors().find(text, start)
-        if i >= 0:
-            return i + len(text)
-        if handle.poll() is not None:
-            break
-        time.sleep(0.05)
-    raise RuntimeError(f"{text!r} not seen within {timeout} s:\n{handle.errors()[-2000:]}")
-
-
 def run_rate(rate: int, seconds: float, law: str | None, tmp: Path) -> dict[str, Any]:
     from exo_rt.can.netns import NetnsSession
     from plant_emulator.faults.control import send_control
@@ -98,7 +79,7 @@ def run_rate(rate: int, seconds: float, law: str | None, tmp: Path) -> dict[str,
     cmd, sock, stats = tmp / f"panel-{rate}.cmd", tmp / f"plant-{rate}.sock", tmp / f"stats-{rate}.json"
     cmd.write_text("")
     press = lambda w: cmd.open("a").write(w + "\n")  # noqa: E731
-    py, rt = sys.executable, _rt()
+    py, rt = sys.executable, rt_prefix(PRIO)
     with NetnsSession() as ns:
         plant = ns.spawn([*rt, py, "-m", "plant_emulator.cli", "--config", str(pcfg), "--control", str(sock)],
                          name="plant", cwd=str(ROOT))
@@ -109,14 +90,14 @@ def run_rate(rate: int, seconds: float, law: str | None, tmp: Path) -> dict[str,
         d = ns.spawn([*rt, py, "-m", "exo_rt.cli", "run", "--config", str(dcfg), "--stats-json", str(stats)],
                      name="daemon", cwd=str(ROOT))
         try:
-            pos = _wait(d, "-> ready", 60)
+            pos = wait_log(d, "-> ready", 60)
             time.sleep(0.3)
             if "-> fault" in d.errors()[pos:]:
                 press("reset")
-                pos = _wait(d, "fault -> ready", 10, pos)
+                pos = wait_log(d, "fault -> ready", 10, pos)
                 time.sleep(0.15)
             press("enable")
-            _wait(d, "ready -> running", 10, pos)
+            wait_log(d, "ready -> running", 10, pos)
             time.sleep(seconds)
             emu = send_control(sock, {"cmd": "status"})["stats"]
         finally:

@@ -18,9 +18,7 @@ import argparse
 import json
 import os
 import re
-import shutil
 import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -28,17 +26,12 @@ from typing import Any
 
 import numpy as np
 
+from _procs import rt_prefix, wait_log
+
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "soak.json"
 PRIO = 20
 ZPORT = 47690
-
-
-def _rt(prio: int) -> list[str]:
-    chrt = shutil.which("chrt")
-    if chrt and subprocess.run([chrt, "-f", str(prio), "true"], capture_output=True).returncode == 0:
-        return [chrt, "-f", str(prio)]
-    return []
 
 
 def _configs(tmp: Path, law: str) -> tuple[Path, Path]:
@@ -60,18 +53,6 @@ def _configs(tmp: Path, law: str) -> tuple[Path, Path]:
     p = tmp / "soak-plant.toml"
     p.write_text(ptext)
     return d, p
-
-
-def _wait(handle: Any, text: str, timeout: float, start: int = 0) -> int:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        i = handle.errors().find(text, start)
-        if i >= 0:
-            return i + len(text)
-        if handle.poll() is not None:
-            break
-        time.sleep(0.05)
-    raise RuntimeError(f"{text!r} not seen within {timeout} s:\n{handle.errors()[-2000:]}")
 
 
 def rss_kib(pid: int) -> int | None:
@@ -116,27 +97,27 @@ def soak(minutes: float, every: float, law: str, tmp: Path) -> dict[str, Any]:
     with NetnsSession() as ns:
         procs: dict[str, Any] = {}
         try:
-            procs["plant"] = ns.spawn([*_rt(PRIO), py, "-m", "plant_emulator.cli", "--config", str(pcfg),
+            procs["plant"] = ns.spawn([*rt_prefix(PRIO), py, "-m", "plant_emulator.cli", "--config", str(pcfg),
                                        "--control", str(sock)], name="plant", cwd=str(ROOT))
             procs["plant"].wait_for_output("READY", timeout=60)
-            procs["peer"] = ns.spawn([*_rt(10), py, str(ROOT / "tests" / "daemon_peers.py"), str(dcfg),
+            procs["peer"] = ns.spawn([*rt_prefix(10), py, str(ROOT / "tests" / "daemon_peers.py"), str(dcfg),
                                       "--commands", str(cmd), "--out", str(tmp / "listen.jsonl")],
                                      name="peer", cwd=str(ROOT))
             procs["peer"].wait_for_output("READY", timeout=60)
-            d = procs["daemon"] = ns.spawn([*_rt(PRIO), py, "-m", "exo_rt.cli", "run", "--config", str(dcfg),
+            d = procs["daemon"] = ns.spawn([*rt_prefix(PRIO), py, "-m", "exo_rt.cli", "run", "--config", str(dcfg),
                                             "--stats-json", str(stats)], name="daemon", cwd=str(ROOT))
-            pos = _wait(d, "buses open", 60)
+            pos = wait_log(d, "buses open", 60)
             echo = {k: ns.spawn([py, "-m", "exo_rt.telemetry.cli", "echo", k, "--mode", "client",
                                  "--connect", f"tcp/127.0.0.1:{ZPORT}"], name=f"echo-{k}", cwd=str(ROOT))
                     for k in ("timing", "health")}
-            pos = _wait(d, "-> ready", 60, pos)
+            pos = wait_log(d, "-> ready", 60, pos)
             time.sleep(0.3)
             if "-> fault" in d.errors()[pos:]:
                 press("reset")
-                pos = _wait(d, "fault -> ready", 10, pos)
+                pos = wait_log(d, "fault -> ready", 10, pos)
                 time.sleep(0.15)
             press("enable")
-            pos = _wait(d, "ready -> running", 10, pos)
+            pos = wait_log(d, "ready -> running", 10, pos)
             t0 = time.monotonic()
             end = t0 + minutes * 60.0
             while True:

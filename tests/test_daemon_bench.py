@@ -17,7 +17,6 @@ import os
 import re
 import shutil
 import signal
-import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
@@ -47,10 +46,9 @@ SETTLE_S = 1.0  # plant seconds after the enable (= gait start) left out, as met
 def _rt_prefix(prio: int = 20) -> list[str]:
     """chrt -f PRIO if this machine lets us (the daemon takes SCHED_FIFO from its [rt] table):
     the emulator must answer within the collection window, and the peer keep up with the bus."""
-    chrt = shutil.which("chrt")
-    if chrt and subprocess.run([chrt, "-f", str(prio), "true"], capture_output=True).returncode == 0:
-        return [chrt, "-f", str(prio)]
-    return []
+    from exo_rt.bench.orchestrate import rt_prefix
+
+    return rt_prefix(prio)
 
 
 def _scenario_impedance() -> str:
