@@ -675,7 +675,9 @@ def test_safety_ids_fault_to_the_safe_state_then_bus_off(rbench: Bench) -> None:
         time.sleep(0.5)
         inj = run_injector(b, cfg, "inject-safety", "--phase", "safety", "--frames", "3000",
                            "--rate", "1500", "--seed", "11")
-        pos = _wait_log(d, "safe_stop -> fault", 10, pos)
+        # into fault from the safe ramp, or from ready when a forged Panel disable came first
+        # (seen in CI: running -> safe_stop (operator disable) -> ready -> fault sensor_fault)
+        pos = _wait_log(d, " -> fault (", 10, pos)
         assert d.poll() is None
         time.sleep(1.0)  # fuzz over, the E2E window (100 executed cycles) empties
         pos = b.reset_enable(d, pos)
