@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from _procs import rt_prefix, wait_log
+from _procs import arm, rt_prefix
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "loop.json"
@@ -90,14 +90,7 @@ def run_rate(rate: int, seconds: float, law: str | None, tmp: Path) -> dict[str,
         d = ns.spawn([*rt, py, "-m", "exo_rt.cli", "run", "--config", str(dcfg), "--stats-json", str(stats)],
                      name="daemon", cwd=str(ROOT))
         try:
-            pos = wait_log(d, "-> ready", 60)
-            time.sleep(0.3)
-            if "-> fault" in d.errors()[pos:]:
-                press("reset")
-                pos = wait_log(d, "fault -> ready", 10, pos)
-                time.sleep(0.15)
-            press("enable")
-            wait_log(d, "ready -> running", 10, pos)
+            arm(d, press)
             time.sleep(seconds)
             emu = send_control(sock, {"cmd": "status"})["stats"]
         finally:

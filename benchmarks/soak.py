@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from _procs import rt_prefix, wait_log
+from _procs import arm, rt_prefix, wait_log
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "soak.json"
@@ -110,14 +110,7 @@ def soak(minutes: float, every: float, law: str, tmp: Path) -> dict[str, Any]:
             echo = {k: ns.spawn([py, "-m", "exo_rt.telemetry.cli", "echo", k, "--mode", "client",
                                  "--connect", f"tcp/127.0.0.1:{ZPORT}"], name=f"echo-{k}", cwd=str(ROOT))
                     for k in ("timing", "health")}
-            pos = wait_log(d, "-> ready", 60, pos)
-            time.sleep(0.3)
-            if "-> fault" in d.errors()[pos:]:
-                press("reset")
-                pos = wait_log(d, "fault -> ready", 10, pos)
-                time.sleep(0.15)
-            press("enable")
-            pos = wait_log(d, "ready -> running", 10, pos)
+            arm(d, press, pos)
             t0 = time.monotonic()
             end = t0 + minutes * 60.0
             while True:

@@ -369,7 +369,7 @@ def build(rec: Any, opts: Any, *, offline: bool = True, figures: bool = True) ->
         problems.append(f"CAN log incomplete: the tap missed {bus.get('tap_frames_lost')} frames")
     report: dict[str, Any] = {
         "transport": {**rec.transport.to_report(), **rec.launcher_identity,
-                      "sched_fifo": getattr(rec, "priorities", {})},
+                      "sched_fifo": rec.priorities},
         "success": not problems, "success_problems": problems,
         "seconds": {"requested": opts.seconds, "walked": walked, "plant": round(plant_seconds, 3)},
         "scenario": opts.scenario, "seed": opts.seed, "law": rec.configs.law,
