@@ -100,7 +100,7 @@ def main() -> int:
     print(f"virtual recv (drain)        {v_recv:7.2f} us/frame  ({v_recv / base:.1f}x)")
     print(f"udp_multicast recv (drain)  {mc['drain_us_per_frame']:7.2f} us/frame  "
           f"({mc['drain_us_per_frame'] / base:.1f}x), {mc['frames']} frames received")
-    for bl in (compute_load(b) for b in load_budget_config(ROOT / "configs" / "busload-example.toml")):
+    for bl in (compute_load(b) for b in load_budget_config(ROOT / "exo_rt" / "data" / "configs" / "busload-example.toml")):
         print(f"load {bl.name:<14} {bl.load:6.1%} of limit {bl.limit:.0%}")
     return 0
 

@@ -36,7 +36,7 @@ def inner(steps: int) -> dict[str, object]:
     from plant_emulator.config import load_config
     from plant_emulator.runner import build_emulator
 
-    cfg = load_config(ROOT / "configs" / "plant-bench.toml")
+    cfg = load_config(ROOT / "exo_rt" / "data" / "configs" / "plant-bench.toml")
     emu = build_emulator(cfg)
     plant_only = build_emulator(cfg)  # second plant for the baseline, same config
     cmds = []

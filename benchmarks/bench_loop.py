@@ -59,12 +59,12 @@ def baseline(period_s: float, seconds: float) -> dict[str, float]:
 
 def _configs(tmp: Path, rate: int, law: str | None) -> tuple[Path, Path]:
     dcfg, pcfg = LAYOUTS[rate]
-    text = (ROOT / "configs" / dcfg).read_text().replace('"../dbc/', f'"{ROOT}/dbc/')
+    text = (ROOT / "exo_rt" / "data" / "configs" / dcfg).read_text().replace('"../dbc/', f'"{ROOT}/exo_rt/data/dbc/')
     if law:
         text = re.sub(r'(?m)^law = ".*"$', f'law = "{law}"', text)
     d = tmp / f"daemon-{rate}.toml"
     d.write_text(text)
-    ptext = (ROOT / "configs" / pcfg).read_text()
+    ptext = (ROOT / "exo_rt" / "data" / "configs" / pcfg).read_text()
     ptext = re.sub(r"(?m)^watchdog_ms = .*$", f"watchdog_ms = {WATCHDOG_MS}", ptext)
     p = tmp / f"plant-{rate}.toml"
     p.write_text(ptext)

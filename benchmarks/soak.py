@@ -35,7 +35,7 @@ ZPORT = 47690
 
 
 def _configs(tmp: Path, law: str) -> tuple[Path, Path]:
-    text = (ROOT / "configs" / "exo7-bench-fd.toml").read_text().replace('"../dbc/', f'"{ROOT}/dbc/')
+    text = (ROOT / "exo_rt" / "data" / "configs" / "exo7-bench-fd.toml").read_text().replace('"../dbc/', f'"{ROOT}/exo_rt/data/dbc/')
     text = re.sub(r'(?m)^law = ".*"$', f'law = "{law}"', text)
     # the bench lockstep (exo_rt.bench.configs): the loop waits up to 50 periods for its feedback
     from exo_rt.bench.configs import COLLECT_FRACTION
@@ -47,7 +47,7 @@ def _configs(tmp: Path, law: str) -> tuple[Path, Path]:
                         f'listen = ["tcp/127.0.0.1:{ZPORT}"]\n')
     d = tmp / "soak-daemon.toml"
     d.write_text(text)
-    ptext = (ROOT / "configs" / "plant-bench.toml").read_text()
+    ptext = (ROOT / "exo_rt" / "data" / "configs" / "plant-bench.toml").read_text()
     ptext = re.sub(r"(?m)^watchdog_ms = .*$", "watchdog_ms = 250.0", ptext)
     ptext = re.sub(r"(?m)^free_run_after_periods = .*$", "free_run_after_periods = 200", ptext)
     p = tmp / "soak-plant.toml"

@@ -250,7 +250,13 @@ def parse_config(d: Mapping[str, Any], source: str = "<dict>", base: Path | None
 
 
 def load_config(path: str | Path) -> EmulatorConfig:
-    p = Path(path)
+    """A config file, or the name of a shipped one (``plant-bench``)."""
+    from exo_rt.resources import ResourceError, resolve_config
+
+    try:
+        p = resolve_config(path)
+    except ResourceError as e:
+        raise ConfigError(str(e)) from None
     try:
         text = p.read_text()
     except OSError as e:

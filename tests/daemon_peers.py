@@ -57,7 +57,7 @@ FEEDBACK_GAP_NS = 250_000_000
 # SYNC below the last one within this time is the wrap, later a new daemon (which needs seconds
 # to start)
 NEW_DAEMON_GAP_NS = 500_000_000
-PLANT_BENCH = Path(__file__).resolve().parents[1] / "configs" / "plant-bench.toml"
+PLANT_BENCH = Path(__file__).resolve().parents[1] / "exo_rt" / "data" / "configs" / "plant-bench.toml"
 
 
 def bench_plant_toml(watchdog_ms: float | None = None, free_run_after_periods: float | None = None,

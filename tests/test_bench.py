@@ -68,7 +68,7 @@ def test_forced_vcan_without_vcan_is_refused(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("name", ["exo7-bench-fd.toml", "plant-bench.toml", "exo7-classic.toml"])
 def test_toml_writer_round_trips_shipped_configs(name: str) -> None:
-    doc = tomllib.loads((ROOT / "configs" / name).read_text())
+    doc = tomllib.loads((ROOT / "exo_rt" / "data" / "configs" / name).read_text())
     assert tomllib.loads(dumps(doc)) == doc
 
 

@@ -202,7 +202,7 @@ def test_cli_json_and_exit_codes(tmp_path: Path) -> None:
 
 
 def test_example_config_reference_layouts_fit_their_budget() -> None:
-    cfg = Path(__file__).resolve().parents[1] / "configs" / "busload-example.toml"
+    cfg = Path(__file__).resolve().parents[1] / "exo_rt" / "data" / "configs" / "busload-example.toml"
     loads = {bl.name: bl for bl in check_budget(load_budget_config(cfg))}
     assert set(loads) == {"fd_left", "fd_right", "classic_left", "classic_right", "odrive"}
     # odrive: 4 every-cycle 8-byte frames = 4 x 13.5 % + 2 heartbeats (8 bytes) x 10/s x 135 us

@@ -14,7 +14,7 @@ import pytest
 from exo_rt.loop.config import ConfigError, load_config
 
 ROOT = Path(__file__).resolve().parents[1]
-GOOD = (ROOT / "configs" / "exo7-bench-fd.toml").read_text()
+GOOD = (ROOT / "exo_rt" / "data" / "configs" / "exo7-bench-fd.toml").read_text()
 
 # (name, edit of the good TOML text, text expected in the error)
 BAD = [
@@ -55,7 +55,7 @@ def _write(tmp_path: Path, name: str, text: str) -> Path:
     p = tmp_path / "configs" / f"{name}.toml"
     p.parent.mkdir(exist_ok=True)
     (tmp_path / "dbc").mkdir(exist_ok=True)
-    for f in (ROOT / "dbc").glob("*.dbc"):
+    for f in (ROOT / "exo_rt" / "data" / "dbc").glob("*.dbc"):
         dst = tmp_path / "dbc" / f.name
         if not dst.exists():
             dst.symlink_to(f)
@@ -64,10 +64,10 @@ def _write(tmp_path: Path, name: str, text: str) -> Path:
 
 
 def test_good_config_loads() -> None:
-    cfg = load_config(ROOT / "configs" / "exo7-bench-fd.toml")
+    cfg = load_config(ROOT / "exo_rt" / "data" / "configs" / "exo7-bench-fd.toml")
     assert cfg.loop.rate_hz == 1000 and len(cfg.buses) == 2 and all(b.load < 0.7 for b in cfg.bus_loads)
     for name in ("exo7-classic.toml", "exo7-virtual.toml"):
-        load_config(ROOT / "configs" / name)
+        load_config(ROOT / "exo_rt" / "data" / "configs" / name)
 
 
 @pytest.mark.parametrize("name,edit,expect", BAD, ids=[b[0] for b in BAD])
@@ -82,7 +82,7 @@ def test_bad_config_names_the_key(tmp_path: Path, name: str, edit, expect: str) 
 
 def test_check_cli_exit_codes(tmp_path: Path) -> None:
     ok = subprocess.run([sys.executable, "-m", "exo_rt.cli", "check", "--config",
-                         str(ROOT / "configs" / "exo7-bench-fd.toml")], capture_output=True, text=True)
+                         str(ROOT / "exo_rt" / "data" / "configs" / "exo7-bench-fd.toml")], capture_output=True, text=True)
     assert ok.returncode == 0 and "bus left: load" in ok.stdout
     bad = _write(tmp_path, "bad", GOOD.replace('law = "ls_safeguarded"', 'law = "magic"'))
     r = subprocess.run([sys.executable, "-m", "exo_rt.cli", "check", "--config", str(bad)],

@@ -32,7 +32,7 @@ from exo_rt.model import load_exo7
 from plant_emulator.faults.control import send_control
 
 ROOT = Path(__file__).resolve().parents[1]
-DAEMON_CFG = ROOT / "configs" / "exo7-bench-fd.toml"
+DAEMON_CFG = ROOT / "exo_rt" / "data" / "configs" / "exo7-bench-fd.toml"
 SCENARIO = "exo7-known"  # the emulator's "walking": the known-load gait with the 50 kg load
 pytestmark = [pytest.mark.netns, pytest.mark.slow, pytest.mark.timeout(300)]
 
@@ -76,7 +76,7 @@ def daemon_config(tmp: Path, name: str, law: str, lifecycle: str = "",
                   collect_fraction: float = BENCH_COLLECT_FRACTION) -> Path:
     text = DAEMON_CFG.read_text()
     text = re.sub(r"(?m)^collect_fraction = .*$", f"collect_fraction = {collect_fraction}", text)
-    text = text.replace('"../dbc/', f'"{ROOT}/dbc/')
+    text = text.replace('"../dbc/', f'"{ROOT}/exo_rt/data/dbc/')
     text = re.sub(r'(?m)^law = ".*"$', f'law = "{law}"', text)
     text = re.sub(r"(?ms)^\[controller\.impedance\]\n.*?(?=^\[)", _scenario_impedance(), text)
     if lifecycle:

@@ -15,7 +15,7 @@ VENDOR = ROOT.parent / "shared" / "dbc-vendor"
 
 
 def _gen():
-    spec = importlib.util.spec_from_file_location("gen_exo7", ROOT / "dbc" / "gen_exo7.py")
+    spec = importlib.util.spec_from_file_location("gen_exo7", ROOT / "scripts" / "gen_exo7_dbc.py")
     mod = importlib.util.module_from_spec(spec)
     sys.modules["gen_exo7"] = mod  # dataclasses look their module up while the class is built
     spec.loader.exec_module(mod)
@@ -28,7 +28,7 @@ def test_committed_files_match_the_generator(layout: str) -> None:
     msgs = gen.build(layout == "classic")
     assert REFERENCE_DBC[layout].read_text() == gen.render(msgs, layout == "classic")
     stem = f"exo7_{layout}"
-    assert (ROOT / "dbc" / f"{stem}.map.toml").read_text() == gen.render_map(msgs, layout == "classic", f"{stem}.dbc")
+    assert (ROOT / "exo_rt" / "data" / "dbc" / f"{stem}.map.toml").read_text() == gen.render_map(msgs, layout == "classic", f"{stem}.dbc")
 
 
 @pytest.mark.parametrize("layout", ["fd", "classic"])

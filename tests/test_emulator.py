@@ -310,7 +310,7 @@ def test_unknown_fault_node_in_config_is_refused(tmp_path: Path) -> None:
 
 def test_shipped_configs_parse() -> None:
     from plant_emulator.config import load_config
-    root = Path(__file__).resolve().parents[1] / "configs"
+    root = Path(__file__).resolve().parents[1] / "exo_rt" / "data" / "configs"
     for name in ("plant-bench.toml", "plant-bench-classic.toml", "plant-virtual.toml"):
         cfg = load_config(root / name)
         assert cfg.buses and isinstance(cfg.buses[0], BusConfig)

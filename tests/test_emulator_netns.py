@@ -19,7 +19,7 @@ from plant_emulator.truth import load_truth
 
 pytestmark = pytest.mark.netns
 ROOT = Path(__file__).resolve().parents[1]
-CONFIG = str(ROOT / "configs" / "plant-bench.toml")
+CONFIG = str(ROOT / "exo_rt" / "data" / "configs" / "plant-bench.toml")
 WATCHDOG_STEPS = 20  # plant-bench.toml: watchdog_ms 20 at the 1 ms SYNC period
 
 

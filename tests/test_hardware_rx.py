@@ -28,7 +28,7 @@ def hw_and_peer():
     tag = uuid.uuid4().hex[:8]
     for b in doc["bus"]:
         b["channel"] = f"{b['channel']}-{tag}"  # a bus of this test only
-    cfg = parse_config(doc, ROOT / "configs")
+    cfg = parse_config(doc, ROOT / "exo_rt" / "data" / "configs")
     hw = HardwareInterface(cfg, load_exo7())
     hw.open()
     peer = {b.bus.name: can.Bus(interface="virtual", channel=b.bus.channel, fd=True) for b in cfg.buses}

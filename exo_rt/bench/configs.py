@@ -18,7 +18,9 @@ from typing import Any
 from exo_rt.bench.tomlwrite import dumps
 from exo_rt.bench.transport import Transport
 
-ROOT = Path(__file__).resolve().parents[2]
+from exo_rt.resources import data_dir
+
+CONFIGS = data_dir() / "configs"
 # Lockstep, as tests/test_daemon_bench.py runs the comparison: this VM deschedules processes for
 # 15-100 ms several times a second (docs/daemon.md, bench). The loop waits up to 3 periods for
 # the cycle's complete feedback instead of computing on stale data (up to 50 periods: the
@@ -28,8 +30,8 @@ ROOT = Path(__file__).resolve().parents[2]
 COLLECT_FRACTION = 50.0  # lockstep: wait up to 50 periods for the cycle's complete feedback
 PLANT_FREE_RUN_AFTER_PERIODS = 200.0
 DRIVE_WATCHDOG_MS = 250.0
-DAEMON_BASE = ROOT / "configs" / "exo7-bench-fd.toml"
-PLANT_BASE = ROOT / "configs" / "plant-bench.toml"
+DAEMON_BASE = CONFIGS / "exo7-bench-fd.toml"
+PLANT_BASE = CONFIGS / "plant-bench.toml"
 
 
 @dataclass(frozen=True)

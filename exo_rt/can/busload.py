@@ -313,8 +313,14 @@ def parse_budget(table: Mapping[str, Any], where: str, base: Path) -> BusBudget:
 
 
 def load_budget_config(path: str | Path) -> list[BusBudget]:
-    """Every ``[[bus]]`` of a TOML file as a budget; errors name the file, bus and key."""
-    p = Path(path)
+    """Every ``[[bus]]`` of a TOML file (or shipped config name) as a budget; errors name the
+    file, bus and key."""
+    from exo_rt.resources import ResourceError, resolve_config
+
+    try:
+        p = resolve_config(path)
+    except ResourceError as exc:
+        raise BusLoadError(str(exc)) from None
     try:
         doc = tomllib.loads(p.read_text())
     except OSError as exc:

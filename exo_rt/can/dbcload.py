@@ -15,7 +15,7 @@ from cantools.database.can import Database, Message
 __all__ = ["DbcError", "REFERENCE_DBC", "cycle_time_ms", "load_dbc", "message_bus", "reference_dbc",
            "validate"]
 
-_DBC_DIR = Path(__file__).resolve().parents[2] / "dbc"
+_DBC_DIR = Path(__file__).resolve().parents[1] / "data" / "dbc"
 REFERENCE_DBC = {"fd": _DBC_DIR / "exo7_fd.dbc", "classic": _DBC_DIR / "exo7_classic.dbc"}
 
 

@@ -199,8 +199,14 @@ class DaemonConfig:
 
 
 def load_config(path: str | Path) -> DaemonConfig:
-    """Read and validate; raises ConfigError naming file and key. Opens no bus."""
-    p = Path(path)
+    """Read and validate a config file or a shipped config's name (``exo7-bench-fd``); raises
+    ConfigError naming file and key. Opens no bus."""
+    from exo_rt.resources import ResourceError, resolve_config
+
+    try:
+        p = resolve_config(path)
+    except ResourceError as exc:
+        raise ConfigError(str(exc)) from None
     try:
         text = p.read_text()
     except OSError as exc:

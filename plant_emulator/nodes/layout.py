@@ -1,6 +1,6 @@
 """The emulated nodes, derived from the DBC: which frames each node sends, with which values.
 
-Nothing here is hard-wired to exo7 beyond the reference bus's naming rules (dbc/gen_exo7.py):
+Nothing here is hard-wired to exo7 beyond the reference bus's naming rules (scripts/gen_exo7_dbc.py):
 
   SYNC                    controller cycle start (``Cycle`` = its E2E counter)
   DriveCmd_<joint>        command to a drive: Mode, Enable, Setpoint
