@@ -132,7 +132,7 @@ def test_short_bench_run_writes_the_report_and_leaves_nothing(tmp_path: Path) ->
     res = _bench("--seconds", "6", "--out", str(out), timeout=280)
     assert res.returncode in (0, 1), res.stderr[-3000:]
     rep = json.loads((out / "report.json").read_text())
-    assert rep["transport"]["kind"] == "udp_multicast" and rep["transport"]["netns_inode"]
+    assert rep["transport"]["kind"] in ("exo_mcast", "udp_multicast") and rep["transport"]["netns_inode"]
     assert rep["seconds"]["requested"] == 6.0
     for key in ("rate_hz", "period_jitter_p99_us", "compute_p50_us", "compute_p99_us", "overrun_ratio"):
         assert key in rep["timing"]

@@ -47,6 +47,7 @@ def rt_prefix(priority: int) -> list[str]:
     ok = subprocess.run([chrt, "-f", str(priority), "true"], capture_output=True).returncode == 0
     return [chrt, "-f", str(priority)] if ok else []
 STOP_WAIT_S = 15.0
+CANLOG_STOP_WAIT_S = 180.0  # converting a long walk's datagram spool into BLF takes a while
 
 
 class StopRequested(Exception):
@@ -286,8 +287,15 @@ class Bench:
         """Orderly stop (module docstring), then the launcher ends the rest (and the namespace)."""
         rec = self.record
         try:
-            for name in ("daemon", "panel", "plant", "canlog", "monitor"):
+            for name in ("daemon", "panel", "plant"):
                 self._term(name)
+            # the tap writes its CAN logs after the stop (exo_rt.bench.canlog): both at once
+            for name in ("canlog", "monitor"):
+                child = self.children.get(name)
+                if child is not None and child.poll() is None:
+                    os.kill(child.pid, signal.SIGTERM)
+            self._term("canlog", CANLOG_STOP_WAIT_S)
+            self._term("monitor")
             if rec is not None:
                 rec.exit_codes = {n: c.poll() for n, c in self.children.items()}
                 if "plant" in self.children:

@@ -3,8 +3,11 @@
 The bench FD layout needs two buses (one per leg). With SocketCAN virtual links ``vcan0`` and
 ``vcan1`` present (CAN FD: mtu 72), the processes run in the machine's namespace on them. Without
 them (this kernel has no CAN driver at all), they run inside one private network namespace
-(``exo_rt.can.netns.NetnsSession``) on two udp_multicast groups, and the namespace disappears
-with the processes. Either way Zenoh runs on tcp/127.0.0.1 with scouting off.
+(``exo_rt.can.netns.NetnsSession``) on two multicast groups, and the namespace disappears with
+the processes: by default through the project's ``exo_mcast`` interface (Cannelloni datagrams, a
+cycle's frames in one datagram, ``exo_rt.can.mcast``), or python-can's ``udp_multicast`` (one
+msgpack datagram per frame) with ``--transport netns-udp``, for comparison (docs/can-setup.md has
+both measured). Either way Zenoh runs on tcp/127.0.0.1 with scouting off.
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ NETNS_ZENOH_PORT = 7447  # the namespace's loopback is private: the default port
 class Transport:
     """The bench bus: python-can tables for the two buses and the Zenoh endpoint."""
 
-    kind: str  # "socketcan" (vcan) or "udp_multicast" (inside a private namespace)
+    kind: str  # "socketcan" (vcan), "exo_mcast" or "udp_multicast" (inside a private namespace)
     buses: tuple[dict[str, Any], ...]
     zenoh_port: int
     detail: str
@@ -84,17 +87,25 @@ def vcan_transport() -> Transport:
     return Transport("socketcan", buses, free_tcp_port(), "vcan0 (left), vcan1 (right)")
 
 
-def netns_transport() -> Transport:
-    buses = tuple(_fd_bus(n, {"interface": "udp_multicast", "channel": g, "options": {"port": p}})
+NETNS_INTERFACES = ("exo_mcast", "udp_multicast")
+
+
+def netns_transport(interface: str = "exo_mcast") -> Transport:
+    if interface not in NETNS_INTERFACES:
+        raise TransportError(f"netns transport: interface {interface!r}; known: {list(NETNS_INTERFACES)}")
+    buses = tuple(_fd_bus(n, {"interface": interface, "channel": g, "options": {"port": p}})
                   for n, g, p in zip(("left", "right"), MULTICAST_GROUPS, MULTICAST_PORTS))
-    return Transport("udp_multicast", buses, NETNS_ZENOH_PORT,
-                     "udp_multicast inside a private network namespace (created and removed by the bench)")
+    return Transport(interface, buses, NETNS_ZENOH_PORT,
+                     f"{interface} inside a private network namespace (created and removed by the bench)")
 
 
 def choose(requested: str) -> Transport:
-    """``auto``: vcan if usable, else udp_multicast in a namespace; ``vcan``/``netns``: forced."""
+    """``auto``: vcan if usable, else exo_mcast in a namespace; ``vcan``, ``netns`` (exo_mcast)
+    and ``netns-udp`` (python-can's udp_multicast): forced."""
     if requested == "netns":
         return netns_transport()
+    if requested == "netns-udp":
+        return netns_transport("udp_multicast")
     ok, why = vcan_fd_ready()
     if requested == "vcan" and not ok:
         raise TransportError(f"--transport vcan: {why}")
@@ -221,4 +232,4 @@ class LocalLauncher:
 
 
 def launcher_for(t: Transport) -> Launcher:
-    return NetnsLauncher() if t.kind == "udp_multicast" else LocalLauncher()
+    return NetnsLauncher() if t.kind in NETNS_INTERFACES else LocalLauncher()

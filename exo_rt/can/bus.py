@@ -11,9 +11,18 @@
 * optionally mirrors every sent and received frame into a ``CanRecorder`` (non-blocking).
 
 Interfaces: ``socketcan`` (``can0``, ``vcan0``; bitrates are set on the link with ``ip``, see
-docs/can-setup.md), ``virtual`` (in-process), ``udp_multicast`` (cross-process where the kernel has
-no CAN; refused outside a private network namespace, see ``exo_rt.can.netns``), and any other
-python-can interface by name with its keyword arguments under ``options``.
+docs/can-setup.md), ``virtual`` (in-process), ``exo_mcast`` (this project's python-can interface:
+Cannelloni datagrams on a loopback multicast group, several frames per datagram; the bench's
+transport where the kernel has no CAN, ``exo_rt.can.mcast``), ``udp_multicast`` (python-can's own,
+one msgpack datagram per frame), and any other python-can interface by name with its keyword
+arguments under ``options``. Both multicast interfaces are refused outside a private network
+namespace (``exo_rt.can.netns``).
+
+A cycle's frames: ``queue(msg)`` then ``flush()``. On ``exo_mcast`` the queued frames leave as one
+datagram at ``flush``; on every other interface ``queue`` is ``send`` (on SocketCAN each frame is
+one write anyway) and ``flush`` does nothing, so the caller's code is the same on every bus.
+Receiving from ``exo_mcast`` takes every queued datagram at once (``McastBus.recv_batch``);
+``recv``/``drain`` hand the frames out one by one as on any other bus.
 """
 
 from __future__ import annotations
@@ -21,6 +30,7 @@ from __future__ import annotations
 import collections
 import errno
 import socket
+import time
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping
 
@@ -43,6 +53,8 @@ CAN_ERR_RESTARTED = 0x100
 # udp_multicast receive buffer: the default 208 KiB holds about 9 ms of 22 frames/ms, so one
 # scheduling gap of the receiver on 2 busy cores loses frames; 4 MiB holds a few hundred ms.
 UDP_MULTICAST_RCVBUF = 4 * 1024 * 1024
+# interfaces that put frames on an IP multicast group: only inside a private namespace
+MULTICAST_INTERFACES = frozenset({"udp_multicast", "exo_mcast"})
 
 BUS_KEYS = ("name", "interface", "channel", "bitrate", "data_bitrate", "fd", "options")
 
@@ -143,6 +155,10 @@ class PortStats:
     bus_off: int = 0
     events_dropped: int = 0
     prefilter_dropped: int = 0  # queued before the acceptance filter: discarded, never decoded
+    # exo_mcast only (0 elsewhere): datagrams, and the gaps in their senders' sequence numbers
+    datagrams_sent: int = 0
+    datagrams_received: int = 0
+    datagrams_lost: int = 0
 
 
 def classify_error_frame(msg: can.Message) -> str:
@@ -169,6 +185,9 @@ class CanPort:
         self._events: collections.deque[BusEvent] = collections.deque(maxlen=event_capacity)
         self._send_timeout = send_timeout
         self._closed = False
+        # exo_mcast: frames are staged into one datagram and received a datagram at a time
+        self._batching = bool(getattr(bus, "supports_batching", False))
+        self._rxq: collections.deque[can.Message] = collections.deque()
 
     # -- events ---------------------------------------------------------------------------
     def _event(self, ev: BusEvent) -> None:
@@ -192,28 +211,64 @@ class CanPort:
         self._event(BusEvent(kind, msg.timestamp, msg.arbitration_id, bytes(msg.data)))
 
     # -- traffic --------------------------------------------------------------------------
+    def _send_failed(self, msg: can.Message, exc: BaseException, frames: int = 1) -> None:
+        self.stats.send_failed += frames
+        code = getattr(exc, "errno", None) or getattr(exc, "error_code", None)
+        if code == errno.ENOBUFS or "No buffer space" in str(exc):
+            self.stats.send_enobufs += frames
+        self._event(BusEvent("send_failed", msg.timestamp, 0, bytes(msg.data),
+                             f"id 0x{msg.arbitration_id:X}: {type(exc).__name__}: {exc}"))
+
     def send(self, msg: can.Message) -> bool:
         """Send without raising; False (counted, with an event) if the bus refused the frame."""
         try:
             self.bus.send(msg, timeout=self._send_timeout)
         except (can.CanError, OSError, ValueError, TypeError) as exc:
-            self.stats.send_failed += 1
-            code = getattr(exc, "errno", None) or getattr(exc, "error_code", None)
-            if code == errno.ENOBUFS or "No buffer space" in str(exc):
-                self.stats.send_enobufs += 1
-            self._event(BusEvent("send_failed", msg.timestamp, 0, bytes(msg.data),
-                                 f"id 0x{msg.arbitration_id:X}: {type(exc).__name__}: {exc}"))
+            self._send_failed(msg, exc)
             return False
         self.stats.sent += 1
+        if self._batching:
+            self.stats.datagrams_sent = self.bus.stats.datagrams_sent
         if self.recorder is not None:
             self.recorder.put(msg, is_rx=False)
         return True
+
+    def queue(self, msg: can.Message) -> bool:
+        """Add ``msg`` to this cycle's frames (sent at ``flush``; on buses without batching it
+        is sent now). The frame's bytes are copied: ``msg`` may be reused at once."""
+        if not self._batching:
+            return self.send(msg)
+        try:
+            self.stats.sent += self.bus.stage(msg)  # a full datagram goes out first
+        except (can.CanError, OSError, ValueError, TypeError) as exc:
+            self._send_failed(msg, exc)
+            return False
+        if self.recorder is not None:
+            self.recorder.put(msg, is_rx=False)
+        return True
+
+    def flush(self) -> int:
+        """Send the queued frames (one datagram on exo_mcast); returns how many failed."""
+        if not self._batching or not self.bus.staged:
+            return 0
+        n = self.bus.staged
+        try:
+            self.stats.sent += self.bus.flush()
+        except (can.CanError, OSError, ValueError) as exc:
+            self._send_failed(can.Message(timestamp=time.time(), data=b""), exc, n)
+            return n
+        finally:
+            self.stats.datagrams_sent = self.bus.stats.datagrams_sent
+        return 0
 
     def recv(self, timeout: float | None = 0.0) -> can.Message | None:
         """Next data frame within ``timeout`` (error frames become events); None if none."""
         while True:
             try:
-                msg = self.bus.recv(timeout)
+                if self._batching:
+                    msg = self._next_batched(timeout)
+                else:
+                    msg = self.bus.recv(timeout)
             except (can.CanError, OSError, ValueError) as exc:
                 self.stats.recv_failed += 1
                 self._event(BusEvent("recv_failed", 0.0, detail=f"{type(exc).__name__}: {exc}"))
@@ -228,6 +283,18 @@ class CanPort:
                 continue
             self.stats.received += 1
             return msg
+
+    def _next_batched(self, timeout: float | None) -> can.Message | None:
+        q = self._rxq
+        if not q:
+            got = self.bus.recv_batch(timeout)
+            st = self.bus.stats
+            self.stats.datagrams_received = st.datagrams_received
+            self.stats.datagrams_lost = st.datagrams_lost
+            if not got:
+                return None
+            q.extend(got)
+        return q.popleft()
 
     def drain(self, max_frames: int = 256) -> list[can.Message]:
         """Every data frame already queued, up to ``max_frames``, without waiting."""
@@ -244,6 +311,12 @@ class CanPort:
         applied. udp_multicast: a BPF socket filter (``exo_rt.can.rxfilter``); socketcan: its
         CAN_RAW_FILTER; other interfaces keep receiving everything (False)."""
         ids = sorted(set(ids))
+        if self._batching:
+            self.stats.prefilter_dropped += len(self._rxq)
+            self._rxq.clear()
+            self._drop_queued(lambda: self.bus.recv_batch(0.0) or None, count=len)
+            self.bus.accept_ids(ids)
+            return True
         if self.config.interface == "udp_multicast":
             from exo_rt.can.rxfilter import attach_filter, udp_multicast_filter
 
@@ -259,7 +332,7 @@ class CanPort:
             return True
         return False
 
-    def _drop_queued(self, recv_one: Any) -> None:
+    def _drop_queued(self, recv_one: Any, count: Any = None) -> None:
         """A kernel filter only applies to what arrives after it: frames already queued since
         the bus opened (any id) are thrown away, counted, so every frame Python later sees has
         passed the filter (seen: DriveDiag frames of a free-running emulator as unknown ids)."""
@@ -272,7 +345,7 @@ class CanPort:
                 return
             if got is None:
                 return
-            self.stats.prefilter_dropped += 1
+            self.stats.prefilter_dropped += 1 if count is None else count(got)
 
     def shutdown(self) -> None:
         if not self._closed:
@@ -289,6 +362,14 @@ class CanPort:
 def bus_kwargs(cfg: BusConfig) -> dict[str, Any]:
     """Keyword arguments for ``can.Bus`` from a config (no checks on the namespace)."""
     kw: dict[str, Any] = {"interface": cfg.interface}
+    if cfg.interface == "exo_mcast":
+        from exo_rt.can.mcast import DEFAULT_PORT
+
+        kw["channel"] = cfg.channel if cfg.channel is not None else MULTICAST_GROUP_V4
+        kw["fd"] = cfg.fd
+        kw["port"] = DEFAULT_PORT
+        kw.update(cfg.options)  # receive_buffer_bytes, receive, max_payload: the bus's own
+        return kw
     if cfg.interface == "udp_multicast":
         kw["channel"] = cfg.channel if cfg.channel is not None else MULTICAST_GROUP_V4
         kw["fd"] = cfg.fd
@@ -322,14 +403,15 @@ def _enlarge_multicast_rcvbuf(bus: can.BusABC, size: int) -> None:
 
 
 def check_multicast_allowed(cfg: BusConfig, allow_outside_netns: bool = False) -> None:
-    """Raise unless a udp_multicast bus would stay inside a private namespace."""
-    if cfg.interface != "udp_multicast":
+    """Raise unless a multicast bus (udp_multicast, exo_mcast) would stay inside a private
+    namespace."""
+    if cfg.interface not in MULTICAST_INTERFACES:
         return
     if cfg.options.get("receive_own_messages"):
-        raise BusConfigError(f"bus {cfg.name!r}: udp_multicast does not support receive_own_messages")
+        raise BusConfigError(f"bus {cfg.name!r}: {cfg.interface} does not support receive_own_messages")
     if not allow_outside_netns and not in_private_netns():
         raise BusConfigError(
-            f"bus {cfg.name!r}: refusing udp_multicast outside a private network namespace "
+            f"bus {cfg.name!r}: refusing {cfg.interface} outside a private network namespace "
             "(it would put frames on the LAN); run inside exo_rt.can.netns (NetnsSession / "
             "netns_argv) or pass allow_multicast_outside_netns=True deliberately"
         )
@@ -340,6 +422,8 @@ def open_bus(cfg: BusConfig, allow_multicast_outside_netns: bool = False,
     """Open ``cfg`` through python-can; errors name the bus and the interface."""
     check_multicast_allowed(cfg, allow_multicast_outside_netns)
     kw = bus_kwargs(cfg)
+    if cfg.interface == "exo_mcast" and allow_multicast_outside_netns:
+        kw["allow_outside_netns"] = True  # the bus refuses on its own otherwise
     try:
         bus = can.Bus(**kw)
     except Exception as exc:  # python-can raises many types; the caller needs the bus name

@@ -52,8 +52,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default=DEFAULT_SCENARIO,
                    help=f"offline scenario to compare with (default {DEFAULT_SCENARIO}); must run the daemon's law")
     p.add_argument("--seed", type=int, default=0, help="emulator and offline simulator seed (default 0)")
-    p.add_argument("--transport", choices=("auto", "vcan", "netns"), default="auto",
-                   help="auto: vcan0/vcan1 if present, else udp_multicast in a private namespace")
+    p.add_argument("--transport", choices=("auto", "vcan", "netns", "netns-udp"), default="auto",
+                   help="auto: vcan0/vcan1 if present, else exo_mcast (Cannelloni datagrams) in a private "
+                        "namespace; netns-udp: python-can's udp_multicast there instead")
     p.add_argument("--state-hz", type=_rate, default=250,
                    help="telemetry rate of the state key recorded for the metrics (default 250)")
     p.add_argument("--no-can-log", action="store_true",

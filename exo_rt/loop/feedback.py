@@ -1,0 +1,193 @@
+"""The daemon's policy for a cycle whose feedback is incomplete or late: pure, no I/O, no clock.
+
+On a real-time bench (the plant on the wall clock, not waiting for the controller) a cycle can
+start before some node's frame of that period arrived, or the daemon can wake up late and skip
+deadlines. The stated policy, per cycle ``k``:
+
+1. **Age.** Every per-cycle feedback slot (one message: a drive's feedback, a cuff sensor, an IMU)
+   has the cycle of the sample it holds; its age is ``k - that cycle`` (0: fresh this cycle).
+   Frames that come after their cycle's window are still used, with their own cycle (age 1 in the
+   next cycle, not 0).
+2. **Hold or predict.** A position whose slot is older than 0 is predicted from its last sample
+   and the velocity measured with it: ``q = q_last + v_last · h · dt`` (joint encoders ``q``
+   with the drive's ``v``; the user's IMU angle ``q0`` with its rate ``v0``), with ``h = min(age,
+   max_predict_periods)`` so that a long gap never extrapolates far. Velocities, accelerations
+   and cuff moments are held (their last sample). ``policy = "hold"`` holds positions too.
+3. **Elapsed time.** The control step integrates over the periods since the previous control step
+   (``elapsed_periods`` of ``ControlPipeline.step``: deadlines skipped by an overrun count), so
+   the impedance model and the estimators advance with the wall clock, not with the cycle count.
+4. **No adaptation on stale data.** ``fresh`` is False whenever any slot is older than 0; the
+   pipeline then computes the command with the held parameter estimate and does not step the
+   adaptation (``ControlPipeline.step(..., fresh=False)``).
+5. **Fault when it persists.** A slot older than ``max_missing_cycles`` (consecutive cycles
+   without a new sample) sets ``persisted``: the daemon faults (its feedback is no longer a
+   measurement of the robot). Slots never heard are reported but do not predict.
+
+Everything is counted (``FeedbackStats``): cycles, incomplete cycles, predicted and held values,
+cycles run with elapsed > 1, the largest age, the trips of the persistence bound.
+
+Settings come from the daemon config's ``[loop.feedback]`` table (``FeedbackSettings.from_dict``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+__all__ = ["FeedbackPolicy", "FeedbackSettings", "FeedbackStats", "FeedbackVerdict", "SLOT_KINDS"]
+
+# what a slot's frame carries: (kind, index) per value; positions and their rates
+SLOT_KINDS = ("q", "v", "f", "q0", "v0", "a0")
+_PAIRS = (("q", "v"), ("q0", "v0"))  # position predicted from the rate measured with it
+POLICIES = ("predict", "hold")
+NEVER = -(1 << 62)
+
+
+class FeedbackSettingsError(ValueError):
+    """[loop.feedback] is malformed (the message names the key)."""
+
+
+@dataclass(frozen=True)
+class FeedbackSettings:
+    policy: str = "predict"
+    max_predict_periods: int = 5
+    max_missing_cycles: int = 50
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any] | None, where: str = "loop.feedback") -> "FeedbackSettings":
+        d = dict(d or {})
+        known = ("policy", "max_predict_periods", "max_missing_cycles")
+        unknown = sorted(set(d) - set(known))
+        if unknown:
+            raise FeedbackSettingsError(f"[{where}]: unknown key(s) {unknown}; known: {list(known)}")
+        policy = d.get("policy", cls.policy)
+        if policy not in POLICIES:
+            raise FeedbackSettingsError(f"[{where}] policy: must be one of {list(POLICIES)}, got {policy!r}")
+        out = {"policy": policy}
+        for key, lo in (("max_predict_periods", 0), ("max_missing_cycles", 1)):
+            v = d.get(key, getattr(cls, key))
+            if not isinstance(v, int) or isinstance(v, bool) or v < lo:
+                raise FeedbackSettingsError(f"[{where}] {key}: must be an integer >= {lo}, got {v!r}")
+            out[key] = v
+        return cls(**out)
+
+
+@dataclass
+class FeedbackStats:
+    cycles: int = 0
+    incomplete: int = 0  # cycles with at least one slot older than 0 (adaptation not stepped)
+    elapsed_over_one: int = 0  # control steps over more than one period (skipped deadlines)
+    predicted: int = 0  # position values extrapolated
+    held: int = 0  # other values of old slots (velocities, moments, accelerations) held
+    never_heard: int = 0  # slot-cycles of slots without any sample yet
+    persisted: int = 0  # cycles with a slot older than max_missing_cycles
+    max_age: int = 0
+    missing_per_slot: list[int] = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, Any]:
+        return dict(vars(self))
+
+
+@dataclass
+class FeedbackVerdict:
+    """One cycle's decision; preallocated and overwritten by ``apply``."""
+
+    fresh: bool = True
+    missing: int = 0  # slots older than 0
+    max_age: int = 0
+    persisted: bool = False
+    elapsed_periods: int = 1
+
+
+class FeedbackPolicy:
+    """The module docstring's policy over ``slots``: per slot, the (kind, index) values its frame
+    carries (``SLOT_KINDS``). ``apply`` edits a measurement whose arrays hold each value's last
+    sample (``q, v, f, q0, v0, a0`` attributes) in place."""
+
+    def __init__(self, settings: FeedbackSettings, dt: float,
+                 slots: Sequence[Sequence[tuple[str, int]]]) -> None:
+        if dt <= 0:
+            raise ValueError(f"FeedbackPolicy: dt must be > 0, got {dt}")
+        self.settings = settings
+        self.dt = float(dt)
+        self.n_slots = len(slots)
+        self.stats = FeedbackStats(missing_per_slot=[0] * self.n_slots)
+        self.verdict = FeedbackVerdict()
+        self._k_prev: int | None = None
+        where: dict[tuple[str, int], int] = {}
+        for s, values in enumerate(slots):
+            for kind, idx in values:
+                if kind not in SLOT_KINDS:
+                    raise ValueError(f"FeedbackPolicy: slot {s}: unknown kind {kind!r}; kinds: {SLOT_KINDS}")
+                where[(kind, int(idx))] = s
+        # (position kind, rate kind, [(index, slot)]) for the predicted positions
+        self._pred: list[tuple[str, str, list[tuple[int, int]]]] = []
+        for pos, rate in _PAIRS:
+            pairs = [(i, s) for (k, i), s in sorted(where.items()) if k == pos and where.get((rate, i)) == s]
+            if pairs:
+                self._pred.append((pos, rate, pairs))
+        predicted = {(pos, i) for pos, _rate, pairs in self._pred for i, _s in pairs}
+        self._held_per_slot = np.zeros(max(self.n_slots, 1), dtype=np.int64)
+        self._pred_per_slot = np.zeros(max(self.n_slots, 1), dtype=np.int64)
+        for value, s in where.items():
+            if value in predicted:
+                self._pred_per_slot[s] += 1
+            else:
+                self._held_per_slot[s] += 1
+        self._ages = np.zeros(max(self.n_slots, 1), dtype=np.int64)
+
+    def reset(self) -> None:
+        """Forget the previous control step (a re-arm): the next one integrates one period."""
+        self._k_prev = None
+
+    def elapsed(self, k: int) -> int:
+        """Periods since the previous control step (1 on the first), and remember ``k``."""
+        e = 1 if self._k_prev is None or k <= self._k_prev else k - self._k_prev
+        self._k_prev = k
+        return e
+
+    def apply(self, k: int, slot_cycle: np.ndarray, meas: Any) -> FeedbackVerdict:
+        """Cycle ``k``: ``slot_cycle[s]`` is the cycle of slot s's held sample (<= NEVER // 2 if
+        never heard). ``meas`` holds every value's last sample, refreshed each cycle (a copy: the
+        prediction is written into it in place, so it must not accumulate over cycles)."""
+        v = self.verdict
+        st = self.stats
+        st.cycles += 1
+        v.elapsed_periods = self.elapsed(k)
+        if v.elapsed_periods > 1:
+            st.elapsed_over_one += 1
+        if self.n_slots == 0 or int(slot_cycle.min()) >= k:  # the usual cycle: all fresh
+            v.fresh, v.missing, v.max_age, v.persisted = True, 0, 0, False
+            return v
+        ages = self._ages
+        np.subtract(k, slot_cycle, out=ages)
+        never = slot_cycle <= NEVER // 2
+        old = (ages > 0) & ~never
+        v.missing = int(np.count_nonzero(ages > 0))
+        v.fresh = False
+        heard_ages = ages[~never]
+        v.max_age = int(heard_ages.max()) if heard_ages.size else 0
+        v.persisted = bool(v.max_age > self.settings.max_missing_cycles) or bool(np.any(never))
+        st.incomplete += 1
+        st.never_heard += int(np.count_nonzero(never))
+        st.max_age = max(st.max_age, v.max_age)
+        if v.persisted:
+            st.persisted += 1
+        for s in np.flatnonzero(ages > 0).tolist():
+            st.missing_per_slot[s] += 1
+        st.held += int(self._held_per_slot[old].sum())
+        if self.settings.policy == "predict" and self.settings.max_predict_periods > 0:
+            hmax = self.settings.max_predict_periods
+            dt = self.dt
+            for pos, rate, pairs in self._pred:
+                x, r = getattr(meas, pos), getattr(meas, rate)
+                for i, s in pairs:
+                    a = int(ages[s])
+                    if a > 0 and not never[s]:
+                        x[i] = x[i] + r[i] * (min(a, hmax) * dt)
+                        st.predicted += 1
+        else:
+            st.held += int(self._pred_per_slot[old].sum())
+        return v

@@ -1,0 +1,128 @@
+"""The daemon's late/incomplete feedback policy (exo_rt.loop.feedback), one test per branch: fresh
+cycles untouched, positions predicted from their own velocity over the slot's age (bounded),
+everything else held, ``hold`` policy, persistence bound (both sides), never-heard slots, elapsed
+periods over skipped deadlines, config errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from exo_rt.loop.feedback import (NEVER, FeedbackPolicy, FeedbackSettings, FeedbackSettingsError)
+
+DT = 1e-3
+N, M = 3, 2
+
+
+class Meas:
+    def __init__(self) -> None:
+        self.q = np.array([0.1, 0.2, 0.3])
+        self.v = np.array([1.0, -2.0, 0.5])
+        self.f = np.array([3.0, -4.0])
+        self.q0 = np.array([0.01, 0.02, 0.03])
+        self.v0 = np.array([0.5, 0.25, -1.0])
+        self.a0 = np.array([7.0, 8.0, 9.0])
+
+
+# slots: one drive per joint (q, v), one cuff sensor (f of both links), one IMU (q0, v0, a0 of all)
+SLOTS = [[("q", j), ("v", j)] for j in range(N)] + [[("f", 0), ("f", 1)]] + [
+    [(kind, j) for j in range(N) for kind in ("q0", "v0", "a0")]]
+DRIVE0, DRIVE2, CUFF, IMU = 0, 2, 3, 4
+
+
+def _policy(**kw) -> FeedbackPolicy:
+    return FeedbackPolicy(FeedbackSettings(**kw), DT, SLOTS)
+
+
+def _cycles(k: int, old: dict[int, int] | None = None) -> np.ndarray:
+    c = np.full(len(SLOTS), k, dtype=np.int64)
+    for s, age in (old or {}).items():
+        c[s] = k - age
+    return c
+
+
+def test_fresh_cycle_changes_nothing() -> None:
+    pol, m, ref = _policy(), Meas(), Meas()
+    v = pol.apply(100, _cycles(100), m)
+    assert v.fresh and v.missing == 0 and not v.persisted
+    for name in ("q", "v", "f", "q0", "v0", "a0"):
+        assert np.array_equal(getattr(m, name), getattr(ref, name))
+    assert pol.stats.incomplete == 0 and pol.stats.cycles == 1
+
+
+@pytest.mark.parametrize("age, h", [(1, 1), (3, 3), (5, 5), (9, 5)])  # max_predict_periods = 5
+def test_old_drive_position_predicted_from_its_velocity_bounded(age: int, h: int) -> None:
+    pol, m, ref = _policy(max_predict_periods=5), Meas(), Meas()
+    v = pol.apply(100, _cycles(100, {DRIVE0: age}), m)
+    assert not v.fresh and v.missing == 1 and v.max_age == age
+    assert m.q[0] == ref.q[0] + ref.v[0] * h * DT
+    assert np.array_equal(m.q[1:], ref.q[1:])  # other joints' fresh samples untouched
+    assert np.array_equal(m.v, ref.v)  # the velocity itself is held
+    assert pol.stats.predicted == 1 and pol.stats.held == 1 and pol.stats.incomplete == 1
+    assert pol.stats.missing_per_slot[DRIVE0] == 1
+
+
+def test_imu_angle_predicted_from_its_rate_moments_and_accelerations_held() -> None:
+    pol, m, ref = _policy(), Meas(), Meas()
+    pol.apply(50, _cycles(50, {IMU: 2, CUFF: 2}), m)
+    assert np.array_equal(m.q0, ref.q0 + ref.v0 * 2 * DT)
+    assert np.array_equal(m.v0, ref.v0) and np.array_equal(m.a0, ref.a0)
+    assert np.array_equal(m.f, ref.f)  # no rate for a moment: held
+    assert pol.stats.predicted == N and pol.stats.held == 2 * N + M
+
+
+def test_hold_policy_holds_positions_too() -> None:
+    pol, m, ref = _policy(policy="hold"), Meas(), Meas()
+    v = pol.apply(10, _cycles(10, {DRIVE2: 2, IMU: 1}), m)
+    assert not v.fresh
+    assert np.array_equal(m.q, ref.q) and np.array_equal(m.q0, ref.q0)
+    assert pol.stats.predicted == 0 and pol.stats.held == 2 + 3 * N
+
+
+def test_position_without_a_rate_in_its_own_frame_is_held() -> None:
+    slots = [[("q", 0)], [("v", 0)]]  # velocity in another frame: not a sample of the same instant
+    pol = FeedbackPolicy(FeedbackSettings(), DT, slots)
+    m, ref = Meas(), Meas()
+    pol.apply(5, np.array([4, 5]), m)
+    assert m.q[0] == ref.q[0] and pol.stats.predicted == 0 and pol.stats.held == 1
+
+
+def test_persistence_bound_faults_only_past_it() -> None:
+    pol = _policy(max_missing_cycles=20)
+    assert not pol.apply(1000, _cycles(1000, {CUFF: 20}), Meas()).persisted  # at the bound: not yet
+    v = pol.apply(1001, _cycles(1001, {CUFF: 21}), Meas())
+    assert v.persisted and v.max_age == 21 and pol.stats.persisted == 1 and pol.stats.max_age == 21
+
+
+def test_never_heard_slot_is_not_predicted_and_persists() -> None:
+    pol, m, ref = _policy(), Meas(), Meas()
+    c = _cycles(7)
+    c[DRIVE0] = NEVER
+    v = pol.apply(7, c, m)
+    assert v.persisted and not v.fresh and v.max_age == 0
+    assert np.array_equal(m.q, ref.q)  # nothing to predict from
+    assert pol.stats.never_heard == 1 and pol.stats.predicted == 0
+
+
+def test_elapsed_periods_count_skipped_deadlines() -> None:
+    pol = _policy()
+    got = [pol.apply(k, _cycles(k), Meas()).elapsed_periods for k in (10, 11, 14, 15)]
+    assert got == [1, 1, 3, 1] and pol.stats.elapsed_over_one == 1
+    pol.reset()  # a re-arm: the next step is one period
+    assert pol.apply(40, _cycles(40), Meas()).elapsed_periods == 1
+
+
+@pytest.mark.parametrize("table, words", [
+    ({"policy": "guess"}, ["policy", "predict"]),
+    ({"max_predict_periods": -1}, ["max_predict_periods", ">= 0"]),
+    ({"max_missing_cycles": 0}, ["max_missing_cycles", ">= 1"]),
+    ({"max_missing_cycles": True}, ["max_missing_cycles"]),
+    ({"maxmissing": 3}, ["unknown key", "maxmissing"]),
+])
+def test_settings_errors_name_the_key(table: dict, words: list[str]) -> None:
+    with pytest.raises(FeedbackSettingsError) as err:
+        FeedbackSettings.from_dict(table)
+    for w in ["[loop.feedback]", *words]:
+        assert w in str(err.value)
+    assert FeedbackSettings.from_dict({"policy": "hold", "max_missing_cycles": 3}) == FeedbackSettings(
+        policy="hold", max_missing_cycles=3)
