@@ -1,0 +1,326 @@
+"""Stuck-sensor detection (exo_rt.loop.stuck) on the real plant's sensor stream.
+
+The measurement streams come from the project's plant (plant_emulator.physics) under the real
+controller (the offline simulator's exo7-known scenario: walking with the 50 kg load, the
+proposed law), sampled by its sensor model (quantised encoders, noisy IMUs and cuffs, latencies)
+and quantised to the reference DBC's signal scales, as the daemon decodes them. A stream with
+the user standing still comes from the emulator's ``standing`` scenario. The detector is pinned
+to a brute-force statement of its rule (``expected_detection``), and every "nothing detected"
+check has a positive control in the same test.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from exo_rt.can.dbcload import load_dbc
+from exo_rt.loop.stuck import (StuckDetector, StuckSettings, default_channels, link_joints,
+                               packed_names)
+
+ROOT = Path(__file__).resolve().parents[1]
+DBC = ROOT / "exo_rt" / "data" / "dbc" / "exo7_fd.dbc"
+WALK_S = 4.0
+STAND_S = 5.0
+S = StuckSettings()  # the defaults the daemon ships with
+
+
+def _scales(joints: tuple[str, ...], links: tuple[str, ...]) -> np.ndarray:
+    """Per packed entry, the DBC signal's scale (what one raw count is worth on the wire)."""
+    sig = {s.name: s for msg in load_dbc(DBC).messages for s in msg.signals}
+    pos = load_dbc(DBC).get_message_by_name("DriveFb_knee_l")
+    by = {s.name: s.scale for s in pos.signals}
+    out = [by["Position"]] * len(joints) + [by["Velocity"]] * len(joints)
+    out += [sig[f"Moment_{link}"].scale for link in links]
+    for what in ("Angle", "Rate", "Accel"):
+        out += [sig[f"{what}_{j}"].scale for j in joints]
+    return np.array(out)
+
+
+def _pack(meas, out: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    n, m = meas.q.size, meas.f.size
+    out[:n], out[n:2 * n], out[2 * n:2 * n + m] = meas.q, meas.v, meas.f
+    out[2 * n + m:3 * n + m], out[3 * n + m:4 * n + m], out[4 * n + m:] = meas.q0, meas.v0, meas.a0
+    np.round(out / scale, out=out)  # cantools' scaling: raw = round(value / scale)
+    out *= scale
+    return out
+
+
+def _stream(standing: bool, seconds: float) -> tuple[np.ndarray, object, dict[str, np.ndarray]]:
+    """Packed, DBC-quantised measurements of a controlled run, one row per control period."""
+    from exo_rt.sim import scenarios
+
+    sc = scenarios.get("exo7-known")
+    robot = sc.make_robot()
+    if standing:
+        from plant_emulator.config import ScenarioConfig
+        from plant_emulator.physics import Plant
+        from plant_emulator.scenario import plant_config
+
+        plant = Plant(robot, plant_config(robot, ScenarioConfig(name="standing")), seed=3)
+    else:
+        plant = sc.make_plant(robot, 3)
+    pipe = sc.make_pipeline(robot, sc.make_law("proposed", robot))
+    plant.reset(0.0)
+    pipe.reset()
+    first = pipe.step(plant.sense())
+    u = np.clip(first.u_desired, -pipe.limiter.limit, pipe.limiter.limit)
+    pipe.reset(u)
+    plant.actuators.reset(u)
+    n, m = robot.nv, len(robot.link_names)
+    steps = int(round(seconds / sc.dt))
+    rows = np.zeros((steps, 5 * n + m))
+    scale = _scales(robot.joint_names, robot.link_names)
+    q_user = np.zeros((steps, n))
+    q_true = np.zeros((steps, n))
+    for k in range(steps):
+        plant.step(u, sc.dt)
+        meas = plant.sense()
+        u = pipe.step(meas).u_applied
+        _pack(meas, rows[k], scale)
+        q_user[k] = plant.truth.q_user
+        q_true[k] = plant.truth.q
+    return rows, robot, {"q_user": q_user, "q": q_true}
+
+
+@pytest.fixture(scope="module")
+def walk():
+    return _stream(False, WALK_S)
+
+
+@pytest.fixture(scope="module")
+def stand():
+    return _stream(True, STAND_S)
+
+
+def _detector(robot, settings: StuckSettings = S, present=None) -> StuckDetector:
+    names = packed_names(robot.joint_names, robot.link_names)
+    present = [True] * len(names) if present is None else present
+    return StuckDetector(settings, default_channels(robot.joint_names, robot.link_names,
+                                                    link_joints(robot), present))
+
+
+def _run(det: StuckDetector, rows: np.ndarray) -> tuple[int, int]:
+    """(first cycle with a stuck channel, that channel's position) or (-1, -1)."""
+    for c in range(rows.shape[0]):
+        i = det.update(rows[c])
+        if i >= 0:
+            return c, i
+    return -1, -1
+
+
+def _freeze(rows: np.ndarray, col: int, start: int) -> np.ndarray:
+    """The sensor stops at ``start``: every later sample repeats the one before ``start``
+    (the emulator's ``sensor_stuck``: data signals frozen at their last value)."""
+    out = rows.copy()
+    out[start:, col] = rows[start - 1, col]
+    return out
+
+
+def expected_detection(x: np.ndarray, r: np.ndarray, window: int, confirm: int, thr: float) -> int:
+    """The rule of exo_rt.loop.stuck, stated plainly (no state, every window compared in full):
+    the first cycle c at which the last ``window`` samples of x are identical and, for each of
+    the ``confirm`` cycles ending at c, the reference moved >= thr across its own window."""
+    def moved(j: int) -> bool:
+        first = max(0, j - window + 1)
+        return abs(r[j] - r[first]) >= thr
+
+    for c in range(window - 1, len(x)):
+        if not np.all(x[c - window + 1:c + 1] == x[c]):
+            continue
+        if c - confirm + 1 >= 0 and all(moved(j) for j in range(c - confirm + 1, c + 1)):
+            return c
+    return -1
+
+
+def _col(robot, name: str) -> int:
+    return packed_names(robot.joint_names, robot.link_names).index(name)
+
+
+# ---- the pairing ------------------------------------------------------------------------------
+
+def test_cuff_links_are_paired_with_the_joint_they_hang_from(walk) -> None:
+    _, robot, _ = walk
+    assert link_joints(robot) == list(range(7))  # exo7: link i is the child of joint i
+    chans = {c.name: c.ref_name for c in _detector(robot).channels}
+    assert chans["cuff moment thigh_l"] == "position hip_l"
+    assert chans["position knee_l"] == "user angle knee_l"
+    assert chans["user angle knee_l"] == "position knee_l"
+    assert chans["user accel ankle_r"] == "velocity ankle_r"
+    assert len(chans) == 5 * 7 + 7
+
+
+def test_channels_the_bus_does_not_carry_are_never_checked(walk) -> None:
+    rows, robot, _ = walk
+    names = packed_names(robot.joint_names, robot.link_names)
+    # a robot without IMUs: its user-motion entries stay 0.0 forever (frozen) while the joints move
+    present = [not n.startswith("user ") for n in names]
+    no_imu = rows.copy()
+    no_imu[:, [i for i, n in enumerate(names) if n.startswith("user ")]] = 0.0
+    det = _detector(robot, present=present)
+    assert {c.name.split()[0] for c in det.channels} == {"cuff"}  # positions/velocities lost their reference
+    assert _run(det, no_imu) == (-1, -1)
+    # positive control: with every entry declared present, those zeros are (correctly) stuck
+    c, i = _run(_detector(robot), no_imu)
+    assert c >= 0 and _detector(robot).channels[i].name.startswith("user ")
+
+
+# ---- no false positives ------------------------------------------------------------------------
+
+def test_walking_with_every_sensor_alive_is_never_stuck(walk) -> None:
+    rows, robot, _ = walk
+    assert _run(_detector(robot), rows) == (-1, -1)
+    # positive control: the same stream with the knee encoder stopped 1 s in
+    col = _col(robot, "position knee_l")
+    c, i = _run(_detector(robot), _freeze(rows, col, 1000))
+    assert c > 1000 and _detector(robot).channels[i].name == "position knee_l"
+
+
+def test_standing_still_with_noisy_sensors_is_never_stuck(stand, walk) -> None:
+    """At rest the quantised encoders repeat their values (frozen, legitimately) and the IMUs and
+    cuffs only carry noise: the references never move by the threshold."""
+    rows, robot, _ = stand
+    names = packed_names(robot.joint_names, robot.link_names)
+    enc = [i for i, n in enumerate(names) if n.startswith("position ")]
+    runs = [max(np.diff(np.flatnonzero(np.diff(rows[:, i]) != 0), prepend=0, append=len(rows)))
+            for i in enc]
+    assert max(runs) >= S.window, runs  # an encoder really did freeze for a window at rest
+    det = _detector(robot)
+    assert _run(det, rows) == (-1, -1)
+    # every encoder frozen for good while standing: still nothing moves, nothing to detect ...
+    frozen = rows.copy()
+    for i in enc:
+        frozen[1000:, i] = rows[999, i]
+    assert _run(_detector(robot), frozen) == (-1, -1)
+    # ... positive control: the same freeze while walking is detected
+    wrows, wrobot, _ = walk
+    wf = wrows.copy()
+    for i in enc:
+        wf[1000:, i] = wrows[999, i]
+    assert _run(_detector(wrobot), wf)[0] > 1000
+
+
+def test_the_held_bench_posture_is_never_stuck(walk) -> None:
+    """The bench holds the robot at the user's initial posture until the operator enables:
+    every frame carries the same sample, every channel is frozen."""
+    rows, robot, _ = walk
+    held = np.repeat(rows[:1], 3000, axis=0)
+    assert _run(_detector(robot), held) == (-1, -1)
+    # positive control: the walk that follows, with the ankle IMU channel stopped at its start
+    col = _col(robot, "user angle knee_l")
+    tail = _freeze(np.vstack([held, rows]), col, 3000 + 200)
+    c, i = _run(_detector(robot), tail)
+    assert c > 3200 and _detector(robot).channels[i].name.split()[0] == "user"
+
+
+def test_a_glitching_reference_is_not_motion_and_a_drifting_one_neither() -> None:
+    """A frozen channel at rest, its reference constant but for (a) one sample off by 10 x the
+    threshold, (b) a drift of 4 x the threshold over 10 s: neither is motion. Positive controls:
+    the same displacement held for ``confirm`` samples, and reached within one window."""
+    names = packed_names(("j",), ("l",))
+    present = [n in ("position j", "user angle j") for n in names]
+    chans = [c for c in default_channels(("j",), ("l",), [0], present) if c.name == "position j"]
+    packed = np.zeros((20_000, len(names)))
+    ref = names.index("user angle j")
+
+    def run(r: np.ndarray) -> int:
+        p = packed.copy()
+        p[:, ref] = r
+        return _run(StuckDetector(S, chans), p)[0]
+
+    base = np.zeros(len(packed))
+    glitch = base.copy()
+    glitch[5000] = 10 * S.angle_rad
+    assert run(glitch) == -1
+    held = base.copy()
+    held[5000:5000 + S.confirm] = 10 * S.angle_rad
+    assert run(held) == 5000 + S.confirm - 1
+    drift = np.linspace(0.0, 4 * S.angle_rad, len(packed))  # 0.2 rad in 20 s
+    assert run(drift) == -1
+    step = base.copy()
+    step[5000:] = 1.01 * S.angle_rad
+    assert run(step) == 5000 + S.confirm - 1
+
+
+# ---- detection, per kind, against the rule stated plainly ------------------------------------------
+
+@pytest.mark.parametrize("channel", ["position knee_l", "cuff moment thigh_l", "user angle knee_l",
+                                     "user rate hip_r", "velocity knee_r"])
+def test_stuck_channel_is_detected_as_the_rule_says(walk, channel: str) -> None:
+    rows, robot, _ = walk
+    det0 = _detector(robot)
+    ch = next(c for c in det0.channels if c.name == channel)
+    thr = S.threshold(ch.kind)
+    lat = []
+    for start in range(600, 3400, 350):  # across the gait cycle (~1.1 s)
+        f = _freeze(rows, ch.index, start)
+        c, i = _run(_detector(robot), f)
+        want = expected_detection(f[:, ch.index], f[:, ch.ref], S.window, S.confirm, thr)
+        assert want >= 0 and (c, _detector(robot).channels[i].name) == (want, channel), (start, c, want)
+        # never early: frozen for a full window, counted from the first sample of the frozen run
+        # (the last live sample, or earlier if the sensor repeated that value already)
+        x = f[:, ch.index]
+        run0 = start - 1
+        while run0 > 0 and x[run0 - 1] == x[start - 1]:
+            run0 -= 1
+        assert c >= run0 + S.window - 1
+        lat.append(c - (start - 1))
+    # walking moves every one of these references by the threshold well within a gait cycle
+    assert max(lat) < 1100, lat
+    print(f"\n[stuck {channel}] detection latency, samples from the last live sample: {lat}")
+
+
+def test_describe_names_the_channel_and_its_reference(walk) -> None:
+    rows, robot, _ = walk
+    det = _detector(robot)
+    c, i = _run(det, _freeze(rows, _col(robot, "cuff moment shank_l"), 1500))
+    line = det.describe(i)
+    assert line.startswith("cuff moment shank_l frozen at ") and "position knee_l moved" in line, line
+
+
+# ---- state and settings ----------------------------------------------------------------------------
+
+def test_nan_never_makes_a_frozen_run(walk) -> None:
+    rows, robot, _ = walk
+    col = _col(robot, "position knee_l")
+    nan = rows.copy()
+    nan[1000:, col] = math.nan  # the range check's business (SENSOR_FAULT), not a frozen value
+    assert _run(_detector(robot), nan) == (-1, -1)
+    assert _run(_detector(robot), _freeze(rows, col, 1000))[0] > 0  # positive control
+
+
+def test_reset_forgets_the_runs(walk) -> None:
+    rows, robot, _ = walk
+    col = _col(robot, "position knee_l")
+    f = _freeze(rows, col, 1000)
+    det = _detector(robot)
+    c, i = _run(det, f)
+    assert c > 0
+    det.reset()
+    # a reset detector starts from nothing: its next detection is the rule applied to the
+    # samples after the reset alone, a full window at least
+    d, _ = _run(det, f[c:])
+    ch = det.channels[i]
+    assert d >= S.window - 1
+    assert d == expected_detection(f[c:, col], f[c:, ch.ref], S.window, S.confirm, S.angle_rad)
+
+
+def test_window_zero_turns_detection_off(walk) -> None:
+    rows, robot, _ = walk
+    f = _freeze(rows, _col(robot, "position knee_l"), 1000)
+    assert _run(_detector(robot, StuckSettings(window=0)), f) == (-1, -1)
+    assert _run(_detector(robot), f)[0] > 0
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"window": 1}, "window must be 0"), ({"window": -3}, "window must be 0"),
+    ({"window": 2.5}, "window must be 0"), ({"confirm": 0}, "confirm must be"),
+    ({"angle_rad": 0.0}, "angle_rad must be"), ({"rate_rad_s": math.inf}, "rate_rad_s must be"),
+    ({"angle_rad": True}, "angle_rad must be"),
+])
+def test_settings_name_the_bad_value(kwargs: dict, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        StuckSettings(**kwargs)
