@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from importlib import resources
 from pathlib import Path
 
 import foxglove.layouts as fl
@@ -20,7 +21,7 @@ from exo_rt.telemetry.schema import check_device_id
 
 from .foxglove_bridge import topic_for
 
-SHIPPED = Path(__file__).resolve().parent / "layouts" / "exo7.json"
+SHIPPED = Path(str(resources.files("dashboards") / "layouts" / "exo7.json"))  # package data
 EXO7_JOINTS = ("torso", "hip_l", "knee_l", "ankle_l", "hip_r", "knee_r", "ankle_r")
 EXO7_LINKS = ("torso", "thigh_l", "shank_l", "foot_l", "thigh_r", "shank_r", "foot_r")
 PARAMS = ("m_l", "j_l", "h_g m_l", "h_g^2 m_l")

@@ -23,7 +23,7 @@ from exo_rt.telemetry.schema import ALL_KEYS
 from exo_rt.telemetry.subscriber import Message, TelemetrySubscriber, query_info
 from exo_rt.telemetry.zenoh_config import ZenohSettings
 
-WEB_DIR = Path(__file__).resolve().parent / "web"
+WEB_DIR = Path(str(resources.files("dashboards") / "web"))  # package data
 STATIC = {
     "/": ("index.html", "text/html; charset=utf-8"),
     "/index.html": ("index.html", "text/html; charset=utf-8"),

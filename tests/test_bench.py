@@ -21,7 +21,6 @@ import numpy as np
 import pytest
 
 from exo_rt.bench import report as rp
-from exo_rt.bench.tomlwrite import dumps
 from exo_rt.bench.transport import vcan_fd_ready
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -66,10 +65,23 @@ def test_forced_vcan_without_vcan_is_refused(tmp_path: Path) -> None:
 
 # ---- helpers ----------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("name", ["exo7-bench-fd.toml", "plant-bench.toml", "exo7-classic.toml"])
-def test_toml_writer_round_trips_shipped_configs(name: str) -> None:
-    doc = tomllib.loads((ROOT / "exo_rt" / "data" / "configs" / name).read_text())
-    assert tomllib.loads(dumps(doc)) == doc
+def test_derived_configs_keep_every_shipped_setting(tmp_path: Path) -> None:
+    """The bench's daemon.toml and plant.toml (written with tomli-w) read back as the shipped
+    configs with only the keys the bench decides replaced, and `exo-rt check` accepts the daemon's."""
+    from exo_rt.bench.configs import DAEMON_BASE, PLANT_BASE, write_run_configs
+    from exo_rt.bench.transport import netns_transport
+
+    rc = write_run_configs(tmp_path, netns_transport(), seed=7, state_hz=100)
+    shipped_d, shipped_p = (tomllib.loads(p.read_text()) for p in (DAEMON_BASE, PLANT_BASE))
+    d, p = (tomllib.loads(f.read_text()) for f in (rc.daemon, rc.plant))
+    for key in ("controller", "estimation", "limits", "safe_state", "lifecycle", "model", "rt"):
+        assert d[key] == shipped_d[key], key
+    assert d["loop"] == {**shipped_d["loop"], "collect_fraction": 50.0}
+    assert all(Path(f).is_absolute() and Path(f).is_file() for f in d["can"]["dbc"])
+    assert d["telemetry"]["enabled"] is True and [b["name"] for b in d["bus"]] == ["left", "right"]
+    assert p["emulator"]["seed"] == 7 and p["scenario"] == shipped_p["scenario"]
+    res = subprocess.run([*EXO_RT, "check", "--config", str(rc.daemon)], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
 
 
 def test_vcan_detection_reads_the_links(tmp_path: Path) -> None:

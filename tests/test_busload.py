@@ -12,7 +12,7 @@ import pytest
 from exo_rt.can.busload import (BusLoadError, check_budget, classic_frame_bits, compute_load,
                                 fd_frame_bits, fd_payload_length, load_budget_config)
 
-VENDOR = Path(__file__).resolve().parents[2] / "shared" / "dbc-vendor"
+from vendor_dbc import vendor_path
 
 
 def test_classic_frame_bits_by_hand() -> None:
@@ -165,7 +165,7 @@ name = "odrive"
 interface = "socketcan"
 channel = "can0"
 bitrate = 1000000
-dbc = ["{VENDOR / 'odrive-cansimple-0.5.6.dbc'}"]
+dbc = ["{vendor_path('odrive-cansimple-0.5.6.dbc')}"]
 use_dbc_cycle_times = false
 [[bus.frame]]
 name = "Axis0_Set_Input_Torque"
@@ -173,11 +173,17 @@ every_cycle = true
 [[bus.frame]]
 name = "Axis0_Get_Encoder_Estimates"
 every_cycle = true
+[[bus.frame]]
+name = "Axis0_Heartbeat"
+hz = 10
+[[bus.frame]]
+name = "Axis1_Heartbeat"
+hz = 10
 """)
     (bl,) = [compute_load(b) for b in load_budget_config(cfg)]
-    # both are 8-byte 11-bit frames (0x00E, 0x009): 2 x 1000/s x 135 us = 27 %
-    assert {(f.id, f.bits) for f in bl.frames} == {(0x00E, 135), (0x009, 135)}
-    assert bl.load == pytest.approx(0.27)
+    # all are 8-byte 11-bit frames: 2 x 1000/s x 135 us = 27 %, plus 2 heartbeats x 10/s x 135 us
+    assert {(f.id, f.bits) for f in bl.frames} == {(0x00E, 135), (0x009, 135), (0x001, 135), (0x021, 135)}
+    assert bl.load == pytest.approx(0.27 + 2 * 0.00135)
 
 
 def test_cli_json_and_exit_codes(tmp_path: Path) -> None:
@@ -204,7 +210,5 @@ def test_cli_json_and_exit_codes(tmp_path: Path) -> None:
 def test_example_config_reference_layouts_fit_their_budget() -> None:
     cfg = Path(__file__).resolve().parents[1] / "exo_rt" / "data" / "configs" / "busload-example.toml"
     loads = {bl.name: bl for bl in check_budget(load_budget_config(cfg))}
-    assert set(loads) == {"fd_left", "fd_right", "classic_left", "classic_right", "odrive"}
-    # odrive: 4 every-cycle 8-byte frames = 4 x 13.5 % + 2 heartbeats (8 bytes) x 10/s x 135 us
-    assert loads["odrive"].load == pytest.approx(0.54 + 2 * 0.00135)
+    assert set(loads) == {"fd_left", "fd_right", "classic_left", "classic_right"}
     assert all(0.0 < bl.load <= bl.limit for bl in loads.values())

@@ -14,7 +14,9 @@ from hypothesis import strategies as st
 from exo_rt.can.codec import Codec, CodecError, DecodeStatus, Policy, SignalRangeError
 from exo_rt.can.dbcload import REFERENCE_DBC, load_dbc
 
-VENDOR = Path(__file__).resolve().parents[2] / "shared" / "dbc-vendor"
+from vendor_dbc import load_vendor, missing_reason, needs_vendor
+
+VENDOR_FILES = {"odrive": "odrive-cansimple-0.5.6.dbc", "open_actuator": "open_actuator.dbc"}
 
 # Our own small DBC for what the others lack together: multiplexing with big-endian and float
 # signals, a 64-byte CAN FD frame, odd widths crossing bytes, scaled + offset signals.
@@ -49,14 +51,17 @@ SIG_VALTYPE_ 300 BigF : 1;
 
 def _databases() -> dict[str, cantools.database.can.Database]:
     dbs = {name: load_dbc(path) for name, path in REFERENCE_DBC.items()}
-    dbs["odrive"] = load_dbc(VENDOR / "odrive-cansimple-0.5.6.dbc")
-    dbs["open_actuator"] = load_dbc(VENDOR / "open_actuator.dbc")
+    for name, file in VENDOR_FILES.items():  # without ../shared: their parameters skip (DB_PARAMS)
+        if missing_reason(file) is None:
+            dbs[name] = load_vendor(file)
     dbs["mux"] = cantools.database.load_string(MUX_DBC, database_format="dbc")
     return dbs
 
 
 DBS = _databases()
 CODECS = {name: [(m, Codec(m)) for m in db.messages] for name, db in DBS.items()}
+DB_PARAMS = [pytest.param(n, marks=needs_vendor(VENDOR_FILES[n])) if n in VENDOR_FILES else n
+             for n in sorted({*DBS, *VENDOR_FILES})]
 
 
 def _same(a: float, b: float) -> bool:
@@ -88,7 +93,7 @@ def _check_decode(msg, codec: Codec, data: bytes) -> None:
 EDGE_BYTES = (0x00, 0xFF, 0x80, 0x7F, 0x55, 0xAA, 0x01)
 
 
-@pytest.mark.parametrize("dbname", sorted(DBS))
+@pytest.mark.parametrize("dbname", DB_PARAMS)
 def test_decode_edge_payloads_every_message(dbname: str) -> None:
     for msg, codec in CODECS[dbname]:
         for b in EDGE_BYTES:
@@ -96,7 +101,7 @@ def test_decode_edge_payloads_every_message(dbname: str) -> None:
         _check_decode(msg, codec, bytes(range(msg.length)))
 
 
-@pytest.mark.parametrize("dbname", sorted(DBS))
+@pytest.mark.parametrize("dbname", DB_PARAMS)
 @settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.data())
 def test_decode_random_payloads_match_cantools(dbname: str, data: st.DataObject) -> None:
@@ -121,7 +126,7 @@ def _in_dbc_range(sig, value: float) -> bool:
     return sig.minimum <= value <= sig.maximum
 
 
-@pytest.mark.parametrize("dbname", sorted(DBS))
+@pytest.mark.parametrize("dbname", DB_PARAMS)
 @settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 @given(data=st.data())
 def test_encode_in_range_bytes_match_cantools(dbname: str, data: st.DataObject) -> None:
@@ -191,7 +196,7 @@ def test_nan_and_inf_refused_even_when_clamping() -> None:
 
 
 def test_float_signal_beyond_float32_refused_not_inf() -> None:
-    msg = DBS["odrive"].get_message_by_name("Axis0_Set_Input_Torque")
+    msg = load_vendor(VENDOR_FILES["odrive"]).get_message_by_name("Axis0_Set_Input_Torque")
     codec = Codec(msg)
     with pytest.raises(SignalRangeError, match="Input_Torque"):
         codec.encode({"Input_Torque": 1e39})

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import can
 import crccheck.crc
@@ -15,7 +14,7 @@ from exo_rt.can.dbcload import cycle_time_ms, load_dbc, reference_dbc
 from exo_rt.can.e2e import (E2EChecker, E2EError, E2EProfile, E2EProtector, E2EStatus,
                             budgets_from_cycle_times, crc8h2f)
 
-VENDOR = Path(__file__).resolve().parents[2] / "shared" / "dbc-vendor"
+from vendor_dbc import load_vendor
 FD = reference_dbc("fd")
 CLASSIC = reference_dbc("classic")
 
@@ -111,7 +110,7 @@ def test_slow_frames_get_a_larger_age_budget_and_overdue_is_counted() -> None:
 
 
 def test_open_actuator_layout_with_non_leading_counter() -> None:
-    db = load_dbc(VENDOR / "open_actuator.dbc")
+    db = load_vendor("open_actuator.dbc")
     codec = Codec(db.get_message_by_name("ControlCmd"))
     profile = E2EProfile.from_codec(codec)
     assert profile.counter.length == 4 and profile.crc.byte_index() == 0

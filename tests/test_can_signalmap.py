@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import can
 import pytest
@@ -12,8 +11,9 @@ from exo_rt.can.codec import SignalRangeError
 from exo_rt.can.dbcload import REFERENCE_DBC, load_dbc
 from exo_rt.can.signalmap import MapDecoder, SignalMap, SignalMapError, eval_id_template
 
-VENDOR = Path(__file__).resolve().parents[2] / "shared" / "dbc-vendor"
-ODRIVE = load_dbc(VENDOR / "odrive-cansimple-0.5.6.dbc")
+from vendor_dbc import load_vendor
+
+ODRIVE_DBC = "odrive-cansimple-0.5.6.dbc"  # read by the tests that use it (skip without ../shared)
 JOINTS = ("torso", "hip_l", "knee_l", "ankle_l", "hip_r", "knee_r", "ankle_r")
 LINKS = ("torso", "thigh_l", "shank_l", "foot_l", "thigh_r", "shank_r", "foot_r")
 TWO_PI = 2 * math.pi
@@ -30,7 +30,7 @@ def _odrive_map(node_ids: dict[str, int]) -> SignalMap:
         }
         for j, n in node_ids.items()
     }
-    return SignalMap.from_dict({"joints": joints}, ODRIVE)
+    return SignalMap.from_dict({"joints": joints}, load_vendor(ODRIVE_DBC))
 
 
 @pytest.mark.parametrize("layout", ["fd", "classic"])
@@ -81,14 +81,14 @@ def test_odrive_torque_via_map_on_virtual_bus_two_nodes() -> None:
             node, cmd = msg.arbitration_id >> 5, msg.arbitration_id & 0x1F
             assert cmd == 0x0E
             # the drive side decodes with cantools itself, independent of our codec
-            got[node] = ODRIVE.get_message_by_frame_id(0x0E).decode(msg.data)["Input_Torque"]
+            got[node] = load_vendor(ODRIVE_DBC).get_message_by_frame_id(0x0E).decode(msg.data)["Input_Torque"]
     assert got == {3: 1.25, 12: -7.5}
 
 
 def test_odrive_encoder_estimates_decode_to_rad() -> None:
     smap = _odrive_map({"hip_l": 1, "hip_r": 5})
     dec = MapDecoder(smap, ("position", "velocity"))
-    msg5 = ODRIVE.get_message_by_frame_id(5 << 5 | 0x09)
+    msg5 = load_vendor(ODRIVE_DBC).get_message_by_frame_id(5 << 5 | 0x09)
     with can.Bus(interface="virtual", channel="odrive-enc") as drive, \
             can.Bus(interface="virtual", channel="odrive-enc") as ctrl:
         drive.send(can.Message(arbitration_id=msg5.frame_id, is_extended_id=False,

@@ -10,8 +10,9 @@ import pytest
 
 from exo_rt.can.dbcload import REFERENCE_DBC, DbcError, load_dbc, message_bus, reference_dbc, validate
 
+from vendor_dbc import load_vendor
+
 ROOT = Path(__file__).resolve().parents[1]
-VENDOR = ROOT.parent / "shared" / "dbc-vendor"
 
 
 def _gen():
@@ -74,5 +75,5 @@ def test_loader_errors_name_the_file(tmp_path: Path) -> None:
 
 
 def test_validate_flags_vendor_value_table_outside_range() -> None:
-    problems = validate(load_dbc(VENDOR / "open_actuator.dbc"))
+    problems = validate(load_vendor("open_actuator.dbc"))
     assert problems == ["message ControlCmd (0xfa) signal TargetMode: value table entries [4] outside [0|3]"]

@@ -15,9 +15,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from exo_rt.bench.tomlwrite import dumps
-from exo_rt.bench.transport import Transport
+import tomli_w
 
+from exo_rt.bench.transport import Transport
 from exo_rt.resources import data_dir
 
 CONFIGS = data_dir() / "configs"
@@ -93,7 +93,7 @@ def write_run_configs(out: Path, t: Transport, seed: int, state_hz: int, can_log
     ddoc = daemon_doc(base, daemon_base.parent, t, None, state_hz)
     pdoc = plant_doc(_load(plant_base), t, seed)
     dpath, ppath = out / "daemon.toml", out / "plant.toml"
-    dpath.write_text(f"# written by exo-rt bench from {daemon_base}\n" + dumps(ddoc))
-    ppath.write_text(f"# written by exo-rt bench from {plant_base}\n" + dumps(pdoc))
+    dpath.write_text(f"# written by exo-rt bench from {daemon_base}\n" + tomli_w.dumps(ddoc))
+    ppath.write_text(f"# written by exo-rt bench from {plant_base}\n" + tomli_w.dumps(pdoc))
     law = str(ddoc.get("controller", {}).get("law", "ls_safeguarded"))
     return RunConfigs(dpath, ppath, str(ddoc.get("device_id", "exo7")), law, can_log)

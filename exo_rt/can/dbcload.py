@@ -12,10 +12,12 @@ from pathlib import Path
 import cantools
 from cantools.database.can import Database, Message
 
+from exo_rt.resources import dbc_dir
+
 __all__ = ["DbcError", "REFERENCE_DBC", "cycle_time_ms", "load_dbc", "message_bus", "reference_dbc",
            "validate"]
 
-_DBC_DIR = Path(__file__).resolve().parents[1] / "data" / "dbc"
+_DBC_DIR = dbc_dir()
 REFERENCE_DBC = {"fd": _DBC_DIR / "exo7_fd.dbc", "classic": _DBC_DIR / "exo7_classic.dbc"}
 
 

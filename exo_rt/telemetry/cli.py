@@ -101,10 +101,22 @@ def build_parser() -> argparse.ArgumentParser:
     _add_zenoh_args(p)
     p.add_argument("--timeout", type=_positive(float), default=2.0)
 
-    from dashboards.cli import add_subcommands  # serve (browser) and foxglove (bridge)
-
-    add_subcommands(sub, _add_zenoh_args, _positive)
+    for plugin in plugins():  # serve (browser) and foxglove (bridge), from the dashboards package
+        plugin.add_subcommands(sub, _add_zenoh_args, _positive)
     return parser
+
+
+PLUGIN_GROUP = "exo_rt.telemetry_commands"
+
+
+def plugins() -> list[Any]:
+    """Modules that add subcommands, found through the ``exo_rt.telemetry_commands`` entry points
+    (pyproject.toml), so the telemetry package never imports the dashboards that depend on it.
+    Each has ``COMMANDS``, ``add_subcommands(sub, add_zenoh_args, positive)`` and
+    ``run(args, settings, stop)``."""
+    from importlib.metadata import entry_points
+
+    return [ep.load() for ep in sorted(entry_points(group=PLUGIN_GROUP), key=lambda e: e.name)]
 
 
 def run_echo(args: argparse.Namespace) -> int:
@@ -199,10 +211,9 @@ def main(argv: list[str] | None = None) -> int:
             from .plot import run_plot
 
             return run_plot(args)
-        if args.command in ("serve", "foxglove"):
-            from dashboards.cli import run
-
-            return run(args, settings_from_args(args), StopFlag())
+        for plugin in plugins():
+            if args.command in plugin.COMMANDS:
+                return int(plugin.run(args, settings_from_args(args), StopFlag()))
     except (ZenohConfigError, ValueError, FileNotFoundError, OSError) as exc:
         print(f"exo-telemetry {args.command}: error: {exc}", file=sys.stderr)
         return 2
