@@ -1,0 +1,170 @@
+"""The emulator's clock: what wakes it up (frames, its own deadlines) and when it steps.
+
+``Inbox`` hands over the frames of all ports in their arrival order; ``serve`` is the loop around
+``Emulator.on_frame`` / ``Emulator.step``: one thread that sleeps in ``select`` (or a queue) until
+the next frame or the next deadline, never busy-waiting (it runs at SCHED_FIFO).
+"""
+
+from __future__ import annotations
+
+import collections
+import gc
+import queue
+import select
+import threading
+import time
+from typing import TYPE_CHECKING, Callable, Sequence
+
+import can
+
+from exo_rt.can.bus import CanPort
+
+if TYPE_CHECKING:
+    from .runner import Emulator
+
+__all__ = ["Inbox", "serve"]
+
+MAX_WAIT_S = 0.05  # wake at least this often: a stop request is seen within it
+
+
+class Inbox:
+    """Frames of all ports, each port's in its arrival order, tagged with the port index.
+
+    With file descriptors (udp_multicast, socketcan) one thread selects on all of them: two
+    receive threads would hand SYNC copies of different buses over out of order and fight the
+    main thread for the GIL. Ports without a descriptor (``virtual``) get a receive thread each.
+    """
+
+    def __init__(self, ports: Sequence[CanPort]) -> None:
+        self.ports = list(ports)
+        self._ready: collections.deque[tuple[int, can.Message]] = collections.deque()
+        self._fds = _filenos(self.ports)
+        self._q: queue.SimpleQueue[tuple[int, can.Message]] | None = None
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        if self._fds is None and len(self.ports) > 1:
+            self._q = queue.SimpleQueue()
+            for i, p in enumerate(self.ports):
+                th = threading.Thread(target=self._pump, args=(i, p), daemon=True, name=f"rx-{p.config.name}")
+                th.start()
+                self._threads.append(th)
+
+    def _pump(self, i: int, port: CanPort) -> None:
+        assert self._q is not None
+        while not self._stop.is_set():
+            msg = port.recv(0.05)
+            if msg is not None:
+                self._q.put((i, msg))
+
+    def get(self, timeout: float) -> tuple[int, can.Message] | None:
+        if self._ready:
+            return self._ready.popleft()
+        if self._fds is not None:
+            return self._select(timeout)
+        if self._q is None:
+            msg = self.ports[0].recv(timeout)
+            return None if msg is None else (0, msg)
+        try:
+            return self._q.get(timeout=timeout) if timeout > 0 else self._q.get_nowait()
+        except queue.Empty:
+            return None
+
+    def _select(self, timeout: float) -> tuple[int, can.Message] | None:
+        assert self._fds is not None
+        try:
+            ready, _, _ = select.select(self._fds, (), (), max(timeout, 0.0))
+        except (OSError, ValueError):  # a port closed under us: nothing to read
+            return None
+        batch = [(self._fds.index(fd), msg) for fd in ready for msg in self.ports[self._fds.index(fd)].drain()]
+        if len(ready) > 1:
+            # the kernel's receive stamps restore the arrival order across buses: a backlog must
+            # not hand over one bus's SYNCs k, k+1, ... before the other bus's SYNC k
+            batch.sort(key=_stamp)
+        self._ready.extend(batch)
+        return self._ready.popleft() if self._ready else None
+
+    def close(self) -> None:
+        self._stop.set()
+        for th in self._threads:
+            th.join(timeout=1.0)
+
+
+def _stamp(item: tuple[int, can.Message]) -> float:
+    return item[1].timestamp
+
+
+def _filenos(ports: Sequence[CanPort]) -> list[int] | None:
+    fds = []
+    for p in ports:
+        try:
+            fd = p.bus.fileno()
+        except (NotImplementedError, AttributeError, OSError):
+            return None
+        if not isinstance(fd, int) or fd < 0:
+            return None
+        fds.append(fd)
+    return fds
+
+
+def serve(emu: "Emulator", on_step: Callable[[], None] | None = None) -> None:
+    """Serve the bus until ``emu.stop_requested`` or ``max_steps``; sleeps to deadlines.
+
+    Lockstep: a step per SYNC cycle (``Emulator.on_frame``); no SYNC for
+    ``free_run_after_periods`` periods: a step per period on the own clock (absolute deadlines),
+    so a dead controller still means a moving robot whose drive watchdogs expire and whose nodes
+    keep sending heartbeats; a SYNC switches back at once.
+    """
+    inbox = Inbox(emu.ports)
+    gc.collect()
+    gc.freeze()  # the model and plant are long-lived: later collections skip them (no ms pauses)
+    cfg = emu.cfg
+    dt = emu.dt
+    tx = emu.tx
+    sync = emu.sync
+    wait_sync = cfg.free_run_after_periods * dt
+    stream = cfg.sensor_mode == "stream"
+    stream_dt = 1.0 / cfg.stream_hz
+    now = time.monotonic()
+    next_free = now + wait_sync
+    next_stream = now + stream_dt
+    max_steps = cfg.max_steps
+    try:
+        while not emu.stop_requested and not (max_steps and emu.k >= max_steps):
+            now = time.monotonic()
+            deadline = next_free
+            due = tx.next_delayed()
+            if due is not None and due < deadline:
+                deadline = due
+            if stream and next_stream < deadline:
+                deadline = next_stream
+            due = sync.deadline()
+            if due is not None and due < deadline:
+                deadline = due
+            got = inbox.get(min(max(deadline - now, 0.0), MAX_WAIT_S))
+            stepped = False
+            if got is not None:
+                stepped = emu.on_frame(got[1], got[0])
+            now = time.monotonic()
+            if not stepped:
+                stepped = sync.overdue(now)
+            if stepped:
+                next_free = now + wait_sync
+            elif now >= next_free:
+                emu.free_running = True
+                sync.accept_any = True
+                emu.step(None)
+                stepped = True
+                next_free += dt
+                if next_free < now - 5 * dt:
+                    next_free = now + dt  # fell far behind (suspended?): no catch-up burst
+            if tx.next_delayed() is not None:
+                tx.release_delayed(now)
+            if stream and now >= next_stream:
+                tx.send_stream(emu.k)
+                next_stream += stream_dt
+                if next_stream < now - 5 * stream_dt:
+                    next_stream = now + stream_dt
+            if stepped and on_step is not None:
+                on_step()
+    finally:
+        inbox.close()
