@@ -130,6 +130,9 @@ class LuMengLaw(AdaptiveLaw):
             self._estimate_unusable()
             d["cond_M_hat"] = float("inf")
             return self.out
+        if not inp.fresh:
+            # A stale or incomplete sample: τ from p̂_k, the adaptation is not stepped on it.
+            return self.out
         n_p = self.adaptation.n_p
         self._rhs_W[...] = self._regressor(inp)  # W alone: Y0 is not used here
         np.multiply(self._kc, self.out.e, out=self._rhs_e)

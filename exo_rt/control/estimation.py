@@ -103,10 +103,13 @@ class StateEstimator:
         self.a.fill(0.0)
         self._started = False
 
-    def step(self, q: FloatArray, v: FloatArray | None) -> tuple[FloatArray, FloatArray]:
-        """One encoder sample (q, drive q̇ or None) → (filtered q̇, filtered q̈)."""
+    def step(self, q: FloatArray, v: FloatArray | None,
+             elapsed_periods: int = 1) -> tuple[FloatArray, FloatArray]:
+        """One encoder sample (q, drive q̇ or None) → (filtered q̇, filtered q̈).
+        elapsed_periods: periods since the previous sample (differences divide by that time, the
+        filter advances over it with the sample held)."""
         if self.settings.mode == "difference":
-            return self._difference(q, v)
+            return self._difference(q, v, elapsed_periods)
         b = self._bank
         if self.settings.use_drive_velocity:
             if v is None:
@@ -114,7 +117,7 @@ class StateEstimator:
             self._u[:] = v
         elif self._started:
             np.subtract(q, self._q_prev, out=self._u)
-            self._u *= 1.0 / self.dt
+            self._u *= 1.0 / (self.dt * elapsed_periods)
         else:
             self._u.fill(0.0)
         self._q_prev[:] = q
@@ -123,13 +126,17 @@ class StateEstimator:
             b.x[:] = self._u
             b.xd.fill(0.0)
             self._started = True
-        b.advance(self._u)
+            b.advance(self._u)
+        else:
+            b.advance_periods(self._u, elapsed_periods)
         self.v[:] = b.x
         self.a[:] = b.xd
         return self.v, self.a
 
-    def _difference(self, q: FloatArray, v: FloatArray | None) -> tuple[FloatArray, FloatArray]:
-        """Mode "difference": q̇ as measured (or differenced from q), q̈ its backward difference."""
+    def _difference(self, q: FloatArray, v: FloatArray | None,
+                    k: int = 1) -> tuple[FloatArray, FloatArray]:
+        """Mode "difference": q̇ as measured (or differenced from q), q̈ its backward difference
+        over the k periods since the previous sample."""
         u = self._u
         if self.settings.use_drive_velocity:
             if v is None:
@@ -137,21 +144,22 @@ class StateEstimator:
             # q̈ straight from the measured q̇ (q_prev is only read when differencing q).
             if self._started:
                 np.subtract(v, self.v, out=self.a)
-                self.a *= self._inv_dt
+                self.a *= self._inv_dt if k == 1 else self._inv_dt / k
             else:
                 self.a.fill(0.0)
                 self._started = True
             self.v[:] = v
             return self.v, self.a
+        inv = 1.0 / (self.dt * k)
         if self._started:
             np.subtract(q, self._q_prev, out=u)
-            u *= 1.0 / self.dt
+            u *= inv
         else:
             u.fill(0.0)
         self._q_prev[:] = q
         if self._started:
             np.subtract(u, self.v, out=self.a)
-            self.a *= 1.0 / self.dt
+            self.a *= inv
         else:
             self.a.fill(0.0)
             self._started = True
@@ -230,15 +238,21 @@ class UserMotionFilter:
         self._started = False
 
     def step(self, q0: FloatArray, v0: FloatArray, a0: FloatArray,
-             out: FloatArray | None = None) -> tuple[FloatArray, FloatArray, FloatArray]:
+             out: FloatArray | None = None,
+             elapsed_periods: int = 1) -> tuple[FloatArray, FloatArray, FloatArray]:
         """out: an optional C-contiguous (3, n) array for [q0; q̇0; q̈0] (the returned rows are
-        then its rows), so a caller keeping them as one block needs no copies."""
+        then its rows), so a caller keeping them as one block needs no copies.
+        elapsed_periods: periods since the previous sample; the prediction runs over all of
+        them (F applied that many times) before the correction."""
         z = self._z
         z[0] = q0
         z[1] = v0
         z[2] = a0
         if self._started:
             _dot(self._F, self._x, out=self._xp)
+            for _ in range(elapsed_periods - 1):
+                np.copyto(self._y, self._xp)
+                _dot(self._F, self._y, out=self._xp)
             np.subtract(z, self._xp, out=z)          # innovation
             _dot(self._K, z, out=self._x)
             self._x += self._xp

@@ -104,6 +104,12 @@ class SecondOrderBank:
         for st in self._states:  # both: views of the idle one may still be read (RegressorFilter)
             st.fill(0.0)
 
+    def advance_periods(self, u: FloatArray, periods: int) -> None:
+        """`periods` advances with u held: the exact (ZOH) transition over periods·dt, as the
+        product of one-period transitions (so periods = 1 is `advance` itself)."""
+        for _ in range(periods):
+            self.advance(u)
+
     def advance(self, u: FloatArray) -> None:
         nxt = 1 - self._cur
         new, tmp = self._pairs[nxt], self._tmp

@@ -35,6 +35,7 @@ class DesiredImpedance:
         self._t_k, self._t_c = self._t
         self._user = np.zeros((3, n))
         self._qd = np.zeros((3, n))
+        self._f_prev = np.zeros(n)  # f held over the last period (late samples: `catch_up`)
 
     @property
     def delta(self) -> FloatArray:
@@ -55,6 +56,7 @@ class DesiredImpedance:
         decays to the user with the desired impedance itself (eq. 5)."""
         self._bank.reset()
         self._dd = self._bank.rows[2]
+        self._f_prev.fill(0.0)
         if delta0 is not None:
             self._bank.x[:] = delta0
         if delta_d0 is not None:
@@ -83,4 +85,12 @@ class DesiredImpedance:
         dd *= self._inv_md
         self._dd = dd
         np.add(user, b.block, out=out)  # q_d = q0 + δ, q̇_d = q̇0 + δ̇, q̈_d = q̈0 + δ̈
+        self._f_prev[...] = f
         b.advance(f)
+
+    def catch_up(self, periods: int) -> None:
+        """Advance δ, δ̇ by `periods` more control periods with the last f held: called before a
+        sample that arrives elapsed_periods = periods + 1 periods after the previous one, so the
+        state is the exact solution of eq. 5 over the whole elapsed time."""
+        if periods > 0:
+            self._bank.advance_periods(self._f_prev, periods)

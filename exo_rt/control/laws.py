@@ -105,6 +105,9 @@ class _ImpedanceLaw:
                 check_input(inp, self.n, self.m, f"{type(self).__name__}.step(t={inp.t})")
         else:
             self._stage(inp)
+        k = inp.elapsed_periods
+        if k != 1:
+            self.generator.catch_up(_periods(k, type(self).__name__) - 1)
         self.generator.step_block(self._user, self._xf, self._qd)
         np.subtract(self._qv, self._qdvd, out=self._ee)
         np.subtract(self._qv, self._q0v0, out=self._e0)
@@ -191,6 +194,13 @@ class _ImpedanceLaw:
 
 
 _INPUT_FIELDS = ("q", "v", "a", "q0", "v0", "a0", "f")
+
+
+def _periods(k: Any, where: str) -> int:
+    """elapsed_periods as an int >= 1 (ValueError naming the caller otherwise)."""
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
+        raise ValueError(f"{where}: elapsed_periods must be an int >= 1, got {k!r}")
+    return int(k)
 
 
 def _load_vector(robot: Any, p: Any, where: str) -> FloatArray | None:
@@ -407,6 +417,9 @@ class AdaptiveLaw(_ImpedanceLaw):
             return self.out
         self._control(inp)
         ad = self.adaptation
+        if not inp.fresh:
+            # A stale or incomplete sample: τ from p̂_k, but nothing is learnt from it.
+            return self.out
         ad.step(self.out.eps, self._regressor(inp), hold=inp.adapt_hold)
         self.out.p_hat[...] = ad.p_hat
         d = self._diag
@@ -418,56 +431,10 @@ class AdaptiveLaw(_ImpedanceLaw):
         return self.out
 
 
-_LAW_NAMES = ("proposed", "common", "ls_paper", "ls_safeguarded", "lu_meng", "fixed_load",
-              "no_control")
-
-
-def _coerce(value: Any, cls: type, key: str) -> Any:
-    if value is None or isinstance(value, cls):
-        return value
-    if isinstance(value, dict):
-        try:
-            return cls(**value)
-        except TypeError as exc:
-            raise ValueError(f"make_law: settings[{key!r}]: {exc}") from None
-    raise ValueError(f"make_law: settings[{key!r}] must be a {cls.__name__} or a dict, "
-                     f"got {type(value).__name__}")
-
-
-def make_law(name: str, robot: Any, dt: float, **settings: Any) -> Any:
-    """Build a law by name: proposed, common, ls_paper, ls_safeguarded, lu_meng, fixed_load,
-    no_control.
-
-    settings: impedance (ImpedanceParams or dict), adaptation (AdaptationSettings or dict; its
-    mode is set by the name for ls_*), p (model load for proposed/common, the fixed wrong load for
-    fixed_load, default the paper's p̂(0)), gamma (Lu-Meng gain), check_inputs (bool).
-    """
-    from exo_rt.control.baselines import LuMengLaw  # baselines build on this module
-
-    allowed = {"impedance", "adaptation", "p", "gamma", "check_inputs"}
-    unknown = sorted(set(settings) - allowed)
-    if unknown:
-        raise ValueError(f"make_law({name!r}): unknown settings {unknown}; allowed {sorted(allowed)}")
-    if name not in _LAW_NAMES:
-        raise ValueError(f"make_law: unknown law {name!r}; choose one of {list(_LAW_NAMES)}")
-    imp = _coerce(settings.get("impedance"), ImpedanceParams, "impedance")
-    adapt = _coerce(settings.get("adaptation"), AdaptationSettings, "adaptation")
-    check = bool(settings.get("check_inputs", True))
-    p = settings.get("p")
-    if name == "proposed":
-        return ProposedLaw(robot, dt, imp, p, check)
-    if name == "common":
-        return CommonLaw(robot, dt, imp, p, check)
-    if name == "no_control":
-        return NoControl(robot, dt, imp, check)
-    if name == "fixed_load":
-        wrong = p if p is not None else (adapt or AdaptationSettings()).p_hat0
-        return FixedLoadLaw(robot, dt, np.asarray(wrong, dtype=np.float64), imp, check)
-    if name in ("ls_paper", "ls_safeguarded"):
-        mode = "paper" if name == "ls_paper" else "safeguarded"
-        base = adapt or AdaptationSettings()
-        fields = {k: getattr(base, k) for k in base.__dataclass_fields__}
-        fields["mode"] = mode
-        return AdaptiveLaw(robot, dt, imp, AdaptationSettings(**fields), check)
-    kwargs = {} if settings.get("gamma") is None else {"gamma": settings["gamma"]}
-    return LuMengLaw(robot, dt, imp, adapt, check_inputs=check, **kwargs)
+def __getattr__(name: str) -> Any:
+    # make_law moved to exo_rt.control.registry (issue 13: laws <-> baselines import cycle);
+    # the old spelling stays importable, resolved lazily so this module imports no baseline.
+    if name == "make_law":
+        from exo_rt.control.registry import make_law
+        return make_law
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

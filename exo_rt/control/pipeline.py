@@ -153,28 +153,45 @@ class ControlPipeline:
         self.reset(u0)
         self.law.arm_from(meas.q, meas.v, meas.q0, meas.v0)
 
-    def _advance_applied(self) -> FloatArray:
-        """Push the period that just ended (setpoints = limiter.applied) and return the mean
-        setpoint/drive output `delay_samples` periods before it (AppliedTorqueSettings)."""
+    def _advance_applied(self, periods: int = 1) -> FloatArray:
+        """Push the period(s) that just ended (setpoints = limiter.applied, held over all
+        `periods` of them) and return the mean setpoint/drive output `delay_samples` periods
+        before the last one (AppliedTorqueSettings)."""
         u = self.limiter.applied
         y = self._ytmp
-        if self.applied_torque.drive_lag:
-            np.subtract(self._drive_y, u, out=y)           # y0 − u
-            row = self._u_hist[self._u_pos]
-            np.multiply(y, self._lag_mean, out=row)
-            row += u                                      # mean over the period
-            y *= self._lag_keep
-            np.add(u, y, out=self._drive_y)               # state at the period's end
-        else:
-            self._u_hist[self._u_pos] = u
         k = self._u_hist.shape[0]
-        self._u_pos = (self._u_pos + 1) % k
+        for _ in range(periods):
+            if self.applied_torque.drive_lag:
+                np.subtract(self._drive_y, u, out=y)           # y0 − u
+                row = self._u_hist[self._u_pos]
+                np.multiply(y, self._lag_mean, out=row)
+                row += u                                      # mean over the period
+                y *= self._lag_keep
+                np.add(u, y, out=self._drive_y)               # state at the period's end
+            else:
+                self._u_hist[self._u_pos] = u
+            self._u_pos = (self._u_pos + 1) % k
         return self._u_hist[self._u_pos]                  # the oldest: delay_samples before
 
-    def step(self, meas: MeasurementLike) -> PipelineOutput:
-        """One control period for the sample `meas` (module docstring)."""
+    def step(self, meas: MeasurementLike, elapsed_periods: int = 1,
+             fresh: bool = True) -> PipelineOutput:
+        """One control period for the sample `meas` (module docstring).
+
+        elapsed_periods (>= 1): control periods since the previous sample (late feedback: > 1).
+        The impedance model (eq. 5, exact discretisation over elapsed_periods·dt with the last f
+        held), the estimators and the applied-torque drive model integrate over that time; the
+        limiter's rate limit stays per call (the conservative side: the drives held the last
+        setpoint meanwhile).
+        fresh: False for a stale or incomplete sample: τ is still computed (with the held p̂),
+        but the adaptation is not stepped on it (p̂, covariance and its filters untouched).
+        """
+        k = elapsed_periods
+        if k.__class__ is not int or k < 1:
+            k = _periods(k)
         inp, o = self._inp, self.out
-        v_est, a_est = self.estimator.step(meas.q, meas.v)
+        inp.elapsed_periods = k
+        inp.fresh = bool(fresh)
+        v_est, a_est = self.estimator.step(meas.q, meas.v, k)
         inp.t = float(meas.t)
         inp.q[...] = meas.q
         inp.v[...] = v_est
@@ -184,12 +201,12 @@ class ControlPipeline:
             inp.v0[...] = meas.v0
             inp.a0[...] = meas.a0
         else:
-            self.user_filter.step(meas.q0, meas.v0, meas.a0, out=self._user)
+            self.user_filter.step(meas.q0, meas.v0, meas.a0, self._user, k)
         inp.f[...] = meas.f
         r = self._arms.compute(inp.q, self._r)
         # The limiter still holds the setpoints applied over the period that just ended (after
         # reset: u0, what the actuators were started at).
-        np.multiply(r, self._advance_applied(), out=inp.tau_applied)  # τ = r(q) u
+        np.multiply(r, self._advance_applied(k), out=inp.tau_applied)  # τ = r(q) u
         # The previous command's flags (a few Python bools beat a numpy reduction).
         inp.adapt_hold = True in self.limiter.flags.saturated.tolist()
         ctrl = self.law.step(inp)
@@ -205,3 +222,10 @@ class ControlPipeline:
         o.tau = tau
         o.control = ctrl
         return o
+
+
+def _periods(k: Any) -> int:
+    """elapsed_periods as an int >= 1 (ValueError otherwise; numpy integers accepted)."""
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
+        raise ValueError(f"ControlPipeline.step: elapsed_periods must be an int >= 1, got {k!r}")
+    return int(k)

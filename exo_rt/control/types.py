@@ -75,6 +75,12 @@ class ControlInput:
     adapt_hold: True when the last command was clamped (saturated, rate-limited or pushed by a
       joint wall): the plant then did not receive what the law assumed, so an adaptive law keeps
       its estimate for this sample (filled by ControlPipeline from the limiter's flags).
+    elapsed_periods: control periods since the previous sample (>= 1; late feedback: > 1). The
+      impedance generator (eq. 5) integrates over that whole time (exact discretisation, the
+      previous f held). Filled by ControlPipeline from its `step` argument.
+    fresh: False when the sample is stale or incomplete (feedback missing for some joints): the
+      law still computes τ, but no adaptation is stepped on it (p̂ held, covariance and
+      adaptation filters untouched).
     """
 
     t: float
@@ -87,6 +93,8 @@ class ControlInput:
     f: FloatArray
     tau_applied: FloatArray | None = None
     adapt_hold: bool = False
+    elapsed_periods: int = 1
+    fresh: bool = True
 
     @classmethod
     def zeros(cls, n: int, m: int | None = None) -> "ControlInput":
