@@ -185,11 +185,13 @@ class Daemon:
         return self.exit_code
 
     def _loop(self, notifier: Any) -> None:
+        from exo_rt.loop import systemd
+
         cfg = self.cfg
         hw, clock, stats, lc = self.hw, self.clock, self.stats, self.lifecycle
         period = cfg.loop.period_ns
         collect_ns = int(period * cfg.loop.collect_fraction)
-        wd_every = notifier.watchdog_every(cfg.loop.rate_hz) or cfg.loop.watchdog_every
+        pacer = systemd.WatchdogPacer(notifier.watchdog_every(cfg.loop.rate_hz) or cfg.loop.watchdog_every)
         state_every = hw.state_every
         tel = self.telemetry
         stop_after = -1
@@ -218,8 +220,8 @@ class Daemon:
             if k % state_every == 0:
                 hw.write_state(int(act.state), self.lifecycle.fault.bus_code,
                                0x7F if act.drive_enable else 0)
-            if k % wd_every == 0:
-                notifier.watchdog()
+            if pacer.due(k):  # not k % every: an overrun skips cycle numbers, and the feed with them
+                notifier.watchdog(k)
             if act.state is State.WAITING and k % 1000 == 500:
                 log.info("waiting for nodes %s (frames this cycle %d)",
                          hw.silent_node_ids(k, cfg.lifecycle.heartbeat_timeout_cycles), meas.frames)

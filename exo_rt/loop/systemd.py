@@ -29,7 +29,7 @@ import sys
 from dataclasses import dataclass
 
 __all__ = ["Notifier", "NotifyError", "parse_notify_address", "parse_watchdog", "setup_logging",
-           "watchdog_cycles", "JournalFormatter"]
+           "watchdog_cycles", "JournalFormatter", "WatchdogPacer"]
 
 log = logging.getLogger("exo_rt.loop.systemd")
 
@@ -74,6 +74,25 @@ def parse_watchdog(usec: str | None, pid: str | None, own_pid: int) -> float | N
         if target != own_pid:
             return None
     return micros / 1e6
+
+
+class WatchdogPacer:
+    """Which cycles feed the watchdog: the first cycle at least ``every`` cycle numbers after the
+    last feed (0: never). Cycle numbers count the loop's periods on the wall clock, and an
+    overrun skips numbers: ``k % every == 0`` skips the feed with them (measured: a lockstep loop
+    waiting 3 periods a cycle fed every 300 periods instead of 100, past WatchdogSec)."""
+
+    def __init__(self, every: int) -> None:
+        if every < 0:
+            raise NotifyError(f"watchdog pacing: every must be >= 0 cycles, got {every}")
+        self.every = every
+        self.last = -1
+
+    def due(self, k: int) -> bool:
+        if self.every == 0 or (self.last >= 0 and k - self.last < self.every):
+            return False
+        self.last = k
+        return True
 
 
 def watchdog_cycles(interval_s: float | None, cycle_hz: float, margin: float = 0.5) -> int:
@@ -159,8 +178,11 @@ class Notifier:
         msg = "READY=1" if status is None else f"READY=1\nSTATUS={_one_line(status)}"
         return self.notify(msg)
 
-    def watchdog(self) -> bool:
-        return self.notify("WATCHDOG=1")
+    def watchdog(self, cycle: int | None = None) -> bool:
+        """Feed the watchdog; ``cycle`` rides along as ``X_CYCLE=`` (sd_notify(3): the state may
+        carry any assignment, systemd acts on the well-known ones), so a listener can tell which
+        loop cycle fed it."""
+        return self.notify("WATCHDOG=1" if cycle is None else f"WATCHDOG=1\nX_CYCLE={int(cycle)}")
 
     def status(self, text: str) -> bool:
         """Free-form status shown by ``systemctl status`` (one line)."""
