@@ -21,7 +21,7 @@ from exo_rt.can.busload import BusBudget, BusLoad, BusLoadError, check_budget, p
 __all__ = [
     "ConfigError", "DaemonConfig", "LoopSettings", "LifecycleSettings", "ControllerSettings",
     "EstimationSettings", "LimitSettings", "SafeStateSettings", "BusEntry", "load_config",
-    "parse_config",
+    "parse_config", "parse_control_sections",
 ]
 
 TOP_KEYS = ("device_id", "loop", "model", "can", "bus", "lifecycle", "controller", "estimation",
@@ -257,6 +257,17 @@ def parse_config(doc: Mapping[str, Any], base: Path, path: Path = Path("<config>
                         estimation, limits, safe, telemetry, dict(rt), recording, loads)
 
 
+def parse_control_sections(doc: Mapping[str, Any], robot: Any, rate_hz: float
+                           ) -> tuple[ControllerSettings, EstimationSettings, LimitSettings]:
+    """[controller], [estimation] and [limits] of a config document with the same checks and
+    messages as parse_config (the tuning sweep varies only these over one validated config)."""
+    top = _T(doc, "", TOP_KEYS)
+    return (_controller(top.sub("controller", tuple(ControllerSettings.__dataclass_fields__)),
+                        robot, rate_hz),
+            _estimation(top.sub("estimation", tuple(EstimationSettings.__dataclass_fields__)), rate_hz),
+            _limits(top.sub("limits", tuple(LimitSettings.__dataclass_fields__)), robot, rate_hz))
+
+
 def _loop(t: _T) -> LoopSettings:
     rate = t.num("rate_hz", 1000.0, lo=0.0, hi=4000.0, lo_open=True)
     # > 1 only for an emulated plant that steps once per SYNC (bench lockstep): the loop then
@@ -392,8 +403,16 @@ def _controller(t: _T, robot: Any, rate_hz: float) -> ControllerSettings:
     law = t.str("law", "ls_safeguarded", choices=LAWS)
     q0 = t.str("q0_source", "imu", choices=Q0_SOURCES)
     imp = t.sub("impedance", ("Md", "Cd", "Kd")).d
-    adapt = dict(t.sub("adaptation", ("H0", "p_hat0", "k_c", "forgetting", "project",
-                                      "filter_form", "p_bound", "eps_bound")).d)
+    adapt_t = t.sub("adaptation", ("H0", "p_hat0", "k_c", "forgetting", "project", "filter",
+                                   "filter_form", "p_bound", "eps_bound"))
+    adapt = dict(adapt_t.d)
+    if "filter" in adapt:  # eqs. 34-35 a / (D² + λ1 D + λ2)
+        from exo_rt.control.filters import FilterParams
+
+        ft = adapt_t.sub("filter", ("a", "lambda1", "lambda2"))
+        d = FilterParams()
+        adapt["filter"] = FilterParams(*(ft.num(k, getattr(d, k), lo=0.0, lo_open=True)
+                                         for k in ("a", "lambda1", "lambda2")))
     p = t.d.get("p")
     if p is not None:
         if (not isinstance(p, list) or len(p) != robot.n_load_params
