@@ -53,6 +53,9 @@ def _run(argv: Sequence[str]) -> int:
         print(f"exo-plant: {e}", file=sys.stderr)
         return 2
     from .runner import build_emulator, install_stop_signals  # heavy imports after arg checks
+    from exo_rt.control.compiled import warm_up
+
+    warm_up()  # compile or load the numba kernels before READY (issue 12)
 
     try:
         emu = build_emulator(cfg, truth_path=a.truth)

@@ -325,7 +325,7 @@ def test_pipeline_equals_the_generic_actuator_and_limiter_calls(exo7) -> None:
 
     plant = Plant(exo7, PlantConfig(), seed=2)
     plant.reset(0.0)
-    pipe = ControlPipeline(exo7, make_law("ls_safeguarded", exo7, DT))
+    pipe = ControlPipeline(exo7, make_law("ls_safeguarded", exo7, DT), compiled=False)
     law = make_law("ls_safeguarded", exo7, DT)
     est, lim = StateEstimator(7, DT), CommandLimiter(exo7, DT)
     acts = exo7.actuators

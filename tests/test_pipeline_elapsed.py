@@ -32,8 +32,13 @@ def onedof():
     return load_onedof()
 
 
-def _pipe(robot, law="proposed", **kw):
-    return ControlPipeline(robot, make_law(law, robot, DT), **kw)
+@pytest.fixture(params=[False, True], ids=["generic", "compiled"])
+def compiled(request):
+    return request.param
+
+
+def _pipe(robot, law="proposed", compiled=False, **kw):
+    return ControlPipeline(robot, make_law(law, robot, DT), compiled=compiled, **kw)
 
 
 def _meas(n, t=0.0, q=0.0, v=0.0, f=0.0, q0=0.0, v0=0.0, a0=0.0) -> Measurement:
@@ -41,10 +46,10 @@ def _meas(n, t=0.0, q=0.0, v=0.0, f=0.0, q0=0.0, v0=0.0, a0=0.0) -> Measurement:
     return Measurement(t, full(q), full(v), full(f), full(q0), full(v0), full(a0))
 
 
-def test_elapsed_one_is_the_default_step_bit_for_bit(exo7):
+def test_elapsed_one_is_the_default_step_bit_for_bit(exo7, compiled):
     plant = Plant(exo7, PlantConfig(), seed=3)
     plant.reset(0.0)
-    a, b = _pipe(exo7, "ls_safeguarded"), _pipe(exo7, "ls_safeguarded")
+    a, b = _pipe(exo7, "ls_safeguarded", compiled=compiled), _pipe(exo7, "ls_safeguarded", compiled=compiled)
     u = np.zeros(7)
     for _ in range(40):
         plant.step(u, DT)
@@ -56,11 +61,11 @@ def test_elapsed_one_is_the_default_step_bit_for_bit(exo7):
         u = oa.u_applied.copy()
 
 
-def test_impedance_generator_integrates_eq5_over_the_elapsed_time(onedof):
+def test_impedance_generator_integrates_eq5_over_the_elapsed_time(onedof, compiled):
     """f constant, user at rest: after a sample k periods late, δ is Φ(k·dt) applied to the
     state; the pipeline that took it as one period is measurably off (positive control)."""
     k = 4
-    pipe, naive = _pipe(onedof), _pipe(onedof)
+    pipe, naive = _pipe(onedof, compiled=compiled), _pipe(onedof, compiled=compiled)
     law = pipe.law
     md, cd, kd = (float(x[0]) for x in law.impedance.vectors(1))
     f = 2.0
@@ -84,12 +89,12 @@ def test_impedance_generator_integrates_eq5_over_the_elapsed_time(onedof):
     assert abs(naive_out.control.q_d[0] - want[0]) > 1e-3 * abs(want[0])
 
 
-def test_difference_estimator_divides_by_the_elapsed_time(onedof):
+def test_difference_estimator_divides_by_the_elapsed_time(onedof, compiled):
     """q̇ ramps at c rad/s²: q̈ = Δq̇ / (k dt) is c for any k; taken as one period it is k·c."""
     c, k = 3.0, 5
     for use_v in (True, False):
         est = EstimatorSettings(mode="difference", use_drive_velocity=use_v)
-        pipe = _pipe(onedof, estimator=est)
+        pipe = _pipe(onedof, estimator=est, compiled=compiled)
         pipe.reset()
         if use_v:
             samples = [(0.0, 0.0), (k * DT, c * k * DT)]   # (t, v)
@@ -104,7 +109,7 @@ def test_difference_estimator_divides_by_the_elapsed_time(onedof):
                 out = pipe.step(_meas(1, t=t, q=0.5 * c * t * t), elapsed_periods=1 if i == 0 else k)
             assert out.inp.v[0] == pytest.approx(0.5 * c * (ts[2] + ts[1]), rel=1e-9)
             assert out.inp.a[0] == pytest.approx(c, rel=1e-6)
-        naive = _pipe(onedof, estimator=est)
+        naive = _pipe(onedof, estimator=est, compiled=compiled)
         naive.reset()
         naive.step(_meas(1))
         bad = naive.step(_meas(1, t=k * DT, v=c * k * DT) if use_v
@@ -113,10 +118,10 @@ def test_difference_estimator_divides_by_the_elapsed_time(onedof):
             assert bad.inp.a[0] == pytest.approx(k * c, rel=1e-9)
 
 
-def test_filter_estimator_advances_over_the_elapsed_time(onedof):
+def test_filter_estimator_advances_over_the_elapsed_time(onedof, compiled):
     """Mode "filter": a late sample held over k periods = k one-period steps with that sample."""
     est = EstimatorSettings(mode="filter")
-    late, steady = _pipe(onedof, estimator=est), _pipe(onedof, estimator=est)
+    late, steady = _pipe(onedof, estimator=est, compiled=compiled), _pipe(onedof, estimator=est, compiled=compiled)
     for p in (late, steady):
         p.reset()
         p.step(_meas(1, v=0.0))
@@ -127,18 +132,18 @@ def test_filter_estimator_advances_over_the_elapsed_time(onedof):
         out_steady = steady.step(m)
     np.testing.assert_allclose(out_late.inp.v, out_steady.inp.v, rtol=1e-12)
     np.testing.assert_allclose(out_late.inp.a, out_steady.inp.a, rtol=1e-12)
-    one = _pipe(onedof, estimator=est)
+    one = _pipe(onedof, estimator=est, compiled=compiled)
     one.reset()
     one.step(_meas(1, v=0.0))
     assert abs(one.step(m).inp.v[0] - out_late.inp.v[0]) > 1e-3
 
 
-def test_user_motion_filter_predicts_over_the_elapsed_time(onedof):
+def test_user_motion_filter_predicts_over_the_elapsed_time(onedof, compiled):
     """The constant-acceleration model is exact for a parabola: after converging, a sample k
     periods late (prediction over k periods) stays on the motion; taken as one period it
     does not."""
     um = UserMotionSettings(predict_samples=1)
-    late, naive = _pipe(onedof, user_motion=um), _pipe(onedof, user_motion=um)
+    late, naive = _pipe(onedof, user_motion=um, compiled=compiled), _pipe(onedof, user_motion=um, compiled=compiled)
     acc = 2.0
     motion = lambda t: (0.1 + 0.3 * t + 0.5 * acc * t * t, 0.3 + acc * t, acc)  # noqa: E731
     for p in (late, naive):
@@ -178,18 +183,28 @@ def test_applied_torque_model_advances_over_the_held_periods(exo7):
 
 
 @pytest.mark.parametrize("law", ["ls_safeguarded", "ls_paper", "lu_meng"])
-def test_stale_sample_never_steps_the_adaptation(exo7, law):
+def test_stale_sample_never_steps_the_adaptation(exo7, compiled, law):
     plant = Plant(exo7, PlantConfig(sensors=SensorConfig.ideal()), seed=0)
     plant.reset(0.0)
-    pipe = _pipe(exo7, law)
+    pipe = _pipe(exo7, law, compiled=compiled)
     u = np.zeros(7)
     for _ in range(30):
         plant.step(u, DT)
         u = pipe.step(plant.sense()).u_applied.copy()
     ad = pipe.law.adaptation
     flt = ad.filter
-    before = (ad.p_hat.copy(), getattr(ad, "P", np.zeros(1)).copy(),
-              np.array(flt._bank.state).copy())
+    if compiled:
+        from exo_rt.control.compiled import kernels as K
+
+        eng = pipe._engine
+
+        def state():  # the adaptation's whole compiled state: filters, p̂, H, P, memory, scalars
+            keys = (K.O_FX, K.O_FXD, K.O_PHAT, K.O_H, K.O_P, K.O_GOOD, K.O_INFO, K.O_SC)
+            return np.concatenate([eng.F[eng.I[k]:eng.I[k + 1]] for k in keys])
+    else:
+        def state():
+            return np.array(flt._bank.state)
+    before = (ad.p_hat.copy(), getattr(ad, "P", np.zeros(1)).copy(), state())
     plant.step(u, DT)
     m = plant.sense()
     out = pipe.step(m, fresh=False)
@@ -197,15 +212,15 @@ def test_stale_sample_never_steps_the_adaptation(exo7, law):
     assert np.array_equal(ad.p_hat, before[0])
     assert np.array_equal(out.control.p_hat, before[0])
     assert np.array_equal(getattr(ad, "P", np.zeros(1)), before[1])
-    assert np.array_equal(np.array(flt._bank.state), before[2])
+    assert np.array_equal(state(), before[2])   # filters (compiled: the whole adaptation state)
     # positive control: the same sample, fresh, moves the estimate
     pipe.step(m, fresh=True)
     assert not np.array_equal(ad.p_hat, before[0])
 
 
 @pytest.mark.parametrize("bad", [0, -2, 1.5, True, "2", None])
-def test_elapsed_periods_must_be_an_int_at_least_one(onedof, bad):
-    pipe = _pipe(onedof)
+def test_elapsed_periods_must_be_an_int_at_least_one(onedof, compiled, bad):
+    pipe = _pipe(onedof, compiled=compiled)
     pipe.reset()
     with pytest.raises(ValueError, match="elapsed_periods"):
         pipe.step(_meas(1), elapsed_periods=bad)

@@ -91,7 +91,8 @@ class ControlPipeline:
     def __init__(self, robot: Any, law: Any, estimator: EstimatorSettings | None = None,
                  limiter: LimiterSettings | None = None,
                  user_motion: UserMotionSettings | None = None,
-                 applied_torque: AppliedTorqueSettings | None = None):
+                 applied_torque: AppliedTorqueSettings | None = None,
+                 compiled: bool | None = None):
         dt = getattr(law, "dt", None)
         if not (isinstance(dt, float) and math.isfinite(dt) and dt > 0):
             raise ValueError(f"ControlPipeline: the law must have a finite dt > 0, got {dt!r}")
@@ -133,9 +134,37 @@ class ControlPipeline:
         self._nan = np.full(n, np.nan)
         self.out = PipelineOutput(0.0, self._u_desired, self.limiter.applied, np.zeros(n),
                                   ControlOutput.zeros(n), self._inp, self.limiter.flags)
+        self._engine: Any = None
+        self._use_compiled(compiled)
+
+    def _use_compiled(self, compiled: bool | None) -> None:
+        """compiled=None: the numba path (exo_rt.control.compiled) when it is enabled and
+        supports this law, else the generic numpy path; True: the numba path or ValueError;
+        False: the generic path (the reference). Compiles or loads the kernels here, never in
+        `step`."""
+        if compiled is False:
+            return
+        from exo_rt.control.compiled import enabled
+        if compiled is None and not enabled():
+            return
+        from exo_rt.control.compiled.engine import CompiledEngine, supports
+        if supports(self):
+            self._engine = CompiledEngine(self)
+            self.reset()
+        elif compiled:
+            raise ValueError(f"ControlPipeline(compiled=True): no compiled path for the law "
+                             f"{type(self.law).__name__} on robot {getattr(self.robot, 'name', '?')!r}")
+
+    @property
+    def compiled(self) -> bool:
+        """Whether `step` runs the compiled kernels (exo_rt.control.compiled)."""
+        return self._engine is not None
 
     def reset(self, u0: FloatArray | None = None) -> None:
         """Re-arm the estimator, the law (δ = 0, p̂ = p̂(0)) and the limiter (u_prev = u0)."""
+        if self._engine is not None:
+            self._engine.reset(u0)
+            return
         self.estimator.reset()
         if self.user_filter is not None:
             self.user_filter.reset()
@@ -150,6 +179,9 @@ class ControlPipeline:
         """Re-arm (as `reset`) with the desired motion starting at the measured state, so the
         robot is held where it is and brought to its user by the impedance (issue: "re-arming
         starts from the measured state, with no jump")."""
+        if self._engine is not None:
+            self._engine.arm(meas, u0)
+            return
         self.reset(u0)
         self.law.arm_from(meas.q, meas.v, meas.q0, meas.v0)
 
@@ -188,6 +220,8 @@ class ControlPipeline:
         k = elapsed_periods
         if k.__class__ is not int or k < 1:
             k = _periods(k)
+        if self._engine is not None:
+            return self._engine.step(meas, k, fresh is True or bool(fresh))
         inp, o = self._inp, self.out
         inp.elapsed_periods = k
         inp.fresh = bool(fresh)

@@ -55,8 +55,10 @@ class _DaemonMeasurement:
 class Daemon:
     def __init__(self, cfg: DaemonConfig, allow_multicast_outside_netns: bool = False,
                  max_cycles: int | None = None) -> None:
+        from exo_rt.control.compiled import warm_up
         from exo_rt.model import load_exo7
 
+        warm_up()  # compile or load the numba kernels before anything reports ready (issue 12)
         self.cfg = cfg
         self.robot = load_exo7()
         self.n, self.m = self.robot.nv, len(self.robot.link_names)

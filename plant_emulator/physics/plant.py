@@ -145,7 +145,8 @@ class Plant:
     """The emulated exoskeleton + user (module docstring). `robot` is the KNOWN robot model;
     the plant's truth uses `robot.true_model(p_true)`."""
 
-    def __init__(self, robot: RobotModel, config: PlantConfig | None = None, seed: int = 0) -> None:
+    def __init__(self, robot: RobotModel, config: PlantConfig | None = None, seed: int = 0,
+                 compiled: bool | None = None) -> None:
         cfg = config if config is not None else PlantConfig()
         self.robot = robot
         self.config = cfg
@@ -213,11 +214,26 @@ class Plant:
         p0 = robot.p_true if cfg.p_true is None else cfg.p_true
         self.set_load(p0)
 
+        self._engine = None
+        if compiled is not False:
+            from exo_rt.control.compiled import enabled
+            if compiled or enabled():
+                if self.m != self.n:
+                    if compiled:
+                        raise ValueError(f"{self._where}: the compiled plant needs m = n cuffs")
+                else:
+                    from .compiled_plant import PlantEngine
+                    self._engine = PlantEngine(self)
         ro = _readonly
         self._views = tuple(ro(x) for x in (
             self._q, self._v, self._a, self._q0, self._v0, self._a0, self._f, self._tau_act,
             self.actuators.y, self.actuators.u, self._p))
         self._reset_done = False
+
+    @property
+    def compiled(self) -> bool:
+        """Whether `step` runs the numba kernels (plant_emulator.physics.compiled_kernels)."""
+        return self._engine is not None
 
     # -- construction helpers ---------------------------------------------------------------
     @staticmethod
@@ -295,7 +311,10 @@ class Plant:
         self._a[:] = pin.aba(self._model, self._data, self._q, self._v, self._tau)
         self._cuff(0)
         self.sensors.reset()
-        self.sensors.sample(self._q, self._v, self._f, self._q0, self._v0, self._a0)
+        if self._engine is not None:
+            self._engine.reset_sensors()
+        else:
+            self.sensors.sample(self._q, self._v, self._f, self._q0, self._v0, self._a0)
         self._reset_done = True
 
     def step(self, u_setpoints: FloatArray, dt: float) -> None:
@@ -321,6 +340,8 @@ class Plant:
         """The sensors' measurement at the current time (views; copy to keep)."""
         if not self._reset_done:
             raise RuntimeError(f"{self._where}.sense: call reset() first")
+        if self._engine is not None:
+            return self._engine.read(self.t)
         return self.sensors.read(self.t)
 
     def accel(self, q: FloatArray, v: FloatArray, tau: FloatArray, out: FloatArray | None = None) -> FloatArray:
@@ -404,6 +425,9 @@ class Plant:
         return tau
 
     def _advance(self, dt: float, use_actuators: bool) -> None:
+        if self._engine is not None:
+            self._engine.advance(dt, use_actuators)
+            return
         S = self._S
         h = dt / S
         times = self._times

@@ -1,0 +1,120 @@
+"""PlantEngine: the Plant's per-period state laid out for the numba kernels
+(`compiled_kernels`), and the period that calls them around Pinocchio's ABA.
+
+The plant's own arrays (q, q̇, q̈, the user's motion, f, τ_act, the actuators' y, u, r, the
+end-stop damping, the held torque) are rebound to rows of the engine's buffer, so `truth`, the
+generic helpers (`reset`, `accel`, `end_stop_torque`) and every reader see the compiled state.
+The sensors' noise is drawn from the plant's own Generator in SensorModel's order, so the
+measurement stream is the generic one.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from . import compiled_kernels as K
+from .sensors import Measurement
+
+
+class PlantEngine:
+    def __init__(self, plant: Any) -> None:
+        self.plant = p = plant
+        n = p.n
+        self.P = P = np.zeros((K.N_ROWS, n))
+        self.I = I = np.zeros(K.N_I, dtype=np.int64)
+        self.SC = SC = np.zeros(K.N_SC)
+        I[K.I_N] = n
+        # rebind the plant's state to rows of P (values copied first)
+        for name, row in (("_q", K.Q), ("_v", K.V), ("_a", K.A), ("_f", K.F),
+                          ("_tau_act", K.TAU_ACT), ("_tau", K.TAU), ("_tau_hold", K.TAU_HOLD),
+                          ("_c_stop", K.C_STOP), ("_pen", K.PEN), ("_stop", K.STOP)):
+            P[row] = getattr(p, name)
+            setattr(p, name, P[row])
+        P[K.Q0:K.A0 + 1] = p._qva0.reshape(3, n)
+        p._qva0 = P[K.Q0:K.A0 + 1].reshape(-1)
+        p._q0, p._v0, p._a0 = P[K.Q0], P[K.V0], P[K.A0]
+        act = p.actuators
+        for name, row in (("y", K.ACT_Y), ("u", K.ACT_U), ("r", K.ACT_R), ("_gain", K.ACT_GAIN),
+                          ("_max_step", K.ACT_MAXSTEP)):
+            P[row] = getattr(act, name)
+            setattr(act, name, P[row])
+        P[K.ACT_LIMIT] = act.limit
+        for i in act._cyl_idx:
+            a = act.actuators[i]
+            P[K.ARM_AX, i], P[K.ARM_AZ, i], P[K.ARM_BX, i], P[K.ARM_BZ, i] = a._geom
+            P[K.ARM_CYL, i] = 1.0
+        P[K.LO], P[K.HI] = p._lo, p._hi
+        SC[K.S_KSTOP] = p._k_stop
+        I[K.I_HAS_PASSIVE] = 1 if p._has_passive else 0
+        if p._has_passive:
+            P[K.PASS_K], P[K.PASS_C] = p.robot.passive_stiffness, p.robot.passive_damping
+        self.MATS = np.ascontiguousarray(np.stack([p._KA, p._CA, p._B.T, p._BKA, p._BCA]))
+        self._alloc(p._S)
+        # sensors
+        c = p.sensors.config
+        SC[K.S_ENC_RES], SC[K.S_VEL_RES] = c.encoder_resolution, c.velocity_resolution
+        sig = (c.velocity_noise, c.imu_angle_noise, c.imu_rate_noise, c.imu_accel_noise,
+               c.cuff_noise)
+        SC[K.S_SIG_V:K.S_SIG_F + 1] = sig
+        I[K.I_SIGMA_ON] = sum(1 << k for k, x in enumerate(sig) if x > 0.0)
+        self._noise = np.zeros(sum(n for x in sig if x > 0.0))
+        I[K.I_ENC_K], I[K.I_IMU_K], I[K.I_CUFF_K] = c.encoder_latency, c.imu_latency, c.cuff_latency
+        kmax = max(c.encoder_latency, c.imu_latency, c.cuff_latency)
+        self.D = np.zeros((6, kmax + 1, n))
+        self._rng = p.sensors.rng
+        self._meas = Measurement(0.0, P[K.M_Q], P[K.M_V], P[K.M_F], P[K.M_Q0], P[K.M_V0],
+                                 P[K.M_A0])
+        self._aba = pin.aba
+
+    def _alloc(self, S: int) -> None:
+        self.I[K.I_S] = S
+        self.S3 = np.zeros((S + 1, 4, self.plant.n))
+        self._hS = (float("nan"), 0)
+
+    def reset_sensors(self) -> None:
+        """After SensorModel.reset (the bias drawn): the first sample fills every delay line."""
+        self.P[K.BIAS] = self.plant.sensors.bias
+        self.I[K.I_STARTED] = 0
+        self.I[K.I_ENC_H] = self.I[K.I_IMU_H] = self.I[K.I_CUFF_H] = 0
+        if self._noise.size:
+            self._rng.standard_normal(out=self._noise)
+        K.sample(self.P, self.D, self.SC, self.I, self._noise)
+
+    def read(self, t: float) -> Measurement:
+        m = self._meas
+        m.t = t
+        return m
+
+    def advance(self, dt: float, use_actuators: bool) -> None:
+        p, P, I, SC, S3 = self.plant, self.P, self.I, self.SC, self.S3
+        S = p._S
+        h = dt / S
+        SC[K.S_H] = h
+        times = p._times
+        np.multiply(p._steps, h, out=times)
+        times += p.t
+        if p._stacked is not None:
+            p._stacked(times, p._QVA)
+        else:
+            p._profile.evaluate_into(times, p._Q0, p._V0, p._A0)
+        act = p.actuators
+        if use_actuators and (h, S) != act._hS:
+            act.advance_setup(h)
+            s = np.arange(1, S + 1, dtype=np.float64)[:, None]
+            act._E = np.exp(-act.omega[None, :] * h * s)
+            act._hS = (h, S)
+            S3[:S, 3] = act._E
+        I[K.I_USE_ACT] = 1 if use_actuators else 0
+        QVA, MATS = p._QVA, self.MATS
+        K.begin(P, S3, QVA, MATS, SC, I)
+        q, v, tau = P[K.Q], P[K.V], P[K.TAU]
+        model, data, aba, sub = p._model, p._data, self._aba, K.substep
+        for s in range(S):
+            sub(P, S3, MATS, SC, I, aba(model, data, q, v, tau), s)
+        p.t += dt
+        if self._noise.size:
+            self._rng.standard_normal(out=self._noise)
+        K.end(P, S3, QVA, MATS, self.D, SC, I, self._noise)

@@ -1,0 +1,90 @@
+"""The compiled plant period (plant_emulator.physics.compiled_kernels) against the generic
+numpy Plant, the reference, on the same setpoints, seeds and load changes.
+
+The sensors draw from the plant's Generator in the generic order, the integration, actuators,
+end-stops and passive terms are the same operations; only the cuff sums (k⊙A q ... as loops
+instead of BLAS) are reordered, so states agree to rounding (1e-9 of each vector's scale,
+measured about 1e-15) and the 1-DOF plant (one-term sums) bit for bit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from exo_rt.model import load_exo7, load_onedof
+from plant_emulator.physics.plant import Plant, PlantConfig
+from plant_emulator.physics.sensors import SensorConfig
+
+DT = 1e-3
+TOL = 1e-9
+
+
+@pytest.fixture(scope="module")
+def exo7():
+    return load_exo7()
+
+
+def _close(a, b, what):
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    scale = max(float(np.max(np.abs(a))), 1e-12)
+    assert float(np.max(np.abs(a - b))) <= TOL * scale, f"{what}: {a} vs {b}"
+
+
+def _compare(pa, pb, where):
+    ta, tb = pa.truth, pb.truth
+    assert ta.t == tb.t
+    for name in ("q", "v", "a", "q_user", "v_user", "a_user", "f_true", "tau_act",
+                 "actuator_output", "u_applied"):
+        _close(getattr(ta, name), getattr(tb, name), f"{where} {name}")
+    ma, mb = pa.sense(), pb.sense()
+    for name in ("q", "v", "f", "q0", "v0", "a0"):
+        _close(getattr(ma, name), getattr(mb, name), f"{where} meas.{name}")
+
+
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 2**31 - 1), amp=st.sampled_from([10.0, 300.0, 3000.0]),
+       ideal=st.booleans(), torque=st.booleans())
+def test_compiled_plant_equals_the_generic_plant(exo7, seed, amp, ideal, torque):
+    cfg = PlantConfig(sensors=SensorConfig.ideal() if ideal else SensorConfig())
+    pa = Plant(exo7, cfg, seed=seed, compiled=False)
+    pb = Plant(exo7, cfg, seed=seed, compiled=True)
+    assert not pa.compiled and pb.compiled
+    rng = np.random.default_rng(seed)
+    for p in (pa, pb):
+        p.reset(0.0)
+    for k in range(60):
+        u = rng.normal(0.0, amp, 7)   # large amplitudes: rate limits and end-stops engage
+        if torque and k % 3 == 0:
+            pa.step_torque(u * 0.01, DT)
+            pb.step_torque(u * 0.01, DT)
+        else:
+            pa.step(u, DT)
+            pb.step(u, DT)
+        if k == 30:
+            for p in (pa, pb):
+                p.set_load([20.0, 0.5, 6.0, 2.0])
+        _compare(pa, pb, f"step {k}")
+
+
+def test_compiled_1dof_plant_is_bit_identical():
+    robot = load_onedof()
+    pa = Plant(robot, PlantConfig(), seed=4, compiled=False)
+    pb = Plant(robot, PlantConfig(), seed=4, compiled=True)
+    for p in (pa, pb):
+        p.reset(0.0)
+    u = np.array([0.5])
+    for _ in range(500):
+        pa.step(u, DT)
+        pb.step(u, DT)
+        assert np.array_equal(pa.truth.q, pb.truth.q) and np.array_equal(pa.sense().f, pb.sense().f)
+
+
+def test_compiled_plant_rejects_a_non_finite_setpoint_like_the_generic_one(exo7):
+    pb = Plant(exo7, PlantConfig(), seed=0, compiled=True)
+    pb.reset(0.0)
+    u = np.zeros(7)
+    u[2] = np.nan
+    with pytest.raises(ValueError, match="not finite"):
+        pb.step(u, DT)
