@@ -106,6 +106,11 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--out", required=True)
     ap.add_argument("--rcvbuf", type=int, default=LISTENER_RCVBUF,
                     help="receive buffer per bus socket, bytes (SO_RCVBUFFORCE where allowed)")
+    ap.add_argument("--hold-frames", type=int, default=3,
+                    help="panel frames (10 ms each) that carry a press: the daemon sees a press only "
+                         "if one of its cycles falls inside it")
+    ap.add_argument("--feedback-records", action="store_true",
+                    help="an 'fb' record for every watched feedback frame, not only for its gaps")
     ap.add_argument("--rt-priority", type=int, default=0,
                     help="SCHED_FIFO priority taken once set up (0: keep the inherited policy)")
     a = ap.parse_args(argv)
@@ -165,6 +170,8 @@ def main(argv: list[str]) -> int:
                             out.write(json.dumps({"t": t, "sync": last_sync[pi], "fb_gap": pi,
                                                   "last_t": t_last, "last_sync": sync_last}) + "\n")
                         last_fb[pi] = (t, last_sync[pi])
+                        if a.feedback_records:
+                            out.write(json.dumps({"t": t, "sync": last_sync[pi], "fb": pi}) + "\n")
                     continue
                 try:
                     v = codec.decode(msg.data)
@@ -220,7 +227,7 @@ def main(argv: list[str]) -> int:
             next_panel = now  # the frame carrying the press goes out now, not up to 10 ms later
             if word in ("enable", "disable", "reset"):
                 buttons[word.capitalize()] = 1
-                held = 3  # panel frames that carry the press (a stall must not swallow it)
+                held = a.hold_frames  # panel frames that carry the press (a stall must not swallow it)
             elif word == "estop":
                 buttons["EStop"] = 1
             elif word == "release":

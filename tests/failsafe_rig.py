@@ -35,7 +35,28 @@ from test_reliability_fuzz import (LISTENER_PRIO, PLANT_PRIO, STARTUP_PRIO, chec
                                    press_and_wait, set_rt, start_daemon, stop_all, wait_listener)
 
 __all__ = ["DAEMON_CFG", "ROOT", "Rig", "_wait_log", "check_commands", "daemon_config", "drive_codes",
-           "press_and_wait", "rig_session", "start_daemon", "wait_listener"]
+           "press_and_wait", "records_from", "rig_session", "start_daemon", "wait_listener"]
+
+
+# A press (panel frames with the button at 1) is an edge for the daemon only if one of its cycles
+# reads a frame of it: a cycle that spans the whole press and its release misses it (measured on
+# the loaded 2 cores: cycle period p99 36 ms, max 2 s, and three 30 ms presses in a row lost).
+HOLD_FRAMES = 10
+
+
+def records_from(path: Path, offset: int) -> list[dict]:
+    """The listener's records written after byte ``offset`` (parsing the whole file of a long
+    session costs seconds a time on the loaded machine)."""
+    with path.open("rb") as fh:
+        fh.seek(offset)
+        lines = fh.read().decode(errors="replace").splitlines()
+    out = []
+    for line in lines:  # the first may be the end of a line written before ``offset``
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            pass
+    return out
 
 
 def drive_codes() -> tuple[int, int]:
@@ -50,6 +71,7 @@ def drive_codes() -> tuple[int, int]:
 @dataclass
 class Rig(Bench):
     watchdog_ms: float = 250.0
+    free_run_after: float = 200.0  # periods without SYNC before the emulator steps on its own clock
     dt: float = 0.001
 
     def spawn_plant(self, name: str) -> Any:
@@ -59,8 +81,8 @@ class Rig(Bench):
         self.truth = self.tmp / f"truth-{self.plants_started}.npz"
         self.plants_started += 1
         cfg = self.tmp / f"plant-{name}.toml"
-        cfg.write_text(bench_plant_toml(watchdog_ms=self.watchdog_ms, free_run_after_periods=200,
-                                        decimation=1))
+        cfg.write_text(bench_plant_toml(watchdog_ms=self.watchdog_ms,
+                                        free_run_after_periods=self.free_run_after, decimation=1))
         plant = self.ns.spawn([*_rt_prefix(STARTUP_PRIO), sys.executable, "-m", "plant_emulator.cli",
                                "--config", str(cfg), "--control", str(self.sock), "--truth", str(self.truth)],
                               name=name, cwd=str(ROOT))
@@ -94,7 +116,8 @@ class Rig(Bench):
         return all(v["status"] == "enabled" for v in drives.values())
 
 
-def rig_session(tmp: Path, watchdog_ms: float) -> Iterator[Rig]:
+def rig_session(tmp: Path, watchdog_ms: float, free_run_after: float = 200.0,
+                peer_args: tuple[str, ...] = ()) -> Iterator[Rig]:
     """Namespace, listener peer and a first emulator; everything stopped and removed at the end."""
     from exo_rt.can.netns import NetnsSession
 
@@ -106,11 +129,12 @@ def rig_session(tmp: Path, watchdog_ms: float) -> Iterator[Rig]:
     try:
         prio = ["--rt-priority", str(LISTENER_PRIO)] if _rt_prefix() else []
         peer = ns.spawn([*_rt_prefix(STARTUP_PRIO), sys.executable, str(ROOT / "tests" / "daemon_peers.py"),
-                         str(DAEMON_CFG), "--commands", str(cmd), "--out", str(tmp / "listen.jsonl"), *prio],
+                         str(DAEMON_CFG), "--commands", str(cmd), "--out", str(tmp / "listen.jsonl"), *prio,
+                         "--hold-frames", str(HOLD_FRAMES), *peer_args],
                         name="peer", cwd=str(ROOT))
         peer.wait_for_output("READY", timeout=60)
         rig = Rig(ns, tmp, None, peer, tmp / "plant.sock", cmd, tmp / "listen.jsonl",  # type: ignore[arg-type]
-                  tmp / "truth-0.npz", watchdog_ms=watchdog_ms)
+                  tmp / "truth-0.npz", watchdog_ms=watchdog_ms, free_run_after=free_run_after)
         rig.spawn_plant("plant")
         yield rig
     finally:
