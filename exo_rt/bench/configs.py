@@ -21,14 +21,20 @@ from exo_rt.bench.transport import Transport
 from exo_rt.resources import data_dir
 
 CONFIGS = data_dir() / "configs"
-# Lockstep, as tests/test_daemon_bench.py runs the comparison: this VM deschedules processes for
-# 15-100 ms several times a second (docs/daemon.md, bench). The loop waits up to 3 periods for
-# the cycle's complete feedback instead of computing on stale data (up to 50 periods: the
-# measured stalls reach 100 ms, and 3 or 5 periods still left 5,050 / 1,212 feedback slots missed), the emulator follows SYNC
-# through a stall instead of free-running after 3 periods, and its drives' watchdog outlasts one.
-# The emulator's start mode comes from configs/plant-bench.toml (start = "on_enable").
+MODES = ("free", "lockstep")
+# free (the default, real time): the emulator's physics runs on its own wall clock ([emulator]
+# clock = "free"); the daemon collects each cycle's feedback within the shipped collection window
+# and runs its late/incomplete-feedback policy on what is missing (exo_rt.loop.feedback).
+# lockstep (--lockstep, a co-simulation for deterministic debugging): the physics waits for SYNC,
+# as tests/test_daemon_bench.py runs the comparison: this VM deschedules processes for 15-100 ms
+# several times a second (docs/daemon.md, bench), so the loop waits up to 50 periods for the
+# cycle's complete feedback instead of computing on stale data (3 or 5 periods still left 5,050 /
+# 1,212 feedback slots missed), and the emulator follows SYNC through a stall instead of stepping
+# on its own after 3 periods.
+# Both: the drives' watchdog outlasts one such stall (a real drive's would be 20 ms). The
+# emulator's start mode comes from configs/plant-bench.toml (start = "on_enable").
 COLLECT_FRACTION = 50.0  # lockstep: wait up to 50 periods for the cycle's complete feedback
-PLANT_FREE_RUN_AFTER_PERIODS = 200.0
+PLANT_FREE_RUN_AFTER_PERIODS = 200.0  # lockstep: no SYNC for 200 periods = no controller
 DRIVE_WATCHDOG_MS = 250.0
 DAEMON_BASE = CONFIGS / "exo7-bench-fd.toml"
 PLANT_BASE = CONFIGS / "plant-bench.toml"
@@ -41,6 +47,9 @@ class RunConfigs:
     device_id: str
     law: str
     can_log_stem: Path
+    rate_hz: float = 1000.0
+    daemon_priority: int = 20
+    mode: str = "free"
 
 
 def _load(path: Path) -> dict[str, Any]:
@@ -53,7 +62,7 @@ def _load(path: Path) -> dict[str, Any]:
 
 
 def daemon_doc(base: dict[str, Any], base_dir: Path, t: Transport, can_log: Path | None,
-               state_hz: int) -> dict[str, Any]:
+               state_hz: int, mode: str = "free") -> dict[str, Any]:
     doc = copy.deepcopy(base)
     can = doc.setdefault("can", {})
     dbc = can.get("dbc", [])
@@ -67,15 +76,27 @@ def daemon_doc(base: dict[str, Any], base_dir: Path, t: Transport, can_log: Path
                   "multicast_scouting": False},
     }
     doc.pop("recording", None)  # CAN logs come from the bench's tap process (exo_rt.bench.canlog)
-    doc.setdefault("loop", {})["collect_fraction"] = COLLECT_FRACTION
+    if mode == "lockstep":
+        doc.setdefault("loop", {})["collect_fraction"] = COLLECT_FRACTION
     return doc
 
 
-def plant_doc(base: dict[str, Any], t: Transport, seed: int) -> dict[str, Any]:
+def _emulator_has_clock() -> bool:
+    try:
+        from plant_emulator.config import CLOCK_MODES  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def plant_doc(base: dict[str, Any], t: Transport, seed: int, mode: str = "free") -> dict[str, Any]:
     doc = copy.deepcopy(base)
     emu = doc.setdefault("emulator", {})
     emu["seed"] = seed
-    emu["free_run_after_periods"] = PLANT_FREE_RUN_AFTER_PERIODS
+    if _emulator_has_clock():
+        emu["clock"] = mode
+    if mode == "lockstep":
+        emu["free_run_after_periods"] = PLANT_FREE_RUN_AFTER_PERIODS
     doc.setdefault("drives", {})["watchdog_ms"] = DRIVE_WATCHDOG_MS
     doc["truth"] = {"decimation": 1}  # metrics need every cycle (RMS over the run)
     doc["bus"] = [copy.deepcopy(b) for b in t.buses]
@@ -86,14 +107,19 @@ def plant_doc(base: dict[str, Any], t: Transport, seed: int) -> dict[str, Any]:
 
 
 def write_run_configs(out: Path, t: Transport, seed: int, state_hz: int, can_log_on: bool = True,
-                      daemon_base: Path = DAEMON_BASE, plant_base: Path = PLANT_BASE) -> RunConfigs:
+                      daemon_base: Path = DAEMON_BASE, plant_base: Path = PLANT_BASE,
+                      mode: str = "free") -> RunConfigs:
+    if mode not in MODES:
+        raise ValueError(f"bench mode {mode!r}; known: {list(MODES)}")
     base = _load(daemon_base)
     can_log = out / "can" / "bus.blf"
     can_log.parent.mkdir(parents=True, exist_ok=True)
-    ddoc = daemon_doc(base, daemon_base.parent, t, None, state_hz)
-    pdoc = plant_doc(_load(plant_base), t, seed)
+    ddoc = daemon_doc(base, daemon_base.parent, t, None, state_hz, mode)
+    pdoc = plant_doc(_load(plant_base), t, seed, mode)
     dpath, ppath = out / "daemon.toml", out / "plant.toml"
     dpath.write_text(f"# written by exo-rt bench from {daemon_base}\n" + tomli_w.dumps(ddoc))
     ppath.write_text(f"# written by exo-rt bench from {plant_base}\n" + tomli_w.dumps(pdoc))
     law = str(ddoc.get("controller", {}).get("law", "ls_safeguarded"))
-    return RunConfigs(dpath, ppath, str(ddoc.get("device_id", "exo7")), law, can_log)
+    rate = float(ddoc.get("loop", {}).get("rate_hz", 1000.0))
+    prio = int(ddoc.get("rt", {}).get("priority", 20))
+    return RunConfigs(dpath, ppath, str(ddoc.get("device_id", "exo7")), law, can_log, rate, prio, mode)

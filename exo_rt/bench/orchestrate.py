@@ -37,6 +37,24 @@ TAP_PRIORITY = 10
 HELPER_PRIORITY = 5
 
 
+def promote(pid: int, priority: int) -> bool:
+    """SCHED_FIFO ``priority`` for every thread of ``pid`` (threads it creates later inherit it).
+    The bench starts its helpers at SCHED_OTHER and promotes them once they are READY, so that
+    start-up work (imports, numba compilation) never runs at a real-time priority, where it
+    would hold a core for seconds; False if not permitted."""
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        return False
+    ok = True
+    for tid in tids:
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+        except (OSError, PermissionError):
+            ok = False
+    return ok
+
+
 def rt_prefix(priority: int) -> list[str]:
     """``chrt -f PRIORITY`` where this machine permits it, else nothing (reported)."""
     chrt = shutil.which("chrt")
@@ -47,7 +65,8 @@ def rt_prefix(priority: int) -> list[str]:
     ok = subprocess.run([chrt, "-f", str(priority), "true"], capture_output=True).returncode == 0
     return [chrt, "-f", str(priority)] if ok else []
 STOP_WAIT_S = 15.0
-CANLOG_STOP_WAIT_S = 180.0  # converting a long walk's datagram spool into BLF takes a while
+CANLOG_STOP_WAIT_S = 180.0
+DASHBOARD_INNER_PORT = 8080  # inside the private namespace: its loopback is the bench's own  # converting a long walk's datagram spool into BLF takes a while
 
 
 class StopRequested(Exception):
@@ -77,6 +96,8 @@ class BenchOptions:
     state_hz: int = 250
     arm_timeout: float = 60.0
     can_log: bool = True
+    lockstep: bool = False  # the physics waits for the controller: a co-simulation
+    dashboard_port: int | None = None  # exo-telemetry serve beside the run, on 127.0.0.1:PORT
 
 
 @dataclass
@@ -96,6 +117,8 @@ class RunRecord:
     plant_done: dict[str, Any] | None = None
     monitor_done: dict[str, Any] | None = None
     canlog_done: dict[str, Any] | None = None
+    baseline_done: dict[str, Any] | None = None
+    dashboard_url: str | None = None
     progress: list[dict[str, Any]] = field(default_factory=list)
     stats_json: Path | None = None
     truth: Path | None = None
@@ -140,6 +163,7 @@ class Bench:
         self.launcher: Launcher | None = None
         self.record: RunRecord | None = None
         self._n_ctl = 0
+        self.relay: Any = None
 
     def say(self, text: str) -> None:
         self.log.write(f"bench: {text}\n")
@@ -170,42 +194,87 @@ class Bench:
             raise BenchFailure(f"exo-rt ctl {action} failed ({child.poll()}):\n{_tail(child.errors())}")
 
     def start(self) -> None:
+        """Emulator, CAN tap, panel heartbeat, daemon, monitor; each promoted to its SCHED_FIFO
+        priority once READY (``promote``). The panel comes before the daemon: a daemon that
+        finds every node alive at once goes to ready without waiting for the panel's start-up."""
         o, rec = self.opts, self.record
         assert rec is not None
         rec.truth = o.out / "truth.npz"
         rec.stats_json = o.out / "daemon-stats.json"
         rec.mcap = o.out / "telemetry.mcap"
         rec.phase = "emulator"
-        plant_rt, tap_rt = rt_prefix(PLANT_PRIORITY), rt_prefix(TAP_PRIORITY)
-        rec.priorities = {"plant": PLANT_PRIORITY if plant_rt else None, "canlog": TAP_PRIORITY if tap_rt else None,
-                          "panel, ctl, monitor": HELPER_PRIORITY if tap_rt else None}
-        if not plant_rt:
-            self.say("SCHED_FIFO not permitted: the emulator runs unprioritised (expect late feedback)")
-        plant = self._spawn("plant", [*plant_rt, PY, "-m", "plant_emulator.cli", "--config", str(rec.configs.plant),
+        plant = self._spawn("plant", [PY, "-m", "plant_emulator.cli", "--config", str(rec.configs.plant),
                                       "--truth", str(rec.truth)])
-        _wait_until(lambda: "READY" in plant.output(), plant, "READY", 60.0, self.stop)
+        _wait_until(lambda: "READY" in plant.output(), plant, "READY", 120.0, self.stop)
+        self._promote("plant", PLANT_PRIORITY)
         self.say("emulator ready")
         if o.can_log:
             rec.phase = "can tap"
-            tap = self._spawn("canlog", [*tap_rt, PY, "-m", "exo_rt.bench.canlog", "--config", str(rec.configs.daemon),
+            tap = self._spawn("canlog", [PY, "-m", "exo_rt.bench.canlog", "--config", str(rec.configs.daemon),
                                          "--out-dir", str(rec.configs.can_log_stem.parent)])
-            _wait_until(lambda: "READY" in tap.output(), tap, "READY", 60.0, self.stop)
+            _wait_until(lambda: "READY" in tap.output(), tap, "READY", 120.0, self.stop)
+            self._promote("canlog", TAP_PRIORITY)
+        rec.phase = "panel"
+        self.panel_cmds = o.out / "panel.cmd"
+        self.panel_cmds.write_text("")
+        panel = self._spawn("panel", [PY, "-m", "exo_rt.bench.panel", "--config", str(rec.configs.daemon),
+                                      "--commands", str(self.panel_cmds)])
+        _wait_until(lambda: "READY" in panel.output(), panel, "READY", 120.0, self.stop)
+        self._promote("panel", HELPER_PRIORITY)
         rec.phase = "daemon"
         daemon = self._spawn("daemon", [PY, "-m", "exo_rt.cli", "run", "--config", str(rec.configs.daemon),
                                         "--stats-json", str(rec.stats_json)])
-        _wait_until(lambda: "buses open" in daemon.errors(), daemon, "'buses open' in its log", 60.0, self.stop)
+        _wait_until(lambda: "buses open" in daemon.errors(), daemon, "'buses open' in its log", 120.0, self.stop)
         self.say("daemon running its loop")
         rec.phase = "monitor"
-        mon = self._spawn("monitor", [*rt_prefix(HELPER_PRIORITY), PY, "-m", "exo_rt.bench.monitor", "--connect",
+        mon = self._spawn("monitor", [PY, "-m", "exo_rt.bench.monitor", "--connect",
                                       f"tcp/127.0.0.1:{rec.transport.zenoh_port}",
                                       "--device", rec.configs.device_id, "--out", str(rec.mcap)])
-        _wait_until(lambda: "READY" in mon.output(), mon, "READY", 60.0, self.stop)
-        self.panel_cmds = o.out / "panel.cmd"
-        self.panel_cmds.write_text("")
-        panel = self._spawn("panel", [*rt_prefix(HELPER_PRIORITY), PY, "-m", "exo_rt.bench.panel", "--config", str(rec.configs.daemon),
-                                      "--commands", str(self.panel_cmds)])
-        _wait_until(lambda: "READY" in panel.output(), panel, "READY", 60.0, self.stop)
-        self.say("telemetry monitor and panel heartbeat up")
+        _wait_until(lambda: "READY" in mon.output(), mon, "READY", 120.0, self.stop)
+        self._promote("monitor", HELPER_PRIORITY)
+        self.say("panel heartbeat and telemetry monitor up")
+        if o.dashboard_port is not None:
+            self.start_dashboard(o.dashboard_port)
+
+    def start_dashboard(self, port: int) -> None:
+        """``exo-telemetry serve`` as an ordinary (SCHED_OTHER) process beside the run; inside the
+        private namespace it is reached through a loopback relay (exo_rt.bench.relay)."""
+        rec = self.record
+        assert rec is not None and self.launcher is not None
+        sup = self.launcher.identity().get("supervisor_pid")
+        inner = DASHBOARD_INNER_PORT if sup is not None else port
+        dash = self._spawn("dashboard", [PY, "-m", "exo_rt.telemetry.cli", "serve", "--connect",
+                                         f"tcp/127.0.0.1:{rec.transport.zenoh_port}", "--device",
+                                         rec.configs.device_id, "--port", str(inner)])
+        _wait_until(lambda: "ready" in (dash.output() + dash.errors()).lower(), dash, "ready", 120.0, self.stop)
+        url = f"http://127.0.0.1:{inner}/"
+        if sup is not None:
+            from exo_rt.bench.relay import Relay, RelayError
+
+            try:
+                self.relay = Relay(sup, inner, port)
+            except RelayError as exc:
+                raise BenchFailure(f"--dashboard {port}: {exc}") from exc
+            url = self.relay.url
+        rec.dashboard_url = url
+        self.say(f"dashboard on {url}")
+
+    def _promote(self, name: str, priority: int) -> None:
+        rec = self.record
+        assert rec is not None
+        ok = promote(self.children[name].pid, priority)
+        rec.priorities[name] = priority if ok else None
+        if not ok:
+            self.say(f"SCHED_FIFO not permitted: {name} runs unprioritised (expect late frames)")
+
+    def start_baseline(self) -> None:
+        """The in-run baseline (exo_rt.bench.baseline) at the daemon's period and priority."""
+        rec = self.record
+        assert rec is not None
+        period_us = 1e6 / rec.configs.rate_hz
+        b = self._spawn("baseline", [PY, "-m", "exo_rt.bench.baseline", "--period-us", f"{period_us:g}"])
+        _wait_until(lambda: "READY" in b.output(), b, "READY", 120.0, self.stop)
+        self._promote("baseline", rec.configs.daemon_priority)
 
     def arm(self) -> None:
         """Reset (clears the drives' watchdog fault latched before the controller ran), enable."""
@@ -251,6 +320,7 @@ class Bench:
         assert rec is not None
         rec.phase = "walking"
         daemon, mon = self.children["daemon"], self.children["monitor"]
+        self.start_baseline()
         start = time.monotonic()
         rec.walk_started = time.time()
         next_tick = start + 1.0
@@ -270,6 +340,8 @@ class Bench:
                 next_tick += 1.0
             time.sleep(0.05)
         rec.walk_seconds = time.monotonic() - start
+        self._term("baseline")
+        rec.baseline_done = _line_doc(self.children["baseline"].output(), "DONE")
 
     # ---- stop -------------------------------------------------------------------------------------
     def _term(self, name: str, timeout: float = STOP_WAIT_S) -> None:
@@ -287,7 +359,10 @@ class Bench:
         """Orderly stop (module docstring), then the launcher ends the rest (and the namespace)."""
         rec = self.record
         try:
-            for name in ("daemon", "panel", "plant"):
+            if self.relay is not None:
+                self.relay.close()
+                self.relay = None
+            for name in ("dashboard", "baseline", "daemon", "panel", "plant"):
                 self._term(name)
             # the tap writes its CAN logs after the stop (exo_rt.bench.canlog): both at once
             for name in ("canlog", "monitor"):
@@ -325,7 +400,8 @@ class Bench:
         o.out.mkdir(parents=True, exist_ok=True)
         transport = choose(o.transport)
         self.say(f"bus: {transport.kind} ({transport.detail})")
-        configs = write_run_configs(o.out, transport, o.seed, o.state_hz, o.can_log)
+        configs = write_run_configs(o.out, transport, o.seed, o.state_hz, o.can_log,
+                                    mode="lockstep" if o.lockstep else "free")
         self.record = RunRecord(transport, configs)
         try:
             self.launcher = launcher_for(transport)

@@ -11,7 +11,15 @@ t = 0, the offline run's start; the offline run covers the same physics seconds 
 bench runs slower than the wall clock).
 
 ``success``: the run completed, the comparison is within the tolerance, ``bus.frames_lost`` is 0
-and the CAN log is complete (``bus.tap_frames_lost`` 0); ``success_problems`` says which failed.
+and the CAN log is complete (``bus.tap_frames_lost`` 0), and, in the default free-running mode,
+the real-time criteria hold (``REALTIME_CRITERIA``, figures under ``timing``): plant seconds over
+walked seconds >= 0.99, executed cycles over deadlines >= 0.97, cycles with incomplete feedback
+<= 1 %, the daemon's overrun ratio <= 3 x the late (overrun) ratio of a bare SCHED_FIFO sleep
+loop at the same period and priority run beside it during the walk (exo_rt.bench.baseline), and
+the daemon's busy CPU per cycle (every phase but its waits) p50 <= 150 us, p99 <= 400 us.
+``timing.mode`` says which mode ran; with ``--lockstep`` the physics waits for the controller (a
+co-simulation): the real-time figures are reported but are not part of ``success`` then, and the
+report says it was not real time. ``success_problems`` says which criterion failed.
 
 A frame is lost when it was sent and its receiver never got it: ``bus.frames_lost`` = commands
 the emulator did not count (DriveCmd frames in the CAN log minus the emulator's receive counters)
@@ -35,6 +43,11 @@ from typing import Any
 
 import numpy as np
 
+# (key under timing, bound, "min" | "max"): the real-time part of success (free mode)
+REALTIME_CRITERIA = (("plant_wall_ratio", 0.99, "min"), ("executed_ratio", 0.97, "min"),
+                     ("incomplete_feedback_ratio", 0.01, "max"),
+                     ("overrun_vs_baseline", 3.0, "max"),
+                     ("busy_p50_us", 150.0, "max"), ("busy_p99_us", 400.0, "max"))
 TIMING_KEYS = {"rate_hz": "rate_hz", "period_jitter_p99_us": "jitter_p99_us",
                "compute_p50_us": "compute_p50_us", "compute_p99_us": "compute_p99_us",
                "overrun_ratio": "overrun_rate"}
@@ -190,6 +203,84 @@ def timing_from_stats(stats: dict[str, Any] | None) -> dict[str, Any]:
     # every cycle with fewer than the expected frames in its window, nodes' start-up included
     out["cycles_feedback_incomplete"] = int(sum(hist[:need])) if hist and need else None
     return out
+
+
+def _ratio(a: Any, b: Any) -> float | None:
+    try:
+        return round(float(a) / float(b), 6) if b else None
+    except (TypeError, ValueError):
+        return None
+
+
+def plant_wall_from_truth(truth_path: Path | None, window: tuple[int, int | None] | None) -> float | None:
+    """Physics seconds over wall seconds across the truth rows of the running cycles (the
+    emulator's ``wall`` column: each step's start on the monotonic clock)."""
+    if truth_path is None or window is None or not Path(truth_path).is_file():
+        return None
+    from plant_emulator.truth import load_truth
+
+    truth = load_truth(truth_path)
+    if "wall" not in truth:
+        return None
+    cyc = unwrap_cycles(truth["sync"])
+    k0, k1 = window
+    sel = cyc >= k0 if k1 is None else (cyc >= k0) & (cyc < k1)
+    rows = np.flatnonzero(sel & np.isfinite(truth["wall"]))
+    if rows.size < 2:
+        return None
+    i, j = int(rows[0]), int(rows[-1])
+    wall = float(truth["wall"][j] - truth["wall"][i])
+    return round(float(truth["t"][j] - truth["t"][i]) / wall, 6) if wall > 0 else None
+
+
+def realtime_timing(stats: dict[str, Any] | None, plant_done: dict[str, Any] | None,
+                    baseline: dict[str, Any] | None, mode: str,
+                    plant_wall: float | None) -> dict[str, Any]:
+    """The real-time figures (module docstring) from the daemon's ``realtime`` stats (running
+    cycles: executed, deadlines, overruns, phase breakdown, feedback policy counts), the
+    emulator's DONE (its step breakdown, its own plant/wall ratio) and the baseline's DONE."""
+    rt = (stats or {}).get("realtime") or {}
+    run = rt.get("running") or {}
+    phases = rt.get("phases") or {}
+    fb = rt.get("feedback") or {}
+    busy = phases.get("busy") or {}
+    executed = run.get("executed")
+    base_ratio = (baseline or {}).get("overrun_ratio")
+    overrun_ratio = _ratio(run.get("overruns"), executed)
+    if plant_wall is None:
+        plant_wall = (plant_done or {}).get("plant_wall_ratio")
+    out: dict[str, Any] = {
+        "mode": mode,
+        "real_time": mode == "free",
+        "plant_wall_ratio": plant_wall,
+        "executed": executed, "deadlines": run.get("deadlines"),
+        "executed_ratio": _ratio(executed, run.get("deadlines")),
+        "incomplete_feedback_cycles": fb.get("incomplete"),
+        "incomplete_feedback_ratio": _ratio(fb.get("incomplete"), fb.get("cycles")),
+        "running_overrun_ratio": overrun_ratio,
+        "baseline_late_ratio": base_ratio,
+        "baseline": baseline,
+        "overrun_vs_baseline": (None if overrun_ratio is None or base_ratio is None else
+                                (0.0 if overrun_ratio == 0 else
+                                 (round(overrun_ratio / base_ratio, 3) if base_ratio else float("inf")))),
+        "busy_p50_us": busy.get("p50_us"), "busy_p99_us": busy.get("p99_us"),
+        "daemon_cycle": phases or None,
+        "emulator_step": (plant_done or {}).get("phases"),
+        "feedback_policy": fb or None,
+    }
+    return out
+
+
+def realtime_problems(timing: dict[str, Any]) -> list[str]:
+    """The failed real-time criteria of ``timing`` (unknown figures fail: nothing is assumed)."""
+    problems = []
+    for key, bound, kind in REALTIME_CRITERIA:
+        v = timing.get(key)
+        if v is None:
+            problems.append(f"real time: timing.{key} unknown")
+        elif (kind == "min" and not v >= bound) or (kind == "max" and not v <= bound):
+            problems.append(f"real time: timing.{key} = {v} ({'>=' if kind == 'min' else '<='} {bound} needed)")
+    return problems
 
 
 def _e2e_checkers(dbc_paths: list[Path]) -> tuple[dict[int, Any], dict[int, str]]:
@@ -367,6 +458,15 @@ def build(rec: Any, opts: Any, *, offline: bool = True, figures: bool = True) ->
         problems.append(f"frames lost: {None if bus is None else bus.get('frames_lost')}")
     if bus is not None and logs and bus.get("tap_frames_lost") != 0:
         problems.append(f"CAN log incomplete: the tap missed {bus.get('tap_frames_lost')} frames")
+    mode = getattr(rec.configs, "mode", "lockstep")
+    timing = timing_from_stats(stats)
+    plant_wall = _guard(errors, "plant/wall", plant_wall_from_truth, rec.truth, window)
+    timing.update(realtime_timing(stats, rec.plant_done, getattr(rec, "baseline_done", None), mode,
+                                  plant_wall))
+    rt_problems = realtime_problems(timing)
+    timing["realtime_criteria_met"] = not rt_problems
+    if mode == "free":
+        problems.extend(rt_problems)
     report: dict[str, Any] = {
         "transport": {**rec.transport.to_report(), **rec.launcher_identity,
                       "sched_fifo": rec.priorities},
@@ -377,7 +477,7 @@ def build(rec: Any, opts: Any, *, offline: bool = True, figures: bool = True) ->
         "phase_reached": rec.phase, "stopped_by": rec.stopped_by,
         "metrics": metrics, "offline": off,
         "comparison": comparison,
-        "timing": timing_from_stats(stats),
+        "timing": timing,
         "bus": bus,
         "faults": faults,
         "transitions": transitions,

@@ -46,6 +46,16 @@ def _rate(text: str) -> int:
     return v
 
 
+def _port(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--dashboard: {text!r} is not a port number") from None
+    if not 0 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"--dashboard: port {v} outside 0..65535 (0: any free)")
+    return v
+
+
 def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seconds", type=_seconds, default=20.0, help="walking time after the enable (default 20)")
     p.add_argument("--out", type=Path, required=True, help="output folder (created; report.json goes here)")
@@ -59,6 +69,13 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help="telemetry rate of the state key recorded for the metrics (default 250)")
     p.add_argument("--no-can-log", action="store_true",
                    help="do not record the CAN logs (frames_lost is then unknown: the log counts the commands)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="step the emulator's physics once per SYNC (it waits for the controller: a "
+                        "deterministic co-simulation for debugging, not real time); default: free "
+                        "running on the wall clock")
+    p.add_argument("--dashboard", type=_port, default=None, metavar="PORT",
+                   help="also serve the browser dashboard (exo-telemetry serve) on http://127.0.0.1:PORT/ "
+                        "during the run (relayed from the bench's private namespace)")
     p.add_argument("--no-offline", action="store_true", help="skip the offline simulator comparison")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
@@ -97,6 +114,10 @@ def _progress_line(doc: dict[str, Any], elapsed: float, total: float) -> str:
             f"e2e errors {doc.get('e2e_errors', 0)}  interface RMS {f_txt}")
 
 
+def _f(v: Any, digits: int = 4) -> str:
+    return "?" if v is None else f"{v:.{digits}f}"
+
+
 def _summary(rep: dict[str, Any]) -> str:
     lines = [f"transport {rep['transport']['kind']}; walked {rep['seconds']['walked']:.1f} s; "
              f"complete {rep['complete']}; success {rep['success']}"
@@ -109,6 +130,13 @@ def _summary(rep: dict[str, Any]) -> str:
         lines.append(f"  vs offline: interface max rel diff {c['interface_moment_rms_max_rel_diff']}, "
                      f"tracking {c['tracking_rms_deg_max_rel_diff']} (within {c['tolerance']:.0%}: "
                      f"{c['within_tolerance']})")
+    mode = t.get("mode")
+    if mode is not None:
+        what = "real time" if mode == "free" else "co-simulation: the physics waited for the controller, NOT real time"
+        lines.append(f"  mode {mode} ({what}): plant/wall {_f(t.get('plant_wall_ratio'))}, executed/deadlines "
+                     f"{_f(t.get('executed_ratio'))}, incomplete feedback {_f(t.get('incomplete_feedback_ratio'))}, "
+                     f"overruns {_f(t.get('running_overrun_ratio'))} (baseline {_f(t.get('baseline_late_ratio'))}), "
+                     f"busy p50/p99 {_f(t.get('busy_p50_us'), 0)}/{_f(t.get('busy_p99_us'), 0)} us")
     if t.get("rate_hz") is not None:
         lines.append(f"  timing: {t['rate_hz']:.1f} Hz, jitter p99 {t['period_jitter_p99_us']:.0f} us, "
                      f"compute p50/p99 {t['compute_p50_us']:.0f}/{t['compute_p99_us']:.0f} us, "
@@ -142,7 +170,8 @@ def run(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     opts = BenchOptions(seconds=args.seconds, out=args.out.resolve(), scenario=args.scenario,
                         seed=args.seed, transport=args.transport, state_hz=args.state_hz,
-                        can_log=not args.no_can_log)
+                        can_log=not args.no_can_log, lockstep=args.lockstep,
+                        dashboard_port=args.dashboard)
     bench = Bench(opts, stop)
     try:
         try:
