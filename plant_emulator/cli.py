@@ -63,11 +63,12 @@ def _run(argv: Sequence[str]) -> int:
         print(f"exo-plant: {cfg.source}: {e}", file=sys.stderr)
         return 2
     install_stop_signals(emu)
+    emu.warm_up()  # compile before ready: no step pays for a first call
     server = None
     try:
         if cfg.control is not None:
             server = ControlServer(cfg.control, emu.submit)
-        print("READY " + json.dumps({"dt": emu.dt, "nodes": [n.spec.name for n in emu.nodes],
+        print("READY " + json.dumps({"dt": emu.dt, "mode": emu.mode, "nodes": [n.spec.name for n in emu.nodes],
                                      "buses": [p.config.name for p in emu.ports],
                                      "watchdog_steps": emu.drives[0].watchdog_steps}), flush=True)
         emu.run()

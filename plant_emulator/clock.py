@@ -1,8 +1,18 @@
 """The emulator's clock: what wakes it up (frames, its own deadlines) and when it steps.
 
-``Inbox`` hands over the frames of all ports in their arrival order; ``serve`` is the loop around
-``Emulator.on_frame`` / ``Emulator.step``: one thread that sleeps in ``select`` (or a queue) until
-the next frame or the next deadline, never busy-waiting (it runs at SCHED_FIFO).
+``Inbox`` hands over the frames of all ports in their arrival order; ``serve_free`` (free mode)
+and ``serve`` (lockstep) are the loops around ``Emulator.on_frame`` / ``Emulator.step``: one
+thread that sleeps in ``select`` (or a queue) until the next frame or the next deadline, never
+busy-waiting (it runs at SCHED_FIFO on two cores shared with the controller).
+
+Free mode's deadlines are absolute, ``t0 + k dt`` on the monotonic clock
+(``exo_rt.loop.scheduler.CycleClock``): a late step never shifts the ones after it. The wait for
+the next deadline is ``select``'s timeout, computed from the absolute deadline just before the
+call (the kernel's timer, like ``clock_nanosleep``; the frames that arrive meanwhile are handled
+without missing the deadline). A step that ends after the next deadline is an overrun; the
+deadlines already passed are skipped and the loop waits for the next one ahead: never a burst of
+catch-up steps, so after a stall of the emulator itself (descheduled, suspended) the physics has
+lost that wall time, which ``deadlines_skipped`` and ``plant_wall_ratio`` report.
 """
 
 from __future__ import annotations
@@ -18,11 +28,12 @@ from typing import TYPE_CHECKING, Callable, Sequence
 import can
 
 from exo_rt.can.bus import CanPort
+from exo_rt.loop.scheduler import CycleClock
 
 if TYPE_CHECKING:
     from .runner import Emulator
 
-__all__ = ["Inbox", "serve"]
+__all__ = ["Inbox", "serve", "serve_free"]
 
 MAX_WAIT_S = 0.05  # wake at least this often: a stop request is seen within it
 
@@ -106,6 +117,57 @@ def _filenos(ports: Sequence[CanPort]) -> list[int] | None:
     return fds
 
 
+def _prepare(emu: "Emulator") -> Inbox:
+    inbox = Inbox(emu.ports)
+    gc.collect()
+    gc.freeze()  # the model and plant are long-lived: later collections skip them (no ms pauses)
+    return inbox
+
+
+def serve_free(emu: "Emulator", on_step: Callable[[], None] | None = None) -> None:
+    """Free mode: a step at every deadline of the own clock; frames in between (module docstring)."""
+    inbox = _prepare(emu)
+    cfg = emu.cfg
+    tx = emu.tx
+    st = emu.stats
+    stream = cfg.sensor_mode == "stream"
+    stream_dt = 1.0 / cfg.stream_hz
+    clk = CycleClock(max(1, round(emu.dt * 1e9)))
+    clk.start()
+    next_stream = clk.t0 * 1e-9 + stream_dt
+    max_steps = cfg.max_steps
+    try:
+        while not emu.stop_requested and not (max_steps and emu.k >= max_steps):
+            now_ns = time.monotonic_ns()
+            if now_ns >= clk.deadline:
+                now = now_ns * 1e-9
+                emu.clock_step(now, (now_ns - clk.deadline) * 1e-9)
+                clk.advance()
+                st.clock_overruns, st.deadlines_skipped = clk.overruns, clk.skipped
+                if on_step is not None:
+                    on_step()
+                continue
+            wake = clk.deadline * 1e-9
+            due = tx.next_delayed()
+            if due is not None and due < wake:
+                wake = due
+            if stream and next_stream < wake:
+                wake = next_stream
+            got = inbox.get(min(max(wake - now_ns * 1e-9, 0.0), MAX_WAIT_S))
+            if got is not None:
+                emu.on_frame(got[1], got[0])
+            now = time.monotonic()
+            if tx.next_delayed() is not None:
+                tx.release_delayed(now)
+            if stream and now >= next_stream:
+                tx.send_stream(emu.k)
+                next_stream += stream_dt
+                if next_stream < now - 5 * stream_dt:
+                    next_stream = now + stream_dt
+    finally:
+        inbox.close()
+
+
 def serve(emu: "Emulator", on_step: Callable[[], None] | None = None) -> None:
     """Serve the bus until ``emu.stop_requested`` or ``max_steps``; sleeps to deadlines.
 
@@ -114,9 +176,7 @@ def serve(emu: "Emulator", on_step: Callable[[], None] | None = None) -> None:
     so a dead controller still means a moving robot whose drive watchdogs expire and whose nodes
     keep sending heartbeats; a SYNC switches back at once.
     """
-    inbox = Inbox(emu.ports)
-    gc.collect()
-    gc.freeze()  # the model and plant are long-lived: later collections skip them (no ms pauses)
+    inbox = _prepare(emu)
     cfg = emu.cfg
     dt = emu.dt
     tx = emu.tx

@@ -6,7 +6,13 @@ Format (see configs/plant-*.toml)::
     dbc = "fd"                  # "fd" | "classic" (shipped reference bus) or a path (relative to the file)
     dt_ms = 1.0                 # physics period; default: the DBC's SYNC cycle time
     seed = 0
-    free_run_after_periods = 3  # no SYNC for this many periods: run the physics on our own clock
+    clock = "free"              # "free": the physics steps on the wall clock (one step per period of
+                                # the emulator's own absolute-deadline clock), drives latch commands
+                                # for the next step and answer SYNC with their newest sample;
+                                # "lockstep": one step per SYNC cycle (the physics waits for the
+                                # controller: a co-simulation, deterministic, for debugging)
+    free_run_after_periods = 3  # no SYNC for this many periods: the controller is gone; lockstep:
+                                # step on our own clock; both: nodes send after each step
     sensor_mode = "sync"        # "sync": sensor frames on each step; "stream": on their own timer
     stream_hz = 1000.0          # sensor frame rate in stream mode
     control = "/tmp/plant.sock" # optional run-time control socket (also --control)
@@ -64,14 +70,15 @@ from exo_rt.can.dbcload import REFERENCE_DBC
 from .faults.model import Fault, FaultError, parse_fault
 
 __all__ = ["ConfigError", "EmulatorConfig", "ScenarioConfig", "TruthConfig", "load_config", "parse_config",
-           "SCENARIOS", "START_MODES"]
+           "SCENARIOS", "START_MODES", "CLOCK_MODES"]
 
 SCENARIOS = ("walking", "load_change", "standing", "singular_inertia", "exo7-known", "exo7-adaptive",
              "exo7-singular", "exo7-load-change", "exo7-no-control")
 _TOP = ("emulator", "drives", "scenario", "truth", "bus", "fault")
-_EMU = ("dbc", "dt_ms", "seed", "free_run_after_periods", "sensor_mode", "stream_hz", "control", "max_steps")
+_EMU = ("dbc", "dt_ms", "seed", "clock", "free_run_after_periods", "sensor_mode", "stream_hz", "control", "max_steps")
 _SCN = ("name", "gait_speed", "cuff_k", "cuff_c", "load", "load_change_s", "load_after", "sensors", "start")
 START_MODES = ("power_on", "on_enable")
+CLOCK_MODES = ("free", "lockstep")
 
 
 class ConfigError(ValueError):
@@ -105,6 +112,7 @@ class EmulatorConfig:
     dbc: Path
     dt_ms: float | None = None
     seed: int = 0
+    clock: str = "free"  # CLOCK_MODES (module docstring)
     free_run_after_periods: float = 3.0
     sensor_mode: str = "sync"
     stream_hz: float = 1000.0
@@ -198,6 +206,9 @@ def parse_config(d: Mapping[str, Any], source: str = "<dict>", base: Path | None
     dbc = REFERENCE_DBC[dbc_v] if dbc_v in REFERENCE_DBC else _path(dbc_v, "dbc", w, base)
     if not dbc.is_file():
         raise ConfigError(f"{w}: key 'dbc': file {dbc} not found")
+    clock = emu.get("clock", "free")
+    if clock not in CLOCK_MODES:
+        raise ConfigError(f"{w}: key 'clock' must be one of {list(CLOCK_MODES)}, got {clock!r}")
     mode = emu.get("sensor_mode", "sync")
     if mode not in ("sync", "stream"):
         raise ConfigError(f"{w}: key 'sensor_mode' must be 'sync' or 'stream', got {mode!r}")
@@ -239,7 +250,7 @@ def parse_config(d: Mapping[str, Any], source: str = "<dict>", base: Path | None
     return EmulatorConfig(
         buses=tuple(buses), dbc_bus=tuple(dbc_bus), dbc=dbc,
         dt_ms=None if dt is None else _num(emu, "dt_ms", w, 1.0, 0.0, lo_open=True),
-        seed=_int(emu, "seed", w, 0, 0),
+        seed=_int(emu, "seed", w, 0, 0), clock=clock,
         free_run_after_periods=_num(emu, "free_run_after_periods", w, 3.0, 1.0),
         sensor_mode=mode, stream_hz=_num(emu, "stream_hz", w, 1000.0, 0.0, lo_open=True),
         control=None if control is None else _path(control, "control", w, Path.cwd()),

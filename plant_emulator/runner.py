@@ -4,14 +4,30 @@ Its jobs live in their own modules: the SYNC merge (``sync``), fault injection
 (``faults.inject``), frame building (``nodes.tx``) and the clock that wakes it up (``clock``);
 this module composes them around the plant and the drives.
 
-Cycle protocol (identical ordering to the offline simulator, docs/ARCHITECTURE.md):
+Clock (``[emulator] clock``):
 
-1. The controller sends SYNC k. On an E2E-valid SYNC (every SYNC bus's copy, ``sync``) the
-   emulator ticks every drive (watchdog), steps the plant by exactly ``dt`` with the drives' held
-   outputs (zero-order hold; disabled or faulted drives output zero), samples the sensors and
-   sends that cycle's feedback, cuff and motion frames at once (counters and CRCs per the DBC).
-2. Command frames received afterwards are latched by their drives for the next step.
-3. No SYNC for ``free_run_after_periods`` periods: the emulator steps on its own clock (``clock``).
+- ``free`` (the default, real time): the physics advances on the wall clock, one step of ``dt``
+  per period of the emulator's own absolute-deadline clock (``clock.serve_free``), whatever the
+  controller does, as the legs of a real exoskeleton do. A drive latches each command it receives
+  and its output acts from the next step on (zero-order hold; disabled or faulted drives output
+  zero). The project's nodes answer each SYNC on its bus at once with their newest sample (the
+  state after the last step), as a CANopen-style synchronous node answers SYNC; they never wait
+  for a step, and a step never waits for a SYNC. Commands are counted per step: fresh (latched
+  since the previous step), missed (none since the previous step) and late (replaced by a newer
+  one before any step used it). A step that ends after the next deadline is an overrun; the
+  deadlines passed meanwhile are skipped, never caught up in a burst, so a stalled emulator's
+  physics loses that wall time (``deadlines_skipped``, ``plant_wall_ratio`` < 1).
+- ``lockstep`` (deterministic debugging; the physics waits for the controller, so this is a
+  co-simulation, not real time): the controller sends SYNC k; on an E2E-valid SYNC (every SYNC
+  bus's copy, ``sync``) the emulator ticks every drive (watchdog), steps the plant by exactly
+  ``dt`` with the drives' held outputs, samples the sensors and sends that cycle's feedback, cuff
+  and motion frames at once (counters and CRCs per the DBC). Command frames received afterwards
+  are latched for the next step: the offline simulator's ordering (docs/ARCHITECTURE.md).
+
+No SYNC for ``free_run_after_periods`` periods means no controller: lockstep steps on its own
+clock then; in both modes every node sends after each step, so a dead controller still means a
+moving robot whose drive watchdogs expire and whose nodes keep sending heartbeats. A SYNC
+switches back at once.
 
 Start (``[scenario] start``): ``power_on`` runs the physics and the user's gait from power-on,
 drives enabled or not, so a controller that arms later finds the robot hanging limp on a walking
@@ -30,7 +46,9 @@ Bus input never raises out of ``on_frame``: bad frames are counted (``stats``).
 
 from __future__ import annotations
 
+import math
 import signal
+import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -43,7 +61,7 @@ from exo_rt.can.e2e import E2EChecker, E2EStatus
 from exo_rt.model import RobotModel, load_exo7
 from plant_emulator.physics import Plant
 
-from .clock import serve
+from .clock import serve, serve_free
 from .config import EmulatorConfig
 from .faults.inject import FaultInjector
 from .faults.model import FaultError
@@ -51,8 +69,8 @@ from .nodes.drive import Drive
 from .nodes.layout import Layout, build_layout
 from .nodes.tx import NodeTx, Transmitter, carries
 from .scenario import load_changes, plant_config
-from .stats import EmulatorStats
-from .sync import SyncMerge
+from .stats import LATE_EDGES_US, EmulatorStats
+from .sync import SyncMerge, newer16
 from .truth import TruthRecorder
 
 __all__ = ["Emulator", "EmulatorStats", "build_emulator", "install_stop_signals"]
@@ -77,9 +95,15 @@ class Emulator:
         self.held = cfg.scenario.start == "on_enable"
         self.gait_start: dict[str, int] | None = None if self.held else {"step": 0, "cycle": -1}
         self.k = 0  # physics steps done
-        self.stats = EmulatorStats()
+        self.mode = cfg.clock
+        self.stats = EmulatorStats(mode=self.mode)
         self.stop_requested = False
         self.free_running = False
+        self._absent_after = cfg.free_run_after_periods * self.dt  # no SYNC for this long: no controller
+        self._last_sync_t = -math.inf
+        self._answered = [0] * len(self.ports)  # free mode: SYNCs answered per port
+        self._late = 0  # commands replaced before a step used them, since the previous step
+        self._wall_first = self._wall_release = self._wall_last = math.nan
         self.drives = self._build_drives(cfg, r)
         self._cmd: dict[int, tuple[Drive, Any, list[float], E2EChecker, int]] = {}
         for ds, d in zip(self.layout.drives, self.drives):
@@ -107,7 +131,7 @@ class Emulator:
         self._step_cycle = -1
         tp = truth_path or cfg.truth.path
         self.truth = None if tp is None else TruthRecorder(
-            tp, n, m, int(self.plant.truth.p.size), cfg.truth.decimation, cfg.truth.max_rows)
+            tp, n, m, int(self.plant.truth.p.size), cfg.truth.decimation, cfg.truth.max_rows, self.mode)
         self._refresh_sources()
         # the drives' acceptance filter: SYNC and commands only, never our own feedback
         for port in self.ports:
@@ -180,7 +204,9 @@ class Emulator:
         fid = msg.arbitration_id
         data = msg.data
         if fid == self.sync.frame_id and not msg.is_extended_id:
-            return self.sync.on_sync(data, port, self.k)
+            if self.mode == "lockstep":
+                return self.sync.on_sync(data, port, self.k)
+            return self._answer_sync(data, port)
         entry = self._cmd.get(fid)
         if entry is None or msg.is_extended_id:
             self.stats.unknown_frames += 1
@@ -197,6 +223,8 @@ class Emulator:
         ds.cmd.decode_into(data, buf)
         if drive.command(buf[ds.i_mode], buf[ds.i_enable], buf[ds.i_setpoint], self.k):
             self.stats.cmds_ok += 1
+            if self._fresh[j]:
+                self._late += 1
             self._fresh[j] = True
         else:
             self.stats.cmds_invalid += 1
@@ -207,16 +235,59 @@ class Emulator:
         return self.sync.overdue(now)
 
     def _step_sync(self, cycle: int) -> None:
+        """Lockstep: the SYNC merge completed ``cycle``."""
         self.free_running = False
-        fresh = self._fresh
-        self.stats.fresh_cmds_hist[sum(fresh)] += 1
-        for j in range(len(fresh)):
-            fresh[j] = False
+        self._last_sync_t = time.monotonic()
+        self.stats.sync_cycles += 1
         self.step(cycle)
 
+    def _answer_sync(self, data: bytes | bytearray, port: int) -> bool:
+        """Free mode: a SYNC on ``port`` is answered there at once with the newest sample; it never
+        steps the physics (returns False)."""
+        c = self.sync.check(data, port, self.k)
+        if c < 0:
+            return False
+        st = self.stats
+        if self.sync.last_cycle < 0 or newer16(c, self.sync.last_cycle):
+            self.sync.last_cycle = c
+            st.sync_cycles += 1
+        self._last_sync_t = time.monotonic()
+        self.free_running = False
+        self._answered[port] += 1
+        st.syncs_answered += 1
+        self._refresh_drive_state()  # the drives' state as of now: commands since the step count
+        self.tx.send_answer(port, self._answered[port])
+        return False
+
+    def controller_present(self, now: float) -> bool:
+        """A SYNC came within ``free_run_after_periods`` periods."""
+        return now - self._last_sync_t < self._absent_after
+
     # ---- step -----------------------------------------------------------------------------
-    def step(self, cycle: int | None) -> None:
-        """One physics period with the held drive outputs, then this cycle's frames."""
+    def clock_step(self, now: float, late_s: float) -> None:
+        """Free mode: the step of one own-clock deadline (``late_s`` after it)."""
+        present = self.controller_present(now)
+        self.free_running = not present
+        st = self.stats
+        late_us = late_s * 1e6
+        if late_us > st.step_late_max_us:
+            st.step_late_max_us = late_us
+        b = 0
+        while b < len(LATE_EDGES_US) and late_us >= LATE_EDGES_US[b]:
+            b += 1
+        st.step_late_hist[b] += 1
+        self.step(self.sync.last_cycle if present else None, by_sync=False, send=not present, now=now)
+
+    def step(self, cycle: int | None, by_sync: bool | None = None, send: bool = True,
+             now: float | None = None) -> None:
+        """One physics period with the held drive outputs, then (``send``) this step's frames.
+
+        ``cycle``: the SYNC cycle this step belongs to (None: no controller); ``by_sync``: a SYNC
+        triggered it (default: ``cycle is not None``); ``now``: its wall-clock start (monotonic)."""
+        if by_sync is None:
+            by_sync = cycle is not None
+        if now is None:
+            now = time.monotonic()
         t = self.plant.t
         self._step_cycle = -1 if cycle is None else cycle
         self.injector.update(t, self.k, self._step_cycle)
@@ -224,7 +295,7 @@ class Emulator:
         for j, d in enumerate(self.drives):
             u[j] = d.tick(self.k)
         if self.held and all(d.enabled for d in self.drives):
-            self._release(u)
+            self._release(u, now)
         if not self.held:
             while self._load_changes and t >= self._load_changes[0][0]:
                 self.plant.set_load(self._load_changes.pop(0)[1])
@@ -232,19 +303,46 @@ class Emulator:
         self.k += 1
         st = self.stats
         st.steps += 1
-        if cycle is None:
-            st.free_steps += 1
-        else:
+        if by_sync:
             st.sync_steps += 1
+        else:
+            st.free_steps += 1
+        fresh = self._fresh
+        n_fresh = sum(fresh)
+        late = self._late
+        if cycle is not None:  # a controller is on the bus: account for its commands
+            st.fresh_cmds_hist[n_fresh] += 1
+            st.cmds_missed += len(fresh) - n_fresh
+            st.cmds_late += late
+        for j in range(len(fresh)):
+            fresh[j] = False
+        self._late = 0
         self._refresh_sources()
-        self.tx.send_due(self.k)
+        if send:
+            self.tx.send_due(self.k)
+        if self._wall_first != self._wall_first:  # NaN: the first step
+            self._wall_first = now
+            if not self.held and self._wall_release != self._wall_release:
+                self._wall_release = now  # start = "power_on": the gait runs from the first step
+        self._wall_last = now
+        st.wall_s = now - self._wall_first
         if self.truth is not None:
-            self.truth.record(self.plant.t, self._step_cycle, self.plant.truth, u, self._status, self._fault)
+            self.truth.record(self.plant.t, self._step_cycle, self.plant.truth, u, self._status, self._fault,
+                              now, n_fresh, late)
 
-    def _release(self, u: np.ndarray) -> None:
+    def plant_wall_ratio(self) -> float | None:
+        """Physics seconds over wall seconds from the gait start to the end of the last step
+        (1.0: the physics kept up with the wall clock; None: the gait has not started)."""
+        if self._wall_release != self._wall_release:
+            return None
+        wall = self._wall_last + self.dt - self._wall_release
+        return self.plant.t / wall if wall > 0 else None
+
+    def _release(self, u: np.ndarray, now: float) -> None:
         """First step with every drive enabled (start = "on_enable"): the gait starts at t = 0,
         the actuators at the drives' outputs (the offline warm start: no lag transient from 0)."""
         self.held = False
+        self._wall_release = now
         self.plant.actuators.reset(u)
         self.gait_start = {"step": self.k, "cycle": self._step_cycle}
 
@@ -258,6 +356,10 @@ class Emulator:
         s["v0"][:] = meas.v0.tolist()
         s["a0"][:] = meas.a0.tolist()
         s["y"][:] = self.plant.actuators.y.tolist()
+        self._refresh_drive_state()
+
+    def _refresh_drive_state(self) -> None:
+        s = self.src
         for j, d in enumerate(self.drives):
             s["status"][j] = d.status
             s["fault"][j] = d.fault
@@ -265,9 +367,17 @@ class Emulator:
             self._fault[j] = d.fault
 
     # ---- clock ----------------------------------------------------------------------------
+    def warm_up(self) -> None:
+        """Start-up work that must be done before the emulator reports READY: compiled kernels'
+        first calls (compile before ready) go here, so that no step pays for them."""
+
     def run(self, on_step: Callable[[], None] | None = None) -> None:
-        """Serve the bus until ``stop_requested`` or ``max_steps`` (``clock.serve``)."""
-        serve(self, on_step)
+        """Serve the bus until ``stop_requested`` or ``max_steps`` (``clock.serve_free`` in free
+        mode, ``clock.serve`` in lockstep)."""
+        try:
+            (serve_free if self.mode == "free" else serve)(self, on_step)
+        finally:
+            self.stats.plant_wall_ratio = self.plant_wall_ratio()
 
     def save_truth(self) -> Path | None:
         return None if self.truth is None else self.truth.save()

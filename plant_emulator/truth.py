@@ -5,9 +5,12 @@ new chunk costs no copy and no zeroing); ``save`` concatenates and writes an ``.
 (temporary file + rename), so a reader never sees a half-written file. The runner calls ``save``
 on every way out, including SIGTERM/SIGINT.
 
-Fields (each an array over rows): t, sync (SYNC cycle of the step, -1 when free-running), q, v,
-q_user, v_user, f_true, tau_act, u_applied (setpoints the actuators held), drive_out (drive
-outputs before the actuator's own clamp), p_true, drive_status, drive_fault.
+Fields (each an array over rows): t, sync (SYNC cycle of the step: lockstep the cycle that
+triggered it, free mode the newest received; -1 without a controller), wall (the step's start on
+the monotonic clock, s), cmds_fresh (drives that latched a command since the previous step),
+cmds_late (commands replaced before any step used them), q, v, q_user, v_user, f_true, tau_act,
+u_applied (setpoints the actuators held), drive_out (drive outputs before the actuator's own
+clamp), p_true, drive_status, drive_fault; and ``mode`` (a string: "free" or "lockstep").
 """
 
 from __future__ import annotations
@@ -24,11 +27,13 @@ CHUNK_ROWS = 16384
 
 
 class TruthRecorder:
-    def __init__(self, path: Path, n: int, m: int, n_p: int, decimation: int = 1, max_rows: int = 600_000) -> None:
+    def __init__(self, path: Path, n: int, m: int, n_p: int, decimation: int = 1, max_rows: int = 600_000,
+                 mode: str = "free") -> None:
         self.path = Path(path)
+        self.mode = mode
         self.decimation = decimation
         self.max_rows = max_rows
-        widths = {"t": 1, "sync": 1, "q": n, "v": n, "q_user": n, "v_user": n, "f_true": m, "tau_act": n,
+        widths = {"t": 1, "sync": 1, "wall": 1, "cmds_fresh": 1, "cmds_late": 1, "q": n, "v": n, "q_user": n, "v_user": n, "f_true": m, "tau_act": n,
                   "u_applied": n, "drive_out": n, "p_true": n_p, "drive_status": n, "drive_fault": n}
         self._slices: dict[str, slice] = {}
         c = 0
@@ -47,7 +52,8 @@ class TruthRecorder:
         self._s_p, self._s_st, self._s_fa = s["p_true"], s["drive_status"], s["drive_fault"]
 
     def record(self, t: float, sync: int, truth: object, drive_out: NDArray[np.float64],
-               status: NDArray[np.float64], fault: NDArray[np.float64]) -> None:
+               status: NDArray[np.float64], fault: NDArray[np.float64], wall: float = float("nan"),
+               cmds_fresh: int = 0, cmds_late: int = 0) -> None:
         """One step; keeps every ``decimation``-th. ``truth`` is a physics.PlantState."""
         self._tick += 1
         if (self._tick - 1) % self.decimation:
@@ -61,6 +67,9 @@ class TruthRecorder:
         r = self._chunks[-1][self._row]
         r[0] = t
         r[1] = sync
+        r[2] = wall
+        r[3] = cmds_fresh
+        r[4] = cmds_late
         r[self._s_q] = truth.q  # type: ignore[attr-defined]
         r[self._s_v] = truth.v  # type: ignore[attr-defined]
         r[self._s_qu] = truth.q_user  # type: ignore[attr-defined]
@@ -80,7 +89,10 @@ class TruthRecorder:
         data = np.concatenate(full) if full else np.empty((0, self.width))
         out = {k: data[:, s] for k, s in self._slices.items()}
         out["t"] = out["t"][:, 0]
+        out["wall"] = out["wall"][:, 0]
         out["sync"] = out["sync"][:, 0].astype(np.int64)
+        out["cmds_fresh"] = out["cmds_fresh"][:, 0].astype(np.int64)
+        out["cmds_late"] = out["cmds_late"][:, 0].astype(np.int64)
         out["drive_status"] = out["drive_status"].astype(np.int64)
         out["drive_fault"] = out["drive_fault"].astype(np.int64)
         return out
@@ -88,7 +100,7 @@ class TruthRecorder:
     def save(self) -> Path:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.path.with_name(self.path.name + ".tmp.npz")
-        np.savez(tmp, dropped=np.array(self.dropped), **self.arrays())
+        np.savez(tmp, dropped=np.array(self.dropped), mode=np.array(self.mode), **self.arrays())
         os.replace(tmp, self.path)
         return self.path
 

@@ -61,13 +61,14 @@ PLANT_BENCH = Path(__file__).resolve().parents[1] / "exo_rt" / "data" / "configs
 
 
 def bench_plant_toml(watchdog_ms: float | None = None, free_run_after_periods: float | None = None,
-                     decimation: int | None = None) -> str:
+                     decimation: int | None = None, clock: str | None = "lockstep") -> str:
     """The two-bus bench emulator (configs/plant-bench.toml, start = "on_enable") as TOML text,
     with the keys the daemon tests change; tests/test_daemon_bench.py and tests/test_replay.py
-    write it into their temporary folders."""
+    write it into their temporary folders. ``clock`` defaults to lockstep: those tests compare
+    the daemon with the offline ordering step by step (None: the shipped file's clock)."""
     text = PLANT_BENCH.read_text()
     for key, value in (("watchdog_ms", watchdog_ms), ("free_run_after_periods", free_run_after_periods),
-                       ("decimation", decimation)):
+                       ("decimation", decimation), ("clock", None if clock is None else f'"{clock}"')):
         if value is None:
             continue
         text, n = re.subn(rf"(?m)^{key} = .*$", f"{key} = {value}", text)

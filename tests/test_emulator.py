@@ -29,7 +29,7 @@ FEEDBACK = 11  # FD layout: 7 DriveFb + CuffL/CuffR + MotionL/MotionR per cycle
 
 
 def _cfg(tmp: Path, **emu: object) -> dict:
-    return {"emulator": {"dbc": "fd", "free_run_after_periods": 1e6, **emu},
+    return {"emulator": {"dbc": "fd", "clock": "lockstep", "free_run_after_periods": 1e6, **emu},
             "bus": [{"name": "bench", "interface": "virtual", "channel": f"emu-{uuid.uuid4().hex}", "fd": True}],
             "truth": {"path": str(tmp / "truth.npz")}}
 

@@ -254,7 +254,8 @@ def bus_from_logs(logs: dict[str, Path], dbc_paths: list[Path], loads: dict[str,
     nodes = (sbus.get("rx_accounting") or {}).get("e2e_nodes") or {}
     fb_lost = sum(int(c.get("lost", 0)) for n, c in nodes.items() if int(n) != PANEL_NODE) if nodes else None
     cycles = ((stats or {}).get("timing") or {}).get("cycles")
-    steps = (plant_done or {}).get("sync_steps")
+    # cycles whose SYNC reached the emulator (free mode answers them without stepping on them)
+    steps = (plant_done or {}).get("sync_cycles", (plant_done or {}).get("sync_steps"))
     syncs_lost = None if cycles is None or steps is None else max(0, int(cycles) - int(steps))
     out["commands_lost"] = cmds_lost
     out["feedback_lost_at_daemon"] = fb_lost

@@ -71,6 +71,15 @@ class Transmitter:
                                for i in range(len(nt.spec.frames))]
         self._delayed: list[tuple[float, int, CanPort, can.Message]] = []
         self._seq = 0
+        # free mode: each port's frames that answer a SYNC on that port (stream mode: drives only)
+        self._answers: list[list[tuple[NodeTx, int, TxFrame, tuple[CanPort]]]] = [[] for _ in self.ports]
+        for nt in self.nodes:
+            if stream and nt.spec.kind != "drive":
+                continue
+            for i, fr in enumerate(nt.spec.frames):
+                for pi, port in enumerate(self.ports):
+                    if any(p is port for p in nt.ports[i]):
+                        self._answers[pi].append((nt, i, fr, (port,)))
 
     def _node(self, spec: NodeSpec) -> NodeTx:
         ports, msgs, nan_fields = [], [], []
@@ -102,13 +111,23 @@ class Transmitter:
                     continue  # stream mode: sent by the stream timer
                 self.send_frame(nt, i, fr, k)
 
+    def send_answer(self, port: int, n: int) -> None:
+        """Free mode: the frames answering the ``n``-th SYNC (from 1) received on port ``port``,
+        on that port, with the newest sample (a frame of period ``every`` answers every
+        ``every``-th SYNC)."""
+        for nt, i, fr, ports in self._answers[port]:
+            if not n % fr.every:
+                self.send_frame(nt, i, fr, n, ports)
+
     def send_stream(self, k: int) -> None:
         """Stream mode: every sensor frame once, with the latest sample."""
         for nt, i in self._sensor_frames:
             self.send_frame(nt, i, nt.spec.frames[i], k)
 
     # ---- one frame ------------------------------------------------------------------------
-    def send_frame(self, nt: NodeTx, i: int, fr: TxFrame, k: int) -> None:
+    def send_frame(self, nt: NodeTx, i: int, fr: TxFrame, k: int, ports: Sequence[CanPort] | None = None) -> None:
+        """Frame ``i`` of node ``nt`` (``k``: steps or SYNCs, picks the diagnostic page) on its
+        ports, or on ``ports``."""
         st = self._stats
         if nt.silent:
             st.frames_suppressed += 1
@@ -147,16 +166,18 @@ class Transmitter:
                 payload = bytes(buf)
         msg = nt.msgs[i]
         msg.data = bytearray(payload)
+        if ports is None:
+            ports = nt.ports[i]
         if nt.delay > 0.0:
             due = self._clock() + nt.delay
-            for port in nt.ports[i]:
+            for port in ports:
                 self._seq += 1
                 copy = can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False, is_fd=msg.is_fd,
                                    bitrate_switch=msg.bitrate_switch, data=bytes(payload))
                 heapq.heappush(self._delayed, (due, self._seq, port, copy))
                 st.frames_delayed += 1
             return
-        for port in nt.ports[i]:
+        for port in ports:
             if port.send(msg):
                 st.frames_sent += 1
 
