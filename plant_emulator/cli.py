@@ -66,7 +66,6 @@ def _run(argv: Sequence[str]) -> int:
         print(f"exo-plant: {cfg.source}: {e}", file=sys.stderr)
         return 2
     install_stop_signals(emu)
-    emu.warm_up()  # compile before ready: no step pays for a first call
     server = None
     try:
         if cfg.control is not None:

@@ -367,10 +367,6 @@ class Emulator:
             self._fault[j] = d.fault
 
     # ---- clock ----------------------------------------------------------------------------
-    def warm_up(self) -> None:
-        """Start-up work that must be done before the emulator reports READY: compiled kernels'
-        first calls (compile before ready) go here, so that no step pays for them."""
-
     def run(self, on_step: Callable[[], None] | None = None) -> None:
         """Serve the bus until ``stop_requested`` or ``max_steps`` (``clock.serve_free`` in free
         mode, ``clock.serve`` in lockstep)."""
