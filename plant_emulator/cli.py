@@ -81,7 +81,8 @@ def _run(argv: Sequence[str]) -> int:
         for p in emu.ports:
             p.shutdown()
         done = {"steps": emu.k, "truth": None if path is None else str(path), "t": emu.plant.t,
-                "gait_start": emu.gait_start, **dataclasses.asdict(emu.stats)}
+                "gait_start": emu.gait_start, **dataclasses.asdict(emu.stats),
+                "ports": {p.config.name: dataclasses.asdict(p.stats) for p in emu.ports}}
         print("DONE " + json.dumps(done), flush=True)
     return 0
 

@@ -210,5 +210,8 @@ def test_cli_json_and_exit_codes(tmp_path: Path) -> None:
 def test_example_config_reference_layouts_fit_their_budget() -> None:
     cfg = Path(__file__).resolve().parents[1] / "exo_rt" / "data" / "configs" / "busload-example.toml"
     loads = {bl.name: bl for bl in check_budget(load_budget_config(cfg))}
-    assert set(loads) == {"fd_left", "fd_right", "classic_left", "classic_right"}
+    assert set(loads) == {"fd_left", "fd_right", "classic_left", "classic_right", "odrive"}
     assert all(0.0 < bl.load <= bl.limit for bl in loads.values())
+    # the project's ODrive DBC: 4 classic 8-byte frames a 1 kHz cycle (135 bits worst case) and
+    # two heartbeats at 10 Hz on 1 Mbit/s
+    assert loads["odrive"].load == pytest.approx((4 * 1000 + 2 * 10) * 135e-6)

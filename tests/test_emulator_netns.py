@@ -23,13 +23,15 @@ CONFIG = str(ROOT / "exo_rt" / "data" / "configs" / "plant-bench.toml")
 WATCHDOG_STEPS = 20  # plant-bench.toml: watchdog_ms 20 at the 1 ms SYNC period
 
 
-def power_on_config(tmp: Path) -> str:
+def power_on_config(tmp: Path, interface: str = "udp_multicast") -> str:
     """plant-bench.toml with the free-running start: physics and gait from power-on, drives never
-    enabled (the shipped bench file holds the robot until every drive is enabled)."""
+    enabled (the shipped bench file holds the robot until every drive is enabled); on
+    ``interface``."""
     text = Path(CONFIG).read_text()
-    assert 'start = "on_enable"' in text
+    assert 'start = "on_enable"' in text and text.count('interface = "udp_multicast"') == 2
     path = tmp / "plant-power-on.toml"
-    path.write_text(text.replace('start = "on_enable"', 'start = "power_on"'))
+    path.write_text(text.replace('start = "on_enable"', 'start = "power_on"')
+                    .replace('interface = "udp_multicast"', f'interface = "{interface}"'))
     return str(path)
 
 FAULTS = [
@@ -52,13 +54,16 @@ def _wait_file(path: Path, timeout: float) -> None:
         time.sleep(0.05)
 
 
-def test_controller_less_run_and_every_fault_class_seen_from_another_process(netns_session, tmp_path) -> None:
+@pytest.mark.parametrize("interface", ["udp_multicast", "exo_mcast"])
+def test_controller_less_run_and_every_fault_class_seen_from_another_process(netns_session, tmp_path,
+                                                                               interface: str) -> None:
     ctl = tmp_path / "plant.sock"
     truth = tmp_path / "truth.npz"
-    rx = netns_session.spawn([sys.executable, "-m", "plant_emulator.probe", "--config", CONFIG,
+    cfg = power_on_config(tmp_path, interface)
+    rx = netns_session.spawn([sys.executable, "-m", "plant_emulator.probe", "--config", cfg,
                               "--seconds", "4"], name="probe", cwd=str(ROOT))
     rx.wait_for_output("READY", timeout=30)
-    emu = netns_session.spawn([sys.executable, "-m", "plant_emulator.cli", "--config", power_on_config(tmp_path),
+    emu = netns_session.spawn([sys.executable, "-m", "plant_emulator.cli", "--config", cfg,
                                "--control", str(ctl), "--truth", str(truth)], name="emu", cwd=str(ROOT))
     try:
         emu.wait_for_output("READY", timeout=60)
@@ -100,6 +105,13 @@ def test_controller_less_run_and_every_fault_class_seen_from_another_process(net
     assert seen["error_frames"] >= 5  # error frames do carry over udp_multicast
     assert seen["unknown_ids"] + seen["bad_length"] > 0
     assert done["error_frames_sent"] == 5 and done["garbage_sent"] == 10
+    assert done["mode"] == "free" and done["sync_steps"] == 0 and done["free_steps"] == done["steps"]
+    ports = done["ports"]
+    if interface == "exo_mcast":  # a step's frames of a bus leave as one datagram
+        for p in ports.values():
+            assert 0 < p["datagrams_sent"] < p["sent"] / 3, ports
+    else:
+        assert all(p["datagrams_sent"] == 0 and p["sent"] > 500 for p in ports.values()), ports
 
     # truth survived SIGTERM and agrees with what the bus said
     tr = load_truth(truth)

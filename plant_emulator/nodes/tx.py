@@ -1,6 +1,10 @@
 """Frame building: each emulated node's frames from the preallocated sources, E2E-protected per
 the DBC, through the node's transmit-path faults, onto the node's buses.
 
+Frames are queued per port (``CanPort.queue``) and flushed once a step's, a SYNC answer's, a
+stream tick's or the due delayed frames are built: on ``exo_mcast`` one datagram per port, on
+SocketCAN and every other bus ``queue`` is the plain send.
+
 Values are filled by index from ``sources`` (lists of Python floats: the codec wants those), so a
 frame costs one ``encode_seq`` and one CRC. A node's transmit faults (``NodeTx`` flags, set by
 ``plant_emulator.faults.inject`` at each step) act here: silent, delay (frames queued and sent
@@ -110,6 +114,7 @@ class Transmitter:
                 if stream and sensor:
                     continue  # stream mode: sent by the stream timer
                 self.send_frame(nt, i, fr, k)
+        self.flush()
 
     def send_answer(self, port: int, n: int) -> None:
         """Free mode: the frames answering the ``n``-th SYNC (from 1) received on port ``port``,
@@ -118,11 +123,13 @@ class Transmitter:
         for nt, i, fr, ports in self._answers[port]:
             if not n % fr.every:
                 self.send_frame(nt, i, fr, n, ports)
+        self.ports[port].flush()
 
     def send_stream(self, k: int) -> None:
         """Stream mode: every sensor frame once, with the latest sample."""
         for nt, i in self._sensor_frames:
             self.send_frame(nt, i, nt.spec.frames[i], k)
+        self.flush()
 
     # ---- one frame ------------------------------------------------------------------------
     def send_frame(self, nt: NodeTx, i: int, fr: TxFrame, k: int, ports: Sequence[CanPort] | None = None) -> None:
@@ -178,8 +185,13 @@ class Transmitter:
                 st.frames_delayed += 1
             return
         for port in ports:
-            if port.send(msg):
+            if port.queue(msg):
                 st.frames_sent += 1
+
+    def flush(self) -> None:
+        """Send what the ports queued (see the module docstring)."""
+        for port in self.ports:
+            port.flush()
 
     def _fill_diag(self, nt: NodeTx, fr: TxFrame, k: int) -> None:
         c = fr.codec
@@ -209,5 +221,6 @@ class Transmitter:
         dq = self._delayed
         while dq and dq[0][0] <= now:
             _, _, port, msg = heapq.heappop(dq)
-            if port.send(msg):
+            if port.queue(msg):
                 self._stats.frames_sent += 1
+        self.flush()
