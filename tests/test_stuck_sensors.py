@@ -324,3 +324,41 @@ def test_window_zero_turns_detection_off(walk) -> None:
 def test_settings_name_the_bad_value(kwargs: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         StuckSettings(**kwargs)
+
+
+def test_the_compiled_kernel_is_the_numpy_rule_bit_for_bit(walk) -> None:
+    """exo_rt.loop.stuck_kernel against the numpy statement: every cycle's answer and, at the
+    end, every piece of state, on the walking stream with channels of each kind frozen (and one
+    NaN stretch)."""
+    import time
+
+    rows, robot, _ = walk
+    f = rows.copy()
+    for name, start in (("position knee_l", 900), ("cuff moment thigh_r", 1700), ("user rate hip_l", 2500),
+                        ("velocity ankle_r", 3100)):
+        f = _freeze(f, _col(robot, name), start)
+    f[2000:2100, _col(robot, "user angle torso")] = math.nan
+    chans = default_channels(robot.joint_names, robot.link_names, link_joints(robot),
+                             [True] * rows.shape[1])
+    a, b = StuckDetector(S, chans, compiled=False), StuckDetector(S, chans, compiled=True)
+    assert a._kernel is None and b._kernel is not None
+    hits = 0
+    ta = tb = 0.0
+    for c in range(f.shape[0]):
+        t0 = time.perf_counter()
+        ia = a.update(f[c])
+        t1 = time.perf_counter()
+        ib = b.update(f[c])
+        tb += time.perf_counter() - t1
+        ta += t1 - t0
+        assert ia == ib, c
+        hits += ia >= 0
+        if c == 2500:
+            a.reset()
+            b.reset()
+    assert hits > 100  # positive: the frozen channels were found (and kept being found)
+    for name in ("_x0", "_run", "_moved", "_ring", "_disp"):
+        assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True), name
+    assert a.describe(0) == b.describe(0)
+    print(f"\n[stuck update] numpy {ta / f.shape[0] * 1e6:.1f} us, compiled {tb / f.shape[0] * 1e6:.1f} us "
+          "per cycle (load-dependent; not asserted)")

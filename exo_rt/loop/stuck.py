@@ -123,14 +123,17 @@ def default_channels(joints: Sequence[str], links: Sequence[str], link_joint: Se
 class StuckDetector:
     """The module docstring's rule over ``channels``; ``update`` once per executed cycle."""
 
-    def __init__(self, settings: StuckSettings, channels: Sequence[StuckChannel]) -> None:
+    def __init__(self, settings: StuckSettings, channels: Sequence[StuckChannel],
+                 compiled: bool | None = None) -> None:
+        """``compiled``: the numba kernel (exo_rt.loop.stuck_kernel; default: when
+        exo_rt.control.compiled.enabled()) or the numpy statement of the same rule."""
         self.settings = settings
         self.channels = tuple(channels)
         c = len(self.channels)
         self.enabled = settings.enabled and c > 0
         w = max(settings.window, 2)
-        self._idx = np.array([ch.index for ch in self.channels], dtype=np.intp)
-        self._ref_idx = np.array([ch.ref for ch in self.channels], dtype=np.intp)
+        self._idx = np.array([ch.index for ch in self.channels], dtype=np.int64)
+        self._ref_idx = np.array([ch.ref for ch in self.channels], dtype=np.int64)
         self._thr = np.array([settings.threshold(ch.kind) for ch in self.channels])
         self._x = np.zeros(c)
         self._x0 = np.full(c, np.nan)  # the value of the current frozen run (NaN: none yet)
@@ -139,6 +142,7 @@ class StuckDetector:
         self._run = np.zeros(c, dtype=np.int64)  # samples in the current frozen run
         self._moved = np.zeros(c, dtype=np.int64)  # consecutive cycles the reference moved
         self._same = np.zeros(c, dtype=bool)
+        self._new = np.zeros(c, dtype=bool)
         self._disp = np.zeros(c)
         self._ok = np.zeros(c, dtype=bool)
         self._stuck = np.zeros(c, dtype=bool)
@@ -146,6 +150,16 @@ class StuckDetector:
         self._pos = 0
         self.window = w
         self.confirm = settings.confirm
+        if compiled is None:
+            from exo_rt.control.compiled import enabled
+
+            compiled = enabled()
+        self._kernel = None
+        if compiled and self.enabled:
+            from exo_rt.loop.stuck_kernel import update
+
+            self._kernel = update
+            self._state = np.zeros(2, dtype=np.int64)
 
     def reset(self) -> None:
         """Forget every run (e.g. a sensor node restarted)."""
@@ -154,21 +168,33 @@ class StuckDetector:
         self._moved.fill(0)
         self.samples = 0
         self._pos = 0
+        if self._kernel is not None:
+            self._state.fill(0)
 
     def update(self, packed: np.ndarray) -> int:
         """Take this cycle's packed measurement; the first stuck channel's position in
         ``channels``, or -1 if none (or detection is off)."""
         if not self.enabled:
             return -1
+        if self._kernel is not None:
+            return int(self._kernel(packed, self._idx, self._ref_idx, self._thr, self._x0, self._run,
+                                    self._moved, self._ring, self._state, self._disp, self.window,
+                                    self.confirm))
+        return self._update_numpy(packed)
+
+    def _update_numpy(self, packed: np.ndarray) -> int:
         x, r = self._x, self._r
         np.take(packed, self._idx, out=x)
         np.take(packed, self._ref_idx, out=r)
         # a run continues while the value repeats bit for bit (NaN never does: no run)
-        np.equal(x, self._x0, out=self._same)
-        self._run += 1
-        self._run *= self._same
-        self._run += ~self._same  # a new run starts with this sample
-        np.copyto(self._x0, x, where=~self._same)
+        same, new = self._same, self._new
+        np.equal(x, self._x0, out=same)
+        np.logical_not(same, out=new)
+        run = self._run
+        run += 1
+        run *= same
+        run += new  # a new run starts with this sample
+        np.copyto(self._x0, x, where=new)
         # the reference's displacement across the window (before it holds ``window`` samples:
         # since the first one)
         w = self.window
@@ -177,13 +203,16 @@ class StuckDetector:
         oldest = ring[(self._pos + 1) % w] if self.samples >= w - 1 else ring[0]
         self._pos = (self._pos + 1) % w
         self.samples += 1
-        np.subtract(r, oldest, out=self._disp)
-        np.abs(self._disp, out=self._disp)
-        np.greater_equal(self._disp, self._thr, out=self._ok)
-        self._moved += 1
-        self._moved *= self._ok
-        np.greater_equal(self._run, w, out=self._stuck)
-        self._stuck &= self._moved >= self.confirm
+        disp = self._disp
+        np.subtract(r, oldest, out=disp)
+        np.abs(disp, out=disp)
+        np.greater_equal(disp, self._thr, out=self._ok)
+        moved = self._moved
+        moved += 1
+        moved *= self._ok
+        np.greater_equal(run, w, out=self._stuck)
+        np.greater_equal(moved, self.confirm, out=self._ok)
+        self._stuck &= self._ok
         if not self._stuck.any():
             return -1
         return int(np.argmax(self._stuck))
