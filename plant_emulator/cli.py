@@ -70,7 +70,7 @@ def _run(argv: Sequence[str]) -> int:
     try:
         if cfg.control is not None:
             server = ControlServer(cfg.control, emu.submit)
-        print("READY " + json.dumps({"dt": emu.dt, "nodes": [n.spec.name for n in emu.nodes],
+        print("READY " + json.dumps({"dt": emu.dt, "mode": emu.mode, "nodes": [n.spec.name for n in emu.nodes],
                                      "buses": [p.config.name for p in emu.ports],
                                      "watchdog_steps": emu.drives[0].watchdog_steps}), flush=True)
         emu.run()
