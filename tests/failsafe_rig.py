@@ -71,7 +71,8 @@ def drive_codes() -> tuple[int, int]:
 @dataclass
 class Rig(Bench):
     watchdog_ms: float = 250.0
-    free_run_after: float = 200.0  # periods without SYNC before the emulator steps on its own clock
+    free_run_after: float = 200.0  # lockstep: periods without SYNC before it steps on its own clock
+    clock: str = "lockstep"  # or "free": the emulator's physics on the wall clock (real time)
     dt: float = 0.001
 
     def spawn_plant(self, name: str) -> Any:
@@ -81,8 +82,8 @@ class Rig(Bench):
         self.truth = self.tmp / f"truth-{self.plants_started}.npz"
         self.plants_started += 1
         cfg = self.tmp / f"plant-{name}.toml"
-        cfg.write_text(bench_plant_toml(watchdog_ms=self.watchdog_ms,
-                                        free_run_after_periods=self.free_run_after, decimation=1))
+        cfg.write_text(bench_plant_toml(watchdog_ms=self.watchdog_ms, free_run_after_periods=self.free_run_after,
+                                        decimation=1, clock=self.clock))
         plant = self.ns.spawn([*_rt_prefix(STARTUP_PRIO), sys.executable, "-m", "plant_emulator.cli",
                                "--config", str(cfg), "--control", str(self.sock), "--truth", str(self.truth)],
                               name=name, cwd=str(ROOT))
@@ -117,7 +118,7 @@ class Rig(Bench):
 
 
 def rig_session(tmp: Path, watchdog_ms: float, free_run_after: float = 200.0,
-                peer_args: tuple[str, ...] = ()) -> Iterator[Rig]:
+                peer_args: tuple[str, ...] = (), clock: str = "lockstep") -> Iterator[Rig]:
     """Namespace, listener peer and a first emulator; everything stopped and removed at the end."""
     from exo_rt.can.netns import NetnsSession
 
@@ -134,7 +135,8 @@ def rig_session(tmp: Path, watchdog_ms: float, free_run_after: float = 200.0,
                         name="peer", cwd=str(ROOT))
         peer.wait_for_output("READY", timeout=60)
         rig = Rig(ns, tmp, None, peer, tmp / "plant.sock", cmd, tmp / "listen.jsonl",  # type: ignore[arg-type]
-                  tmp / "truth-0.npz", watchdog_ms=watchdog_ms, free_run_after=free_run_after)
+                  tmp / "truth-0.npz", watchdog_ms=watchdog_ms, free_run_after=free_run_after,
+                  clock=clock)
         rig.spawn_plant("plant")
         yield rig
     finally:

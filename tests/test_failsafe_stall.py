@@ -65,6 +65,19 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
                            peer_args=("--feedback-records",))
 
 
+# The emulator on the wall clock (issue 11's real time): the plant walks on through a daemon
+# stall with the drives holding their last command. Its drive watchdog is the bench's 250 ms:
+# with 50 ms the natural stalls of this loaded VM (15-100 ms several times a second, more under
+# another bench) faulted the drives before any stall was injected.
+FREE_WATCHDOG_MS = 250.0
+
+
+@pytest.fixture(scope="module")
+def free_rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
+    yield from rig_session(tmp_path_factory.mktemp("stall-free"), FREE_WATCHDOG_MS, clock="free",
+                           peer_args=("--feedback-records",))
+
+
 def _report(name: str, **values: Any) -> None:
     print(f"\n[{name}] " + json.dumps(values, default=float))
 
@@ -158,17 +171,25 @@ def _transitions_between(trans: list, k0: int, k1: float) -> list:
     return [t for t in trans if k0 <= t[0] < k1 and t[3] != "shutdown" and t[2] != "stopped"]
 
 
-def plant_gap(sync: np.ndarray, k_before: int, k_after: int) -> tuple[int, int]:
-    """(row of the SYNC step of ``k_before``, the last cycle whose commands reached the bus before
-    the stall; steps from it to the first SYNC step of a cycle after ``k_after``, the first cycle
-    whose commands came after it). Those commands are latched before that step, the previous ones
-    right after row ``k_before``: the drives went that many steps, less one, without a command
-    (one more if the daemon stopped between a SYNC and its commands). 16-bit cycles."""
-    idx = np.arange(len(sync))
-    i0 = int(np.flatnonzero(sync == (k_before & 0xFFFF))[-1])
-    skip = {k & 0xFFFF for k in range(k_before, k_after + 1)}
-    later = [i for i in np.flatnonzero((sync >= 0) & (idx > i0)) if int(sync[i]) not in skip]
-    return i0, (int(later[0]) if later else len(sync)) - i0
+def plant_gap(truth: dict, t_stop: int, t_cont: int) -> tuple[int, int]:
+    """(first row, count) of the longest run of plant steps without a fresh command around a
+    stall (truth ``cmds_fresh``, rows picked by their wall-clock start, the monotonic clock this
+    process also reads). A drive latches its watchdog in that run iff it is >= watchdog_steps
+    long: its last command came just before the run's first step (plant_emulator/nodes/drive.py
+    counts steps since the step the command arrived before)."""
+    wall, fresh = truth["wall"], truth["cmds_fresh"]
+    rows = np.flatnonzero((wall >= t_stop * 1e-9 - 0.05) & (wall <= t_cont * 1e-9 + 0.5))
+    best, start, run, run0 = 0, int(rows[0]) if rows.size else 0, 0, 0
+    for i in rows.tolist():
+        if fresh[i] == 0:
+            if run == 0:
+                run0 = i
+            run += 1
+            if run > best:
+                best, start = run, run0
+        else:
+            run = 0
+    return start, best
 
 
 def _recover(rig: Rig, d: Any, pos: int) -> int:
@@ -181,26 +202,23 @@ def _recover(rig: Rig, d: Any, pos: int) -> int:
 
 
 def analyse_daemon_stalls(recs: list[dict], st: dict, truth: dict, stalls: list, cfg: Path,
-                          wd: int) -> tuple[list[dict], dict[str, float]]:
+                          wd: int, dt_ms: float = 1.0) -> tuple[list[dict], dict[str, float]]:
     """The module docstring's checks for the daemon's stalls; returns what was measured."""
     st_fault, _ = drive_codes()
     check_commands(recs, st)
     worst = check_rates(recs, cfg)
     trans = st["transitions"]
-    sync = truth["sync"]
     out = []
     for ms, t_stop, t_cont in stalls:
         k_before, k_after = _k_before_after(recs, t_stop, t_cont)
-        # the plant during the stall: steps from the SYNC step of the last cycle whose commands
-        # came before it to the first SYNC step after the first commands that came after it
-        r_last, g = plant_gap(sync, k_before, k_after)
-        g -= 1  # steps the drives had no command for
-        engaged = bool(np.any(truth["drive_status"][r_last:r_last + g + 2] == st_fault))
-        if g >= wd + 2:
+        # the plant during the stall: the longest run of its steps without a fresh command
+        r0, g = plant_gap(truth, t_stop, t_cont)
+        engaged = bool(np.any(truth["drive_status"][max(r0 - 1, 0):r0 + g + 1] == st_fault))
+        if g >= wd + 1:
             assert engaged, (ms, g, wd)
-        if g <= wd - 1:
+        if g <= wd - 2:
             assert not engaged, (ms, g, wd)
-        if ms < WATCHDOG_MS / 2:
+        if ms < wd * dt_ms / 2:
             assert g <= wd - 1, (ms, g)  # shorter than the watchdog by far: cannot engage it
         end = _window_end(recs, k_after)
         after = _transitions_between(trans, k_before + 1, end)
@@ -216,15 +234,16 @@ def analyse_daemon_stalls(recs: list[dict], st: dict, truth: dict, stalls: list,
             cmds = [r for r in recs if r.get("j") == "torso" and k_after <= r["sync"] < end]
             assert cmds and all(r["mode"] == 1 and r["en"] == 1 for r in cmds), cmds[:3]
         ts = sorted(r["t"] for r in recs if r.get("j") == "torso" and t_stop - 5e8 < r["t"] < t_cont + 5e8)
+        ks = sorted({r["sync"] for r in recs if r.get("j") == "torso" and k_before <= r["sync"] <= end})
         out.append({"stall_ms": ms, "commands_gap_ms": round(max(b - a for a, b in zip(ts, ts[1:])) / 1e6, 1),
-                    "cycle_jump": k_after - k_before, "plant_steps_without_command": g, "watchdog_steps": wd,
+                    "cycle_number_jump": max(b - a for a, b in zip(ks, ks[1:])), "plant_steps_without_command": g, "watchdog_steps": wd,
                     "watchdog_engaged": engaged, "daemon": [t[1:] for t in after[:2]] or "running on"})
     return out, worst
 
 
-def test_daemon_stalls(rig: Rig) -> None:
-    cfg = daemon_config(rig.tmp, "dstall", "proposed")
-    d, stats_path = start_daemon(rig, cfg, "dstall")
+def run_daemon_stalls(rig: Rig, name: str) -> tuple[list[dict], dict[str, float]]:
+    cfg = daemon_config(rig.tmp, name, "proposed")
+    d, stats_path = start_daemon(rig, cfg, name)
     stalls: list[tuple[float, int, int]] = []
     try:
         pos = rig.arm(d)
@@ -240,12 +259,26 @@ def test_daemon_stalls(rig: Rig) -> None:
                 time.sleep(0.3)
     finally:
         st = rig.stop_daemon(d, stats_path)
-        (rig.tmp / "dstall-stalls.json").write_text(json.dumps(stalls))  # for a post-mortem
+        (rig.tmp / f"{name}-stalls.json").write_text(json.dumps(stalls))  # for a post-mortem
     truth = rig.stop_plant()
-    rig.spawn_plant("plant-after-dstall")
+    rig.spawn_plant(f"plant-after-{name}")
     recs = wait_listener(rig, st)
-    out, worst = analyse_daemon_stalls(recs, st, truth, stalls, cfg, round(WATCHDOG_MS * 1e-3 / rig.dt))
-    _report("daemon stalls", stalls=out, worst_step_over_rate_limit=worst, load_avg=os.getloadavg())
+    return analyse_daemon_stalls(recs, st, truth, stalls, cfg, round(rig.watchdog_ms * 1e-3 / rig.dt))
+
+
+def test_daemon_stalls(rig: Rig) -> None:
+    out, worst = run_daemon_stalls(rig, "dstall")
+    _report("daemon stalls, lockstep plant", stalls=out, worst_step_over_rate_limit=worst,
+            load_avg=os.getloadavg())
+
+
+def test_daemon_stalls_with_the_plant_on_the_wall_clock(free_rig: Rig) -> None:
+    out, worst = run_daemon_stalls(free_rig, "dstall-free")
+    # the plant moved on during every stall: steps without a command grew with the stall
+    steps = [o["plant_steps_without_command"] for o in out]
+    assert steps == sorted(steps) and steps[-1] > steps[0], out
+    _report("daemon stalls, plant on the wall clock", stalls=out, worst_step_over_rate_limit=worst,
+            load_avg=os.getloadavg())
 
 
 def analyse_emulator_stalls(recs: list[dict], st: dict, truth: dict, stalls: list,
