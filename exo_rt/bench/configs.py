@@ -81,20 +81,11 @@ def daemon_doc(base: dict[str, Any], base_dir: Path, t: Transport, can_log: Path
     return doc
 
 
-def _emulator_has_clock() -> bool:
-    try:
-        from plant_emulator.config import CLOCK_MODES  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
 def plant_doc(base: dict[str, Any], t: Transport, seed: int, mode: str = "free") -> dict[str, Any]:
     doc = copy.deepcopy(base)
     emu = doc.setdefault("emulator", {})
     emu["seed"] = seed
-    if _emulator_has_clock():
-        emu["clock"] = mode
+    emu["clock"] = mode
     if mode == "lockstep":
         emu["free_run_after_periods"] = PLANT_FREE_RUN_AFTER_PERIODS
     doc.setdefault("drives", {})["watchdog_ms"] = DRIVE_WATCHDOG_MS
