@@ -7,7 +7,8 @@ private network namespace (``exo_rt.can.netns``; nothing leaves the machine). Th
 ``--rounds`` rounds of ``--frames`` CAN FD frames with a 24-byte payload (the bench's feedback
 frame size), one round every few milliseconds; each receiver waits until a round is queued and
 then times taking it in. Per path: median (and p90) over the rounds of the time per frame, for the
-send and for the receive (receivers pooled). Paths:
+send and for the receive (receivers pooled), as wall time and as the thread's CPU time (less
+sensitive to other load on the machine: preemption is not counted). Paths:
 
 * ``pycan_udp_multicast``: python-can's ``udp_multicast`` interface (msgpack, one datagram a
   frame, every process also reads back its own frames); send through ``bus.send``, receive through
@@ -183,39 +184,42 @@ PATHS: dict[str, Callable[[], Any]] = {
 def receiver(path: str, frames: int) -> int:
     t = PATHS[path]()
     per_frame: list[float] = []
+    cpu: list[float] = []
     print("READY", flush=True)
     while True:
         select.select([t.fd], [], [], 10.0)
         time.sleep(0.001)  # the whole round is queued: time the taking, not the waiting
-        t0 = time.perf_counter_ns()
+        c0, t0 = time.thread_time_ns(), time.perf_counter_ns()
         got = t.recv_round(frames)
-        t1 = time.perf_counter_ns()
+        t1, c1 = time.perf_counter_ns(), time.thread_time_ns()
         if got < 0:
             break
         if got == frames:
             per_frame.append((t1 - t0) / 1e3 / frames)
+            cpu.append((c1 - c0) / 1e3 / frames)
     t.close()
-    print("RESULT " + json.dumps(per_frame), flush=True)
+    print("RESULT " + json.dumps([per_frame, cpu]), flush=True)
     return 0
 
 
 def sender(path: str, frames: int, rounds: int) -> int:
     t = PATHS[path]()
-    per_frame = []
+    per_frame, cpu = [], []
     msgs = t.msgs(frames)
     time.sleep(0.2)
     for _ in range(rounds):
-        t0 = time.perf_counter_ns()
+        c0, t0 = time.thread_time_ns(), time.perf_counter_ns()
         t.send_round(msgs)
-        t1 = time.perf_counter_ns()
+        t1, c1 = time.perf_counter_ns(), time.thread_time_ns()
         per_frame.append((t1 - t0) / 1e3 / frames)
+        cpu.append((c1 - c0) / 1e3 / frames)
         time.sleep(ROUND_GAP_S)
         t.drain_own()
     for _ in range(3):
         t.send_round(t.msgs(1, end=True))
         time.sleep(0.05)
     t.close()
-    print("RESULT " + json.dumps(per_frame), flush=True)
+    print("RESULT " + json.dumps([per_frame, cpu]), flush=True)
     return 0
 
 
@@ -243,17 +247,21 @@ def measure(path: str, receivers: int, frames: int, rounds: int) -> dict[str, An
                              "--rounds", str(rounds)], capture_output=True, text=True, timeout=600)
         if tx.returncode:
             raise RuntimeError(f"{path}: sender failed: {tx.stderr[-2000:]}")
-        send = json.loads(tx.stdout.split("RESULT ", 1)[1])
+        send, send_cpu = json.loads(tx.stdout.split("RESULT ", 1)[1])
         recv: list[float] = []
+        recv_cpu: list[float] = []
         for p in rx:
             out, _ = p.communicate(timeout=30)
-            recv += json.loads(out.split("RESULT ", 1)[1])
+            w, c = json.loads(out.split("RESULT ", 1)[1])
+            recv += w
+            recv_cpu += c
     finally:
         for p in rx:
             if p.poll() is None:
                 p.kill()
                 p.wait()
     return {"send_per_frame": _stats(send), "recv_per_frame": _stats(recv),
+            "send_cpu_per_frame": _stats(send_cpu), "recv_cpu_per_frame": _stats(recv_cpu),
             "rounds_received": len(recv), "rounds_expected": rounds * receivers}
 
 
@@ -300,8 +308,8 @@ def main() -> int:
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(doc, indent=1) + "\n")
     for p, r in paths.items():
-        print(f"{p:22s} send {r['send_per_frame'].get('p50_us')} us/frame  "
-              f"recv {r['recv_per_frame'].get('p50_us')} us/frame  "
+        print(f"{p:22s} send {r['send_per_frame'].get('p50_us')} us/frame (CPU {r['send_cpu_per_frame'].get('p50_us')})  "
+              f"recv {r['recv_per_frame'].get('p50_us')} us/frame (CPU {r['recv_cpu_per_frame'].get('p50_us')})  "
               f"({r['rounds_received']}/{r['rounds_expected']} rounds)")
     print(f"load average {load0} -> {os.getloadavg()}; wrote {a.out}")
     return 0

@@ -263,15 +263,13 @@ class CanPort:
 
     def recv(self, timeout: float | None = 0.0) -> can.Message | None:
         """Next data frame within ``timeout`` (error frames become events); None if none."""
+        if self._batching:
+            return self._recv_batched(timeout)
         while True:
             try:
-                if self._batching:
-                    msg = self._next_batched(timeout)
-                else:
-                    msg = self.bus.recv(timeout)
+                msg = self.bus.recv(timeout)
             except (can.CanError, OSError, ValueError) as exc:
-                self.stats.recv_failed += 1
-                self._event(BusEvent("recv_failed", 0.0, detail=f"{type(exc).__name__}: {exc}"))
+                self._recv_failed(exc)
                 return None
             if msg is None:
                 return None
@@ -284,20 +282,58 @@ class CanPort:
             self.stats.received += 1
             return msg
 
-    def _next_batched(self, timeout: float | None) -> can.Message | None:
+    def _recv_failed(self, exc: BaseException) -> None:
+        self.stats.recv_failed += 1
+        self._event(BusEvent("recv_failed", 0.0, detail=f"{type(exc).__name__}: {exc}"))
+
+    def _fill(self, timeout: float | None) -> bool:
+        """exo_mcast: take every queued datagram's frames into the port's queue (recorded,
+        error frames turned into events); False if nothing came within ``timeout``."""
+        try:
+            got = self.bus.recv_batch(timeout)
+        except (can.CanError, OSError, ValueError) as exc:
+            self._recv_failed(exc)
+            return False
+        st, bst = self.stats, self.bus.stats
+        st.datagrams_received = bst.datagrams_received
+        st.datagrams_lost = bst.datagrams_lost
+        if not got:
+            return False
+        rec = self.recorder
+        q = self._rxq
+        before = len(q)
+        if rec is None and not any(m.is_error_frame for m in got):
+            q.extend(got)  # the usual case: data frames only, nothing to record
+        else:
+            for msg in got:
+                if rec is not None:
+                    rec.put(msg, is_rx=True)
+                if msg.is_error_frame:
+                    self._on_error_frame(msg)
+                else:
+                    q.append(msg)
+        st.received += len(q) - before
+        return True
+
+    def _recv_batched(self, timeout: float | None) -> can.Message | None:
         q = self._rxq
         if not q:
-            got = self.bus.recv_batch(timeout)
-            st = self.bus.stats
-            self.stats.datagrams_received = st.datagrams_received
-            self.stats.datagrams_lost = st.datagrams_lost
-            if not got:
+            self._fill(timeout)
+            if not q:
                 return None
-            q.extend(got)
         return q.popleft()
 
     def drain(self, max_frames: int = 256) -> list[can.Message]:
         """Every data frame already queued, up to ``max_frames``, without waiting."""
+        if self._batching:
+            q = self._rxq
+            if not q:
+                self._fill(0.0)
+            if len(q) <= max_frames:
+                out = list(q)
+                q.clear()
+                return out
+            return [q.popleft() for _ in range(max_frames)]
         out: list[can.Message] = []
         while len(out) < max_frames:
             msg = self.recv(0.0)
