@@ -1,9 +1,9 @@
 """exo-rt bench: argument errors, its helpers, a short real run and Ctrl+C in the middle.
 
 The real runs start the emulator, a CAN tap, the daemon, the telemetry monitor and the panel
-inside a private network namespace (this kernel has no vcan), so they are marked netns/slow. They
-assert what the bench must guarantee whatever the shared machine's load does to the 1 kHz loop:
-the report's fields, the recordings, and that no process and no namespace is left behind.
+inside a private network namespace (this kernel has no vcan), so they are marked netns/slow. The
+short run must be a `success` (complete, within 10 % of the offline run, 0 frames lost, complete
+CAN log), with the recordings, and leave no process and no namespace behind.
 """
 
 from __future__ import annotations
@@ -142,8 +142,14 @@ def _leftovers(out: Path, rep: dict) -> list[str]:
 def test_short_bench_run_writes_the_report_and_leaves_nothing(tmp_path: Path) -> None:
     out = tmp_path / "bench"
     res = _bench("--seconds", "6", "--out", str(out), timeout=280)
-    assert res.returncode in (0, 1), res.stderr[-3000:]
     rep = json.loads((out / "report.json").read_text())
+    # the bench's own verdict: complete, within 10 % of the offline run, nothing lost
+    assert rep["success"] is True and rep["success_problems"] == [], (rep["success_problems"], rep.get("failures"))
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert rep["phase_reached"] == "done" and rep["complete"] is True and rep["faults"] == []
+    assert rep["comparison"]["within_tolerance"] is True
+    assert rep["comparison"]["interface_moment_rms_max_rel_diff"] <= rep["comparison"]["tolerance"]
+    assert rep["comparison"]["tracking_rms_deg_max_rel_diff"] <= rep["comparison"]["tolerance"]
     assert rep["transport"]["kind"] == "udp_multicast" and rep["transport"]["netns_inode"]
     assert rep["seconds"]["requested"] == 6.0
     for key in ("rate_hz", "period_jitter_p99_us", "compute_p50_us", "compute_p99_us", "overrun_ratio"):
@@ -155,20 +161,16 @@ def test_short_bench_run_writes_the_report_and_leaves_nothing(tmp_path: Path) ->
     assert set(bus["per_bus"]) == {"left", "right"} and bus["frames_sent"] > 1000
     # lost = sent and never received, at either end; late feedback is reported apart
     parts = (bus["commands_lost"], bus["feedback_lost_at_daemon"], bus["syncs_lost"])
-    assert None not in parts and bus["frames_lost"] == sum(parts)
+    assert None not in parts and bus["frames_lost"] == sum(parts) == 0
     assert bus["tap_frames_lost"] is not None and rep["timing"]["cycles_feedback_incomplete"] is not None
-    assert isinstance(rep["faults"], list)
     files = rep["files"]
     assert Path(files["truth"]).is_file() and Path(files["telemetry"]).is_file()
     assert len(files["can_logs"]) == 2 and all(Path(p).stat().st_size > 0 for p in files["can_logs"])
     assert rep["exit_codes"]["daemon"] == 0, rep["failures"]  # SIGTERM: ramp, disable, clean exit
-    if rep["phase_reached"] == "done":  # the controller ran: metrics of the same shape as offline
-        assert rep["metrics"]["law"] == rep["offline"]["law"] == "ls_safeguarded"
-        assert len(rep["metrics"]["interface_moment_rms"]) == len(rep["offline"]["interface_moment_rms"]) == 7
-        assert files["figures"]
-        assert "  t " in res.stdout  # one progress line a second
-    else:
-        assert rep["failures"], rep
+    assert rep["metrics"]["law"] == rep["offline"]["law"] == "ls_safeguarded"
+    assert len(rep["metrics"]["interface_moment_rms"]) == len(rep["offline"]["interface_moment_rms"]) == 7
+    assert files["figures"]
+    assert "  t " in res.stdout  # one progress line a second
     assert _leftovers(out, rep) == []
 
 

@@ -1,12 +1,14 @@
-"""Bad daemon configs: each names its key, `exo-rt check` and `exo-rt run` exit non-zero, and a
-listener in the same private namespace sees no frame from `exo-rt run`."""
+"""Bad daemon configs: each names its file and key; `exo-rt check` exits 2; every one through
+`exo-rt run` exits 2 and sends nothing, seen by a listener in the same private namespace that is
+shown to receive the good config's frames before and after (a positive control)."""
 
 from __future__ import annotations
 
+import json
 import re
 import subprocess
 import sys
-import tomllib
+import time
 from pathlib import Path
 
 import pytest
@@ -90,45 +92,89 @@ def test_check_cli_exit_codes(tmp_path: Path) -> None:
     assert r.returncode == 2 and "controller.law" in r.stderr
 
 
+# Records every frame it receives on both bench buses, with its CLOCK_MONOTONIC receive time (the
+# same clock in every process of the machine), so the test can tell whose window a frame fell in.
 LISTENER = """
 import sys, time
 from exo_rt.can.bus import BusConfig, open_bus
 ports = [open_bus(BusConfig(name=n, interface="udp_multicast", channel=c, fd=True, options={"port": p}))
          for n, c, p in (("l", "239.74.163.2", 43113), ("r", "239.74.163.3", 43114))]
+out = open(sys.argv[1], "w")
 print("READY", flush=True)
-seen = 0
-end = time.monotonic() + float(sys.argv[1])
-while time.monotonic() < end:
+while True:
     for port in ports:
-        seen += len(port.drain())
-    time.sleep(0.01)
-print("SEEN", seen, flush=True)
+        for msg in port.drain():
+            out.write(f"{time.monotonic():.6f} {msg.arbitration_id}\\n")
+    out.flush()
+    time.sleep(0.005)
 """
+
+# Each config in its own interpreter, as the service manager would start it; two at a time (the
+# import cost dominates). A config that is (wrongly) accepted would run for ever: bounded, reported.
+RUNNER = """
+import json, subprocess, sys
+from concurrent.futures import ThreadPoolExecutor
+def run(c):
+    try:
+        r = subprocess.run([sys.executable, "-m", "exo_rt.cli", "run", "--config", c],
+                           capture_output=True, text=True, timeout=60)
+        return {"config": c, "code": r.returncode, "stderr": r.stderr[-2000:]}
+    except subprocess.TimeoutExpired:
+        return {"config": c, "code": "RAN", "stderr": ""}
+with ThreadPoolExecutor(2) as pool:
+    print(json.dumps(list(pool.map(run, sys.argv[1:]))), flush=True)
+"""
+SYNC_ID = 0x001  # the daemon's SYNC, sent every cycle from the first (exo7_fd.dbc)
+
+
+def _frames(path: Path) -> list[tuple[float, int]]:
+    lines = path.read_text().splitlines() if path.exists() else []
+    return [(float(t), int(i)) for t, i in (ln.split() for ln in lines if ln.count(" ") == 1)]
+
+
+def _good_run(netns_session, cfg: Path, rx_file: Path) -> tuple[float, float, list[int]]:
+    """Positive control: the good config through `exo-rt run` for 300 cycles; the ids the listener
+    received while it ran. Returns (start, end, ids)."""
+    t0 = time.monotonic()
+    h = netns_session.spawn([sys.executable, "-m", "exo_rt.cli", "run", "--config", str(cfg),
+                             "--max-cycles", "300"], name="good")
+    assert h.wait(timeout=120) == 0, h.errors()[-3000:]
+    t1 = time.monotonic()
+    deadline = t1 + 10.0
+    while not any(t > t1 - 0.05 for t, _ in _frames(rx_file)) and time.monotonic() < deadline:
+        time.sleep(0.05)  # the run's last frames are in the listener's file
+    return t0, t1, [i for t, i in _frames(rx_file) if t0 <= t <= t1 + 0.5]
 
 
 @pytest.mark.netns
 def test_bad_configs_send_nothing(tmp_path: Path, netns_session) -> None:
-    script = tmp_path / "listen.py"
-    script.write_text(LISTENER)
-    cfgs = [_write(tmp_path, name, edit(GOOD)) for name, edit, _ in BAD]
-    rx = netns_session.spawn([sys.executable, str(script), "60"], name="listener")
-    rx.wait_for_output("READY", timeout=20)
-    runner = tmp_path / "run_all.py"
-    runner.write_text(
-        "import subprocess, sys\n"
-        "def code(c):\n"
-        "    # a config that is (wrongly) accepted would run for ever: bound it, never leak it\n"
-        "    try:\n"
-        "        return subprocess.run([sys.executable, '-m', 'exo_rt.cli', 'run', '--config', c],"
-        " capture_output=True, timeout=30).returncode\n"
-        "    except subprocess.TimeoutExpired:\n"
-        "        return 'RAN'\n"
-        "codes = [code(c) for c in sys.argv[1:]]\n"
-        "print('CODES', *codes, flush=True)\n")
-    # one interpreter per config, as the service would start; the import cost dominates
-    h = netns_session.spawn([sys.executable, str(runner), *map(str, cfgs[:8])], name="runs")
-    assert h.wait(timeout=120) == 0
-    codes = h.output().split("CODES")[1].split()
-    assert codes and all(c == "2" for c in codes), codes
-    rx.kill()
-    assert "SEEN" not in rx.output() or "SEEN 0" in rx.output()
+    """Every malformed config through `exo-rt run`: exit 2, the error names the file and the key,
+    and an independent listener on both buses receives no frame while they run; the same listener
+    receives the good config's SYNCs before and after them (it can see what it must not see)."""
+    (tmp_path / "listen.py").write_text(LISTENER)
+    (tmp_path / "runner.py").write_text(RUNNER)
+    rx_file = tmp_path / "frames.txt"
+    good = _write(tmp_path, "good", GOOD)
+    cfgs = {str(_write(tmp_path, name, edit(GOOD))): (name, expect) for name, edit, expect in BAD}
+    rx = netns_session.spawn([sys.executable, str(tmp_path / "listen.py"), str(rx_file)], name="listener")
+    rx.wait_for_output("READY", timeout=30)
+
+    a0, a1, before = _good_run(netns_session, good, rx_file)
+    assert before.count(SYNC_ID) >= 100, f"listener heard {len(before)} frames of the good run"
+    time.sleep(0.3)  # past the good run's last frame
+    b0 = time.monotonic()
+    runs = netns_session.spawn([sys.executable, str(tmp_path / "runner.py"), *cfgs], name="bad-runs")
+    assert runs.wait(timeout=600) == 0, runs.errors()[-3000:]
+    b1 = time.monotonic()
+    results = json.loads(runs.output())
+    assert len(results) == len(BAD) == 29
+    for r in results:
+        name, expect = cfgs[r["config"]]
+        assert r["code"] == 2, (name, r)
+        assert expect in r["stderr"] and r["config"] in r["stderr"], (name, r["stderr"])
+    time.sleep(0.3)
+    c0, c1, after = _good_run(netns_session, good, rx_file)
+    assert after.count(SYNC_ID) >= 100, f"listener heard {len(after)} frames of the second good run"
+    assert rx.poll() is None, rx.errors()  # one listener throughout
+    during = [(t, i) for t, i in _frames(rx_file) if a1 + 0.3 <= t < c0]
+    assert during == [], f"{len(during)} frames while the bad configs ran ({b0:.3f}..{b1:.3f}): {during[:5]}"

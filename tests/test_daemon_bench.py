@@ -149,6 +149,24 @@ class Bench:
         with self.cmd.open("a") as fh:
             fh.write(word + "\n")
 
+    def press_and_watch(self, word: str, cycles: int = 50, timeout: float = 30.0) -> list[dict]:
+        """Press ``word`` and return the daemon's commands (decoded by the peer) of the first
+        ``cycles`` cycles whose commands reached the bus after the frame carrying the press
+        left: the observable reaction, or its absence over that many cycles."""
+        since = time.monotonic_ns()
+        self.press(word)
+        end = time.monotonic() + timeout
+        while True:
+            recs = self.records(since)
+            t = next((r["t"] for r in recs if r.get("press") == word), None)
+            if t is not None:
+                cmds = [r for r in recs if "j" in r and r["t"] > t]
+                syncs = sorted({r["sync"] for r in cmds})
+                if len(syncs) >= cycles:
+                    return [r for r in cmds if r["sync"] <= syncs[cycles - 1]]
+            assert time.monotonic() < end, (word, "pressed" if t is not None else "never pressed")
+            time.sleep(0.05)
+
     def records(self, since: int = 0) -> list[dict]:
         out = []
         for line in self.listen.read_text().splitlines():
@@ -340,7 +358,11 @@ def test_walk_stays_running_and_every_command_is_within_limits(bench: Bench, law
 # ---- 2. faults ---------------------------------------------------------------------------------
 
 EMULATOR_FAULTS = [
-    # (request, expected daemon fault or None, cycles the daemon needs to see it)
+    # (request, expected daemon fault or None, cycles the daemon needs to see it). The detection
+    # delay in executed cycles must lie in [need - 1 - slack, need - 1 + 3]: slack 0 for one-frame
+    # detectors (not before the first affected cycle), 2 for counting detectors (two late frames
+    # of one node can land in one cycle): a daemon faulting on the first bad frame of an E2E
+    # fault, or giving up a silent node early, fails the lower bound.
     ({"fault": "drive_fault", "node": "drive_knee_l"}, "drive_fault", 1),
     ({"fault": "sensor_nan", "node": "cuffsensor_r", "duration_ms": 50}, "sensor_fault", 1),
     ({"fault": "crc_corrupt", "node": "imu_l", "duration_ms": 100}, "e2e", 11),  # > 10 in the window
@@ -351,6 +373,13 @@ EMULATOR_FAULTS = [
     ({"fault": "error_frame_burst", "node": "drive_hip_r", "count": 3, "error_class": 0x04}, None, 0),
     ({"fault": "error_frame_burst", "node": "drive_hip_r", "count": 1, "error_class": 0x40}, "bus_off", 1),
 ]
+COUNTING_SLACK = 2
+
+
+def detection_bounds(need: int) -> tuple[int, int]:
+    """Executed cycles from the first affected cycle to the safe stop: (at least, at most)."""
+    low = need - 1 - (COUNTING_SLACK if need > 1 else 0)
+    return max(low, 0), need - 1 + 3
 
 
 def _transition_after(st_trans: list, k: int, new: str) -> list:
@@ -383,8 +412,8 @@ def test_faults_reach_the_safe_state_and_recover_only_by_reset_and_enable(bench:
             bench.wait_faults_over()
             time.sleep(0.4)  # the E2E window (100 executed cycles) empties
             if expect == "drive_fault":  # enable alone never re-arms from fault
-                bench.press("enable")
-                time.sleep(0.3)
+                refused = bench.press_and_watch("enable")  # on the bus: commands stay disabled
+                assert refused and all(r["en"] == 0 for r in refused), refused[:3]
                 assert "fault -> " not in d.errors()[pos:], d.errors()[pos:]
             pos = bench.reset_enable(d, pos)
             time.sleep(0.5)
@@ -402,7 +431,8 @@ def test_faults_reach_the_safe_state_and_recover_only_by_reset_and_enable(bench:
         # in cycles the daemon executed (overruns skip cycle numbers; thresholds count SYNCs)
         ran = len({r["sync"] for r in recs if "j" in r and first <= r["sync"] < k_safe})
         delays[name] = {"executed": ran, "cycle_numbers": k_safe - first}
-        assert ran <= need - 1 + 3, (name, first, k_safe, ran, need)
+        low, high = detection_bounds(need)
+        assert first <= k_safe and low <= ran <= high, (name, first, k_safe, ran, need, low, high)
         k_fault = _transition_after(trans, k_safe, "fault")[0]
         assert k_fault > k_safe
         # every command from the fault to the next transition (the operator's reset) disables
@@ -442,9 +472,10 @@ def test_estop_from_the_panel_reaches_the_safe_state(bench: Bench) -> None:
         bench.press("estop")
         pos = _wait_log(d, "fault estop", 10, pos)
         pos = _wait_log(d, "safe_stop -> fault", 5, pos)
-        bench.press("reset")  # refused while the e-stop is held
-        time.sleep(0.4)
-        assert "fault -> ready" not in d.errors()[pos:]
+        bench.press("reset")  # refused while the e-stop is held: the daemon says so
+        refused = _wait_log(d, "reset refused, fault estop still present", 10, pos)
+        assert "fault -> ready" not in d.errors()[pos:refused]
+        pos = refused
         bench.press("release")
         time.sleep(0.2)
         pos = bench.reset_enable(d, pos)

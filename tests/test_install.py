@@ -5,6 +5,7 @@ copies that run outside the checkout, one import direction between telemetry and
 from __future__ import annotations
 
 import ast
+import json
 import os
 import re
 import shutil
@@ -178,3 +179,111 @@ def test_suite_collects_without_shared(tmp_path: Path) -> None:
     summary = r.stdout.strip().splitlines()[-1]  # "N passed, M skipped in ...": both kinds ran
     counts = {k: int(n) for n, k in re.findall(r"(\d+) (passed|skipped|failed|error)", summary)}
     assert counts.get("skipped", 0) >= 10 and counts.get("passed", 0) >= 5 and set(counts) == {"passed", "skipped"}, summary
+
+
+# ---- the built wheel in a fresh virtual environment ---------------------------------------------
+
+WHEELHOUSE = Path(os.environ.get("EXO_RT_WHEELHOUSE", Path(sys.prefix) / "wheelhouse"))
+BUILD_IGNORE = shutil.ignore_patterns(".venv", ".git", "__pycache__", "out", ".pytest_cache",
+                                      "*.egg-info", "build", "dist")
+
+
+def _kind(doc: dict) -> str:
+    if "controller" in doc:
+        return "daemon"
+    if "emulator" in doc:
+        return "plant"
+    if any("rate_hz" in b for b in doc.get("bus", [])):
+        return "busload"
+    return "other"
+
+
+class _Steps:
+    """Runs each command from the empty folder with the fresh environment only, keeps its time."""
+
+    def __init__(self, venv_dir: Path, cwd: Path) -> None:
+        self.bin = venv_dir / "bin"
+        self.cwd = cwd
+        self.env = {k: v for k, v in os.environ.items()
+                    if k not in ("PYTHONPATH", "VIRTUAL_ENV", "PYTHONHOME", "PYTHONSTARTUP")}
+        self.env["PATH"] = f"{self.bin}{os.pathsep}{os.environ.get('PATH', '')}"
+        self.times: dict[str, float] = {}
+
+    def __call__(self, label: str, *argv: str, timeout: float = 120, ok: int = 0) -> str:
+        t0 = time.monotonic()
+        r = subprocess.run([str(self.bin / argv[0]), *argv[1:]], capture_output=True, text=True,
+                           timeout=timeout, cwd=self.cwd, env=self.env)
+        self.times[label] = round(time.monotonic() - t0, 1)
+        assert r.returncode == ok, f"{label}: exit {r.returncode}\n{r.stdout[-2000:]}\n{r.stderr[-3000:]}"
+        return r.stdout
+
+
+@pytest.mark.slow
+@pytest.mark.netns
+@pytest.mark.timeout(1800)
+def test_wheel_in_a_fresh_venv_runs_from_an_empty_folder(tmp_path: Path) -> None:
+    """`pip install` of the built wheel (not editable) into a new virtual environment, from the
+    wheel files scripts/bootstrap keeps (offline), then from an empty folder: exo-rt config
+    list/copy, check of every shipped daemon config, every shipped emulator and bus-load config,
+    sim, paper (every scenario, 0.5 s each), and a 10 s bench that succeeds."""
+    if not any(WHEELHOUSE.glob("*.whl")):
+        pytest.fail(f"no wheel files in {WHEELHOUSE}: run scripts/bootstrap (it keeps them there)")
+    t_start = time.monotonic()
+    src, dist, venv_dir, empty = (tmp_path / n for n in ("src", "dist", "venv", "empty"))
+    shutil.copytree(ROOT, src, ignore=BUILD_IGNORE)
+    empty.mkdir()
+    pip = [sys.executable, "-m", "pip", "--disable-pip-version-check"]
+    offline = ["--no-index", "--find-links", str(WHEELHOUSE)]
+    t0 = time.monotonic()
+    b = subprocess.run([*pip, "wheel", "-q", "--no-deps", *offline, "-w", str(dist), str(src)],
+                       capture_output=True, text=True, timeout=300)
+    assert b.returncode == 0, b.stderr[-3000:]
+    (wheel,) = dist.glob("exo_rt-*.whl")
+    t_build = time.monotonic() - t0
+    t0 = time.monotonic()
+    venv.EnvBuilder(with_pip=False, system_site_packages=False).create(venv_dir)
+    py = venv_dir / "bin" / "python"
+    i = subprocess.run([*pip, "--python", str(py), "install", "-q", "--no-compile", *offline, str(wheel)],
+                       capture_output=True, text=True, timeout=600)
+    assert i.returncode == 0, i.stderr[-3000:]
+    t_install = time.monotonic() - t0
+    shutil.rmtree(src)  # nothing may come from the copied checkout any more
+
+    run = _Steps(venv_dir, empty)
+    where = run("import", "python", "-c", "import exo_rt, plant_emulator, dashboards, sys; "
+                "print(exo_rt.__file__, plant_emulator.__file__, dashboards.__file__, sys.prefix)")
+    assert all(Path(p).is_relative_to(venv_dir) for p in where.split()), where
+    assert not Path(where.split()[0]).is_relative_to(ROOT)
+    names = [line.split()[0] for line in run("config list", "exo-rt", "config", "list").splitlines()]
+    assert names == config_names(), names
+    run("dashboards data", "python", "-c", "from dashboards.webserver import WEB_DIR, plotly_js; "
+        "from dashboards.foxglove_layout import SHIPPED; "
+        "assert (WEB_DIR / 'index.html').is_file() and SHIPPED.is_file() and plotly_js().is_file()")
+    assert "exo-telemetry serve" in run("telemetry serve", "exo-telemetry", "serve", "--help")
+
+    kinds: dict[str, list[str]] = {}
+    for n in names:
+        kinds.setdefault(_kind(tomllib.loads(shipped_config(n).read_text())), []).append(n)
+    assert set(DAEMON_CONFIGS) <= set(kinds["daemon"]) and kinds["plant"] and kinds["busload"]
+    for n in kinds["daemon"]:
+        assert "ok (" in run(f"check {n}", "exo-rt", "check", "--config", n)
+    for n in kinds["plant"]:
+        run(f"plant {n}", "python", "-c", f"from plant_emulator.config import load_config; load_config({n!r})")
+    for n in kinds["busload"]:
+        assert "load" in run(f"busload {n}", "exo-rt", "busload", "--config", n)
+    run("config copy", "exo-rt", "config", "copy", "exo7-bench-fd", "mine.toml")
+    assert "ok (" in run("check copy", "exo-rt", "check", "--config", "mine.toml")
+
+    run("sim", "exo-rt", "sim", "--scenario", "exo7-adaptive", "--law", "ls_safeguarded",
+        "--seconds", "1", "--out", "sim", "--quiet", timeout=600)
+    metrics = json.loads(next((empty / "sim").rglob("metrics.json")).read_text())
+    assert metrics
+    run("paper", "exo-rt", "paper", "--seconds", "0.5", "--out", "paper", "--quiet", timeout=900)
+    assert (empty / "paper" / "summary.md").is_file()
+    run("bench", "exo-rt", "bench", "--seconds", "10", "--out", "bench", timeout=600)
+    rep = json.loads((empty / "bench" / "report.json").read_text())
+    assert rep["success"] is True and rep["success_problems"] == [], rep["success_problems"]
+    assert rep["seconds"]["requested"] == 10.0
+    times = {"build_wheel": round(t_build, 1), "install": round(t_install, 1), **run.times,
+             "total": round(time.monotonic() - t_start, 1)}
+    print("install test times (s):", json.dumps(times))

@@ -114,7 +114,9 @@ def check_fault_events(ev: list[dict], fault: str) -> dict:
 
 
 def assert_safe_state(st: dict, recs: list[dict], fault: str, first: int, need: int,
-                      at_least: int = 0) -> dict:
+                      at_least: int) -> dict:
+    """Detection in [at_least, need - 1 + 3] executed cycles from ``first``: every caller states
+    its lower bound (a detector that fires early, e.g. before the cause, must fail)."""
     trans = st["transitions"]
     k_safe = next(k for k, _, new, r in trans if new == "safe_stop" and r == f"fault {fault}")
     k_fault = next(k for k, old, new, _ in trans if k > k_safe and old == "safe_stop" and new == "fault")
@@ -172,7 +174,8 @@ def test_adaptation_divergence_reaches_the_safe_state(rbench: Bench) -> None:
     over = [s for s in ad if s["seq"] >= k_run and max(abs(x) for x in s["p_hat"]) > 12.0]
     assert over, ad[-3:]
     first = over[0]["seq"]
-    res = assert_safe_state(st, recs, "adaptation", first, need=1)
+    # p̂ crossed in cycle ``first`` (published), the fault is raised the cycle after: >= 1 ran
+    res = assert_safe_state(st, recs, "adaptation", first, need=1, at_least=1)
     ev = check_fault_events(echo["events"].samples(), "adaptation")
     before = [s["p_hat"] for s in ad if s["seq"] < first][-1:]
     _report("adaptation", **res, p_hat_at_crossing=over[0]["p_hat"], p_hat_before=before,
@@ -219,7 +222,7 @@ def test_joint_limit_posture_reaches_the_safe_state(rbench: Bench) -> None:
     # the stricter bound. The injector reads the bus's 16-bit Cycle: a session can outlast 65.5 s.
     k_safe = next(k for k, _, new, r in st["transitions"] if new == "safe_stop" and r == "fault limit")
     first = k_safe - ((k_safe - (inj["sync_first"] - 1)) & 0xFFFF)
-    res = assert_safe_state(st, recs, "limit", first, need=1)
+    res = assert_safe_state(st, recs, "limit", first, need=1, at_least=0)  # not before `first`
     ev = check_fault_events(echo["events"].samples(), "limit")
     _report("joint limit", **res, injected=inj, event=ev, e2e_errors=st["e2e_errors"])
 
@@ -241,9 +244,11 @@ def test_emulator_killed_and_restarted(rbench: Bench) -> None:
         assert "fault -> ready" not in d.errors()[pos:refused]
         pos = refused
         b.plant = spawn_plant(b.ns, b.tmp, b.sock, "plant2")
-        time.sleep(1.5)  # nodes are back: the daemon stays in fault by itself
-        assert "fault -> ready" not in d.errors()[pos:]
-        press_and_wait(b, "enable")  # enable alone does nothing in fault
+        # nodes are back (their frames on the bus again): the daemon stays in fault by itself,
+        # and enable alone does nothing in fault: its commands stay disabled after the press
+        t_enable = press_and_wait(b, "enable")  # spawn_plant returned once it was READY
+        after = [r for r in b.records(t_enable) if "j" in r and r["t"] > t_enable]
+        assert len({r["sync"] for r in after}) >= 50 and all(r["en"] == 0 for r in after), after[:3]
         assert "fault -> " not in d.errors()[pos:]
         pos = b.reset_enable(d, pos)
         time.sleep(0.5)

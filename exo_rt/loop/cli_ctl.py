@@ -50,7 +50,7 @@ def _positive(kind: type, name: str) -> Any:
 
 def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("action", choices=ACTIONS, help="panel button to press, heartbeat, or status")
-    p.add_argument("--config", type=Path, help="daemon config: bus, DBC, device id, telemetry endpoint")
+    p.add_argument("--config", type=Path, help="daemon config (file or shipped name): bus, DBC, device id, telemetry endpoint")
     src = p.add_argument_group("explicit bus (instead of or overriding --config)")
     src.add_argument("--bus", dest="bus_name", help="which [[bus]] of the config (default: the one carrying Panel)")
     src.add_argument("--bus-interface", help="python-can interface (socketcan, virtual, udp_multicast, ...)")
@@ -109,8 +109,13 @@ def _load_daemon_config(path: Path) -> _CtlConfig:
     from exo_rt.telemetry.config import TelemetryConfig, TelemetryConfigError
     from exo_rt.telemetry.zenoh_config import ZenohConfigError
 
+    from exo_rt.resources import ResourceError, resolve_config
+
     try:
+        path = resolve_config(path)  # a file, or a shipped config's name (exo7-bench-fd)
         doc = tomllib.loads(path.read_text())
+    except ResourceError as exc:
+        raise CtlError(str(exc)) from None
     except OSError as exc:
         raise CtlError(f"{path}: cannot read config: {exc.strerror or exc}") from None
     except tomllib.TOMLDecodeError as exc:
