@@ -26,30 +26,32 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-def _available() -> dict[str, tuple[str, str]]:
-    found = {}
-    for name, (mod, help_) in COMMANDS.items():
-        if importlib.util.find_spec(mod) is not None:
-            found[name] = (mod, help_)
-    return found
+def _chosen(argv: list[str]) -> str | None:
+    """The subcommand on the command line (the first word that is not an option), if known."""
+    word = next((a for a in argv if not a.startswith("-")), None)
+    return word if word in COMMANDS else None
 
 
-def build_parser() -> tuple[argparse.ArgumentParser, dict[str, object]]:
-
+def build_parser(only: str | None = None) -> tuple[argparse.ArgumentParser, dict[str, object]]:
+    """Every command is listed with its help; only ``only`` (if given) is imported and configured,
+    so `exo-rt check` does not pay for the simulator's or the bench's imports."""
     parser = argparse.ArgumentParser(prog="exo-rt", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     modules: dict[str, object] = {}
-    for name, (mod_name, help_) in _available().items():
-        module = importlib.import_module(mod_name)
+    for name, (mod_name, help_) in COMMANDS.items():
         p = sub.add_parser(name, help=help_, description=help_)
-        module.configure(p)
-        modules[name] = module
+        if name == only:
+            if importlib.util.find_spec(mod_name) is None:
+                parser.error(f"{name}: this installation has no {mod_name}")
+            module = importlib.import_module(mod_name)
+            module.configure(p)
+            modules[name] = module
     return parser, modules
 
 
 def main(argv: list[str] | None = None) -> int:
-
-    parser, modules = build_parser()
+    argv = sys.argv[1:] if argv is None else argv
+    parser, modules = build_parser(_chosen(argv))
     args = parser.parse_args(argv)
     return int(modules[args.command].run(args) or 0)
 

@@ -117,7 +117,7 @@ from concurrent.futures import ThreadPoolExecutor
 def run(c):
     try:
         r = subprocess.run([sys.executable, "-m", "exo_rt.cli", "run", "--config", c],
-                           capture_output=True, text=True, timeout=60)
+                           capture_output=True, text=True, timeout=300)
         return {"config": c, "code": r.returncode, "stderr": r.stderr[-2000:]}
     except subprocess.TimeoutExpired:
         return {"config": c, "code": "RAN", "stderr": ""}
@@ -147,6 +147,7 @@ def _good_run(netns_session, cfg: Path, rx_file: Path) -> tuple[float, float, li
 
 
 @pytest.mark.netns
+@pytest.mark.timeout(900)  # 31 interpreters: ~1 s of CPU each, many more on a loaded machine
 def test_bad_configs_send_nothing(tmp_path: Path, netns_session) -> None:
     """Every malformed config through `exo-rt run`: exit 2, the error names the file and the key,
     and an independent listener on both buses receives no frame while they run; the same listener
