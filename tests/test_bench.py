@@ -150,7 +150,7 @@ def test_short_bench_run_writes_the_report_and_leaves_nothing(tmp_path: Path) ->
     assert rep["comparison"]["within_tolerance"] is True
     assert rep["comparison"]["interface_moment_rms_max_rel_diff"] <= rep["comparison"]["tolerance"]
     assert rep["comparison"]["tracking_rms_deg_max_rel_diff"] <= rep["comparison"]["tolerance"]
-    assert rep["transport"]["kind"] == "udp_multicast" and rep["transport"]["netns_inode"]
+    assert rep["transport"]["kind"] in ("exo_mcast", "udp_multicast") and rep["transport"]["netns_inode"]
     assert rep["seconds"]["requested"] == 6.0
     for key in ("rate_hz", "period_jitter_p99_us", "compute_p50_us", "compute_p99_us", "overrun_ratio"):
         assert key in rep["timing"]
