@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture()
 def hw_and_peer():
-    doc = tomllib.loads((ROOT / "configs/exo7-virtual.toml").read_text())
+    doc = tomllib.loads((ROOT / "exo_rt/data/configs/exo7-virtual.toml").read_text())
     tag = uuid.uuid4().hex[:8]
     for b in doc["bus"]:
         b["channel"] = f"{b['channel']}-{tag}"  # a bus of this test only
@@ -41,7 +41,7 @@ def hw_and_peer():
 
 
 def _drive_fb(position: float, counter: int, extended: bool) -> can.Message:
-    msg = next(m for m in load_dbc(ROOT / "dbc/exo7_fd.dbc").messages if m.name == "DriveFb_torso")
+    msg = next(m for m in load_dbc(ROOT / "exo_rt/data/dbc/exo7_fd.dbc").messages if m.name == "DriveFb_torso")
     codec = Codec(msg)
     prot = E2EProtector(E2EProfile.from_codec(codec), first_counter=counter)
     vals = [0.0] * len(codec.names)
