@@ -1,6 +1,10 @@
 """Frame building: each emulated node's frames from the preallocated sources, E2E-protected per
 the DBC, through the node's transmit-path faults, onto the node's buses.
 
+Frames are queued per port (``CanPort.queue``) and flushed once a step's, a SYNC answer's, a
+stream tick's or the due delayed frames are built: on ``exo_mcast`` one datagram per port, on
+SocketCAN and every other bus ``queue`` is the plain send.
+
 Values are filled by index from ``sources`` (lists of Python floats: the codec wants those), so a
 frame costs one ``encode_seq`` and one CRC. A node's transmit faults (``NodeTx`` flags, set by
 ``plant_emulator.faults.inject`` at each step) act here: silent, delay (frames queued and sent
@@ -71,6 +75,15 @@ class Transmitter:
                                for i in range(len(nt.spec.frames))]
         self._delayed: list[tuple[float, int, CanPort, can.Message]] = []
         self._seq = 0
+        # free mode: each port's frames that answer a SYNC on that port (stream mode: drives only)
+        self._answers: list[list[tuple[NodeTx, int, TxFrame, tuple[CanPort]]]] = [[] for _ in self.ports]
+        for nt in self.nodes:
+            if stream and nt.spec.kind != "drive":
+                continue
+            for i, fr in enumerate(nt.spec.frames):
+                for pi, port in enumerate(self.ports):
+                    if any(p is port for p in nt.ports[i]):
+                        self._answers[pi].append((nt, i, fr, (port,)))
 
     def _node(self, spec: NodeSpec) -> NodeTx:
         ports, msgs, nan_fields = [], [], []
@@ -101,14 +114,27 @@ class Transmitter:
                 if stream and sensor:
                     continue  # stream mode: sent by the stream timer
                 self.send_frame(nt, i, fr, k)
+        self.flush()
+
+    def send_answer(self, port: int, n: int) -> None:
+        """Free mode: the frames answering the ``n``-th SYNC (from 1) received on port ``port``,
+        on that port, with the newest sample (a frame of period ``every`` answers every
+        ``every``-th SYNC)."""
+        for nt, i, fr, ports in self._answers[port]:
+            if not n % fr.every:
+                self.send_frame(nt, i, fr, n, ports)
+        self.ports[port].flush()
 
     def send_stream(self, k: int) -> None:
         """Stream mode: every sensor frame once, with the latest sample."""
         for nt, i in self._sensor_frames:
             self.send_frame(nt, i, nt.spec.frames[i], k)
+        self.flush()
 
     # ---- one frame ------------------------------------------------------------------------
-    def send_frame(self, nt: NodeTx, i: int, fr: TxFrame, k: int) -> None:
+    def send_frame(self, nt: NodeTx, i: int, fr: TxFrame, k: int, ports: Sequence[CanPort] | None = None) -> None:
+        """Frame ``i`` of node ``nt`` (``k``: steps or SYNCs, picks the diagnostic page) on its
+        ports, or on ``ports``."""
         st = self._stats
         if nt.silent:
             st.frames_suppressed += 1
@@ -147,18 +173,25 @@ class Transmitter:
                 payload = bytes(buf)
         msg = nt.msgs[i]
         msg.data = bytearray(payload)
+        if ports is None:
+            ports = nt.ports[i]
         if nt.delay > 0.0:
             due = self._clock() + nt.delay
-            for port in nt.ports[i]:
+            for port in ports:
                 self._seq += 1
                 copy = can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False, is_fd=msg.is_fd,
                                    bitrate_switch=msg.bitrate_switch, data=bytes(payload))
                 heapq.heappush(self._delayed, (due, self._seq, port, copy))
                 st.frames_delayed += 1
             return
-        for port in nt.ports[i]:
-            if port.send(msg):
+        for port in ports:
+            if port.queue(msg):
                 st.frames_sent += 1
+
+    def flush(self) -> None:
+        """Send what the ports queued (see the module docstring)."""
+        for port in self.ports:
+            port.flush()
 
     def _fill_diag(self, nt: NodeTx, fr: TxFrame, k: int) -> None:
         c = fr.codec
@@ -188,5 +221,6 @@ class Transmitter:
         dq = self._delayed
         while dq and dq[0][0] <= now:
             _, _, port, msg = heapq.heappop(dq)
-            if port.send(msg):
+            if port.queue(msg):
                 self._stats.frames_sent += 1
+        self.flush()
