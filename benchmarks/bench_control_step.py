@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 from pathlib import Path
 import time
 
@@ -59,6 +60,20 @@ def main(reps: int = 3000, rounds: int = 5) -> dict:
                                                reps, rounds),
     }
     bare_sum = sum(bare.values())
+    # The Pinocchio calls one ls_safeguarded step needs: crba + nonLinearEffects at p̂, the
+    # regressor of the known robot, and the load inertia set from p̂ (it changes every step).
+    mp = model.copy()
+    mpd = mp.createData()
+    jid = robot.load_joint_id
+    pi = robot.load.P @ p + np.asarray(robot._pi_known)
+
+    def set_inertia() -> None:
+        mp.inertias[jid] = pin.Inertia.FromDynamicParameters(pi)
+
+    bare["pin.Inertia.FromDynamicParameters+set"] = _per_call(set_inertia, reps, rounds)
+    needed = (bare["pin.crba"] + bare["pin.nonLinearEffects"]
+              + bare["pin.computeJointTorqueRegressor"] + bare["pin.Inertia.FromDynamicParameters+set"])
+    bare_sum = sum(v for k, v in bare.items() if k != "pin.Inertia.FromDynamicParameters+set")
     terms = {
         "mass_matrix": _per_call(lambda: robot.mass_matrix(data, q, p), reps, rounds),
         "nonlinear": _per_call(lambda: robot.nonlinear(data, q, v, p), reps, rounds),
@@ -71,20 +86,30 @@ def main(reps: int = 3000, rounds: int = 5) -> dict:
     laws = {}
     for name in ("proposed", "ls_safeguarded", "lu_meng"):
         law = make_law(name, robot, 1e-3)
-        pipe = ControlPipeline(robot, law)
+        pipe = ControlPipeline(robot, law, compiled=False)
         laws[f"pipeline[{name}]"] = _per_call(lambda: pipe.step(meas), reps, rounds, pipe.reset)
         inp = pipe.out.inp
         laws[f"law.step[{name}]"] = _per_call(lambda: law.step(inp), reps, rounds, law.reset)
+        cpipe = ControlPipeline(robot, make_law(name, robot, 1e-3), compiled=True)
+        laws[f"compiled_pipeline[{name}]"] = _per_call(lambda: cpipe.step(meas), reps, rounds,
+                                                       cpipe.reset)
     ad = make_law("ls_safeguarded", robot, 1e-3).adaptation
     W, _ = robot.load_regressor(data, q, v, a)
     W = W.copy()
     eps = np.ones(7) * 0.1
     laws["adaptation.step[ls_safeguarded]"] = _per_call(lambda: ad.step(eps, W), reps, rounds,
                                                         ad.reset)
+    c = laws["compiled_pipeline[ls_safeguarded]"]
     res = {"method": f"process CPU time, best of {rounds} rounds of {reps} calls per item",
+           "load_average_1min": os.getloadavg()[0],
            "us_per_call": {**bare, **terms, **laws},
            "ratio_to_bare_pinocchio_sum": {k: v / bare_sum for k, v in {**terms, **laws}.items()},
-           "bare_pinocchio_sum_us": bare_sum}
+           "bare_pinocchio_sum_us": bare_sum,
+           "ls_safeguarded_needed_pinocchio_us": needed,
+           "target": {"compiled_pipeline[ls_safeguarded]_us": c,
+                      "ratio_to_its_pinocchio_calls": c / needed,
+                      "speedup_over_generic": laws["pipeline[ls_safeguarded]"] / c,
+                      "goal": "<= 20 us and <= 4x its Pinocchio calls"}}
     out = Path(__file__).parent / "results" / "control_step.json"
     out.parent.mkdir(exist_ok=True)
     out.write_text(json.dumps(res, indent=1))

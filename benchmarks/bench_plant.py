@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import time
@@ -35,10 +36,10 @@ def _best(fn: Callable[[], None], calls: int, rounds: int, setup: Callable[[], N
     for _ in range(rounds):
         if setup is not None:
             setup()
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for _ in range(calls):
             fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, time.process_time() - t0)
     return best / calls * 1e6
 
 
@@ -49,10 +50,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args(argv)
     robot = load_exo7()
-    plant = Plant(robot, PlantConfig(), seed=0)
+    plant = Plant(robot, PlantConfig(), seed=0, compiled=False)
     u = np.array([20.0, 150.0, -100.0, 5.0, 150.0, -100.0, 5.0])
     S = plant.config.substeps
     step_us = _best(lambda: plant.step(u, DT), args.steps, args.rounds, setup=lambda: plant.reset(0.0))
+    cplant = Plant(robot, PlantConfig(), seed=0, compiled=True)
+    cstep_us = _best(lambda: cplant.step(u, DT), args.steps, args.rounds,
+                     setup=lambda: cplant.reset(0.0))
 
     model = plant.true_model
     data = model.createData()
@@ -65,8 +69,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     gait_us = _best(lambda: gait.evaluate_into(times, Q, V, A), args.steps, args.rounds)
 
     result = {
-        "what": "us per exo7 Plant.step(u, 1 ms) with its substeps, best of rounds; baseline = "
-                "substeps bare pin.aba calls on the true model in the same run",
+        "what": "us per exo7 Plant.step(u, 1 ms) with its substeps (generic and compiled), best of "
+                "rounds of process CPU time; baseline = substeps bare pin.aba calls on the true "
+                "model in the same run",
         "python": platform.python_version(),
         "pinocchio": pin.__version__,
         "command": "python benchmarks/bench_plant.py " + " ".join(sys.argv[1:] if argv is None else argv),
@@ -77,6 +82,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "aba_us": round(aba_us, 3),
         "gait_period_us": round(gait_us, 2),
         "ratio_to_aba": round(step_us / (S * aba_us), 2),
+        "compiled_plant_step_us": round(cstep_us, 2),
+        "compiled_ratio_to_aba": round(cstep_us / (S * aba_us), 2),
+        "speedup": round(step_us / cstep_us, 2),
+        "goal": "compiled <= 25 us and <= 2x its bare pin.aba calls",
+        "load_average_1min": os.getloadavg()[0],
     }
     print(json.dumps(result, indent=2))
     if not args.no_write:

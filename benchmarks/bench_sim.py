@@ -1,48 +1,65 @@
-"""Offline simulation speed of exo7 at 1 kHz control: real-time factor, and the split between
-plant and pipeline. Writes benchmarks/results/sim.json. Not a test (no asserts on time)."""
+"""Offline simulator speed (issue 12): real-time factors of `run_law` on exo7-adaptive
+(ls_safeguarded) and on paper-1dof (every law), the generic numpy path and the compiled path
+side by side in one run. Writes benchmarks/results/sim.json. Not a test (no asserts on time).
+
+Each figure is the process CPU time of the loop (`time.process_time`: the machine is shared, and
+CPU time is what the code costs when it is not preempted), beside its wall time; the 1-minute
+load average is recorded with them.
+
+    .venv/bin/python benchmarks/bench_sim.py [--seconds S]
+"""
 
 from __future__ import annotations
 
+import argparse
 import json
+import os
 from pathlib import Path
 import time
 
-import numpy as np
-
-from exo_rt.control import make_law
-from exo_rt.control.pipeline import ControlPipeline
 from exo_rt.sim.scenarios import get
+from exo_rt.sim.simulator import run_law
+
+RUNS = (("exo7-adaptive", "ls_safeguarded"), ("paper-1dof", "proposed"), ("paper-1dof", "common"),
+        ("paper-1dof", "no_control"))
 
 
-def main(seconds: float = 3.0, law: str = "ls_safeguarded") -> dict:
-    sc = get("exo7-no-control")
-    robot = sc.make_robot()
-    plant = sc.make_plant(robot, 0)
-    plant.reset(0.0)
-    pipe = ControlPipeline(robot, make_law(law, robot, sc.dt))
-    pipe.reset()
-    n = int(seconds / sc.dt)
-    u = np.zeros(robot.nv)
-    t_plant = t_pipe = 0.0
-    for _ in range(n):
-        a = time.perf_counter()
-        plant.step(u, sc.dt)
-        m = plant.sense()
-        b = time.perf_counter()
-        pipe.step(m)  # its command is discarded: the paper's gains are unbounded on this plant
-        c = time.perf_counter()
-        t_plant += b - a
-        t_pipe += c - b
-    wall = t_plant + t_pipe
-    res = {"law": law, "sim_seconds": seconds, "wall_seconds": wall,
-           "real_time_factor": seconds / wall, "goal_real_time_factor": 20.0,
-           "plant_us_per_step": 1e6 * t_plant / n, "pipeline_us_per_step": 1e6 * t_pipe / n}
+def _one(scenario: str, law: str, seconds: float, compiled: bool) -> dict:
+    os.environ["EXO_RT_COMPILED"] = "1" if compiled else "0"
+    sc = get(scenario)
+    if compiled:
+        run_law(sc, law, seconds=0.01, progress=None)  # construction compiles/loads, not timed
+    c0, w0 = time.process_time(), time.perf_counter()
+    r = run_law(sc, law, seconds=seconds, progress=None)
+    cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+    sim = r.trace.k * sc.dt
+    return {"sim_seconds": sim, "cpu_seconds": cpu, "wall_seconds": wall,
+            "real_time_factor_cpu": sim / cpu, "real_time_factor_wall": sim / wall,
+            "loop_us_per_step_cpu": 1e6 * cpu / r.trace.k}
+
+
+def main(seconds: float = 3.0) -> dict:
+    res: dict = {"method": "run_law (construction included, compile/cache load excluded); CPU "
+                           "and wall time of one run per mode, same process",
+                 "load_average_1min_start": os.getloadavg()[0], "runs": {}}
+    for scenario, law in RUNS:
+        gen = _one(scenario, law, seconds, False)
+        com = _one(scenario, law, seconds, True)
+        res["runs"][f"{scenario}/{law}"] = {
+            "generic": gen, "compiled": com,
+            "speedup_cpu": gen["cpu_seconds"] / com["cpu_seconds"]}
+    os.environ.pop("EXO_RT_COMPILED", None)
+    res["load_average_1min_end"] = os.getloadavg()[0]
+    res["goals"] = {"exo7-adaptive/ls_safeguarded": ">= 20x real time",
+                    "paper-1dof": ">= 100x real time per law"}
     out = Path(__file__).parent / "results" / "sim.json"
     out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps(res, indent=1))
+    out.write_text(json.dumps(res, indent=1) + "\n")
     print(json.dumps(res, indent=1))
     return res
 
 
 if __name__ == "__main__":
-    main()
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=3.0)
+    main(ap.parse_args().seconds)

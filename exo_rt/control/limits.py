@@ -63,8 +63,11 @@ class LimitFlags:
     wall: np.ndarray
     saturated: np.ndarray
     rate_limited: np.ndarray
+    block: np.ndarray | None = None  # the four as rows of one (4, n) array (compiled path)
 
     def any(self) -> bool:
+        if self.block is not None:
+            return bool(np.logical_or.reduce(self.block, axis=None))
         return bool(self.nonfinite.any() or self.wall.any() or self.saturated.any()
                     or self.rate_limited.any())
 

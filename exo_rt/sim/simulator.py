@@ -72,6 +72,7 @@ def run_law(scenario: Scenario, law_name: str, seconds: float | None = None, see
     data = robot.create_data()
     every = _cond_every(law_name)
     lo, hi = robot.joint_limits[:, 0] - _ESCAPE_RAD, robot.joint_limits[:, 1] + _ESCAPE_RAD
+    lo_l, hi_l = lo.tolist(), hi.tolist()
     next_report = 1.0
     t0 = time.perf_counter()
     stopped = False
@@ -83,11 +84,13 @@ def run_law(scenario: Scenario, law_name: str, seconds: float | None = None, see
         meas = plant.sense()
         out = pipe.step(meas)
         u = out.u_applied
-        trace.record(plant.truth, meas, out)
+        truth = plant.truth
+        trace.record(truth, meas, out)
+        q = truth.q
         if every and k % every == 0:
-            trace.cond_M_hat[k] = _cond(robot, data, plant.truth.q, out.control.p_hat)
-        q = plant.truth.q
-        if not np.all(np.isfinite(q)) or np.any(q < lo) or np.any(q > hi):
+            trace.cond_M_hat[k] = _cond(robot, data, q, out.control.p_hat)
+        # escaped (or NaN: every comparison fails) — a few Python floats beat three reductions
+        if not all(a <= x <= b for a, x, b in zip(lo_l, q.tolist(), hi_l)):
             stopped = True
             break
         if progress is not None and plant.t >= next_report:
@@ -111,6 +114,22 @@ def _cond(robot: Any, data: Any, q: np.ndarray, p_hat: np.ndarray | None) -> flo
     if p is not None and not np.all(np.isfinite(p)):
         return float("inf")
     try:
-        return float(np.linalg.cond(robot.mass_matrix(data, q, p)))
+        M = robot.mass_matrix(data, q, p)
     except ValueError:
         return float("inf")
+    return _cond_of(M)
+
+
+_raw_svd = getattr(getattr(np.linalg, "_umath_linalg", None), "svd", None)
+
+
+def _cond_of(M: np.ndarray) -> float:
+    """float(np.linalg.cond(M)) (2-norm): s_max / s_min of the same singular values, from the
+    gufunc without np.linalg's wrapper when M is finite and the result plain; else numpy."""
+    if _raw_svd is not None and np.isfinite(M).all():
+        with np.errstate(all="ignore"):
+            sv = _raw_svd(M, signature="d->d")
+        s_max, s_min = float(sv[0]), float(sv[-1])
+        if math.isfinite(s_max) and math.isfinite(s_min) and s_min > 0.0:
+            return s_max / s_min
+    return float(np.linalg.cond(M))

@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+# np.dot without its Python-level dispatcher (the same C function)
+_dot = getattr(np.dot, "_implementation", np.dot)
 
 
 class Trace:
@@ -20,39 +25,37 @@ class Trace:
             raise ValueError(f"Trace: n_steps must be >= 1, got {n_steps}")
         self.capacity, self.n, self.m, self.n_p = n_steps, n, m, n_p
         self.t = np.zeros(n_steps)
-        for name in self.FIELDS_N:
-            setattr(self, name, np.zeros((n_steps, n)))
-        self.f_true = np.zeros((n_steps, m))
-        self.f_meas = np.zeros((n_steps, m))
-        self.p_hat = np.full((n_steps, n_p), np.nan)
-        self.p_true = np.zeros((n_steps, n_p))
+        # One row per step holds every per-step vector (the fields below are column views of
+        # it), so `record` writes a step with one concatenate instead of a dozen copies.
+        widths = [n] * len(self.FIELDS_N) + [m, m, n_p, n_p]
+        self._block = np.zeros((n_steps, sum(widths)))
+        cols, c = [], 0
+        for w in widths:
+            cols.append(slice(c, c + w))
+            c += w
+        for name, sl in zip(self.FIELDS_N, cols):
+            setattr(self, name, self._block[:, sl])
+        self.f_true, self.f_meas, self.p_hat, self.p_true = (self._block[:, sl] for sl in cols[-4:])
+        self.p_hat[...] = np.nan
         self.cond_M_hat = np.full(n_steps, np.nan)
         self.eps_norm = np.full(n_steps, np.nan)
         self.limited = np.zeros(n_steps, dtype=bool)
         self.k = 0
+        self._nan_p = np.full(n_p, np.nan)
 
     def record(self, truth, meas, out) -> None:
         """Row k from the plant truth, the measurement and the pipeline output."""
         k = self.k
         ctrl = out.control
         self.t[k] = truth.t
-        self.q[k] = truth.q
-        self.v[k] = truth.v
-        self.a_est[k] = out.inp.a
-        self.q_user[k] = truth.q_user
-        self.q_d[k] = ctrl.q_d
-        self.e[k] = ctrl.e
-        self.u_desired[k] = out.u_desired
-        self.u_applied[k] = out.u_applied
-        self.tau_act[k] = truth.tau_act
-        self.f_true[k] = truth.f_true
-        self.f_meas[k] = meas.f
-        if self.n_p:
-            self.p_true[k] = truth.p
-            if ctrl.p_hat is not None:
-                self.p_hat[k] = ctrl.p_hat
-        if ctrl.eps is not None:
-            self.eps_norm[k] = float(np.sqrt(ctrl.eps @ ctrl.eps))
+        p_hat = ctrl.p_hat if (self.n_p and ctrl.p_hat is not None) else self._nan_p
+        p_true = truth.p if self.n_p else self._nan_p
+        np.concatenate((truth.q, truth.v, out.inp.a, truth.q_user, ctrl.q_d, ctrl.e,
+                        out.u_desired, out.u_applied, truth.tau_act, truth.f_true, meas.f,
+                        p_hat, p_true), out=self._block[k])
+        eps = ctrl.eps
+        if eps is not None:
+            self.eps_norm[k] = math.sqrt(_dot(eps, eps))
         cond = ctrl.diagnostics.get("cond_M_hat") if ctrl.diagnostics else None
         if cond is not None:
             self.cond_M_hat[k] = cond

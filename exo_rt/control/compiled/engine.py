@@ -208,7 +208,7 @@ class CompiledEngine:
         self.inp = inp
         lim = pipe.limiter
         lim.applied, lim.desired, lim.wall_torque = R[K.UAPP], R[K.LIM_U], R[K.LIM_TW]
-        lim.flags = LimitFlags(FL[0], FL[1], FL[2], FL[3])
+        lim.flags = LimitFlags(FL[0], FL[1], FL[2], FL[3], FL)
         out = pipe.out
         out.u_desired, out.u_applied, out.tau = R[K.UDES], R[K.UAPP], R[K.TAU]
         out.control, out.inp, out.flags = o, inp, lim.flags
