@@ -38,7 +38,7 @@ N_SC = 9
 _OPTS = dict(cache=True, nogil=True)
 # MATS (5, n, n): K A, C A, Bᵀ, B K A, B C A (Plant._KA, _CA, _B.T, _BKA, _BCA)
 _SIG_BEGIN = ("int64(float64[:, ::1], float64[:, :, ::1], float64[:, ::1], float64[:, :, ::1], "
-              "float64[::1], int64[::1])")
+              "float64[::1], int64[::1], float64[:])")
 _SIG_SAMPLE = "int64(float64[:, ::1], float64[:, :, ::1], float64[::1], int64[::1], float64[::1])"
 _SIG_SUB = ("int64(float64[:, ::1], float64[:, :, ::1], float64[:, :, ::1], float64[::1], "
             "int64[::1], float64[:], int64)")
@@ -95,10 +95,20 @@ def _substep_force(P, S3, MATS, I, SC, s):  # noqa: ANN001, ANN202
 
 
 @njit(_SIG_BEGIN, **_OPTS)
-def begin(P, S3, QVA, MATS, SC, I):  # noqa: ANN001, ANN201
-    """User cuff terms per substep time, actuators over the period, τ of the first substep.
-    Returns 0 (Plant._advance up to its substep loop). QVA: [q0 | q̇0 | q̈0] per time."""
+def begin(P, S3, QVA, MATS, SC, I, u_set):  # noqa: ANN001, ANN201
+    """Setpoints held (clamped to ±limit, ActuatorDynamics.set_setpoint; only with the
+    actuators), user cuff terms per substep time, actuators over the period, τ of the first
+    substep. Returns 1, changing nothing, for a non-finite setpoint (the caller raises as
+    the generic check does), else 0. QVA: [q0 | q̇0 | q̈0] per time."""
     n, S = I[I_N], I[I_S]
+    if I[I_USE_ACT] != 0:
+        tot = 0.0
+        for i in range(n):
+            tot += u_set[i]
+        if not math.isfinite(tot):
+            return 1
+        for i in range(n):
+            P[ACT_U, i] = _npmin(_npmax(u_set[i], -P[ACT_LIMIT, i]), P[ACT_LIMIT, i])
     KA, CA, BT = MATS[0], MATS[1], MATS[2]
     for s in range(S + 1):
         for i in range(n):

@@ -68,6 +68,7 @@ class PlantEngine:
         self._meas = Measurement(0.0, P[K.M_Q], P[K.M_V], P[K.M_F], P[K.M_Q0], P[K.M_V0],
                                  P[K.M_A0])
         self._aba = pin.aba
+        self._shape = (n,)
 
     def _alloc(self, S: int) -> None:
         self.I[K.I_S] = S
@@ -88,7 +89,11 @@ class PlantEngine:
         m.t = t
         return m
 
-    def advance(self, dt: float, use_actuators: bool) -> None:
+    def step(self, u: np.ndarray, dt: float) -> None:
+        """Plant.step: the setpoints are checked and clamped inside the first kernel."""
+        self.advance(dt, True, u)
+
+    def advance(self, dt: float, use_actuators: bool, u: np.ndarray | None = None) -> None:
         p, P, I, SC, S3 = self.plant, self.P, self.I, self.SC, self.S3
         S = p._S
         h = dt / S
@@ -109,7 +114,13 @@ class PlantEngine:
             S3[:S, 3] = act._E
         I[K.I_USE_ACT] = 1 if use_actuators else 0
         QVA, MATS = p._QVA, self.MATS
-        K.begin(P, S3, QVA, MATS, SC, I)
+        if u is None:
+            u = P[K.ACT_U]  # already held (step_torque: unused)
+        elif not (type(u) is np.ndarray and u.shape == self._shape and u.dtype == np.float64):
+            act._check(u, "setpoint")   # the generic errors (shape, finiteness)
+            u = np.array(u, dtype=np.float64)
+        if K.begin(P, S3, QVA, MATS, SC, I, u):
+            act._check(u, "setpoint")   # raises, naming the actuator
         q, v, tau = P[K.Q], P[K.V], P[K.TAU]
         model, data, aba, sub = p._model, p._data, self._aba, K.substep
         for s in range(S):

@@ -320,6 +320,9 @@ class Plant:
     def step(self, u_setpoints: FloatArray, dt: float) -> None:
         """Apply the actuator setpoints (N for cylinders, Nm for motors), held for dt."""
         self._check_dt(dt)
+        if self._engine is not None:
+            self._engine.step(u_setpoints, dt)
+            return
         self.actuators.set_setpoint(u_setpoints)
         self._advance(dt, True)
 
