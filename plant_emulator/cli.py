@@ -70,7 +70,7 @@ def _run(argv: Sequence[str]) -> int:
     try:
         if cfg.control is not None:
             server = ControlServer(cfg.control, emu.submit)
-        print("READY " + json.dumps({"dt": emu.dt, "nodes": [n.spec.name for n in emu.nodes],
+        print("READY " + json.dumps({"dt": emu.dt, "mode": emu.mode, "nodes": [n.spec.name for n in emu.nodes],
                                      "buses": [p.config.name for p in emu.ports],
                                      "watchdog_steps": emu.drives[0].watchdog_steps}), flush=True)
         emu.run()
@@ -81,7 +81,8 @@ def _run(argv: Sequence[str]) -> int:
         for p in emu.ports:
             p.shutdown()
         done = {"steps": emu.k, "truth": None if path is None else str(path), "t": emu.plant.t,
-                "gait_start": emu.gait_start, **dataclasses.asdict(emu.stats)}
+                "gait_start": emu.gait_start, **dataclasses.asdict(emu.stats),
+                "ports": {p.config.name: dataclasses.asdict(p.stats) for p in emu.ports}}
         print("DONE " + json.dumps(done), flush=True)
     return 0
 
