@@ -58,7 +58,11 @@ class Daemon:
         from exo_rt.control.compiled import warm_up
         from exo_rt.model import load_exo7
 
-        warm_up()  # compile or load the numba kernels before anything reports ready (issue 12)
+        # compile or load the numba kernels before anything reports ready (issue 12); a first
+        # start with an empty cache compiles for about a minute of CPU: ask systemd for the time
+        from exo_rt.loop.systemd import Notifier
+        Notifier.from_env().extend_timeout(180.0)
+        warm_up()
         self.cfg = cfg
         self.robot = load_exo7()
         self.n, self.m = self.robot.nv, len(self.robot.link_names)

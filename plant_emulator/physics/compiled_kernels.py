@@ -7,7 +7,8 @@ plant step. Operations mirror `plant.py`, `actuator_dynamics.py` and `sensors.py
 the cuff sums (k⊙A q0 ... per substep) are explicit loops in another order than BLAS, so they
 agree to rounding (tests/test_compiled_plant.py).
 
-Layout: rows of the (rows, n) array `P` (below), per-substep blocks in `S3` (S + 1, 4, n):
+Layout (all views of one flat float64 buffer B, offsets in the int64 array I): rows of the
+(rows, n) array `P` (below), per-substep blocks in `S3` (S + 1, 4, n):
 [FU | BF | Y | E] rows (E: the exact lag factors e^{−ω h (s+1)}), the user motion `QVA` (S + 1, 3n) as the gait writes it, ints in `I`.
 """
 
@@ -29,7 +30,10 @@ N_ROWS = 39
 # I
 I_N, I_S, I_USE_ACT, I_HAS_PASSIVE, I_STARTED, I_SIGMA_ON = 0, 1, 2, 3, 4, 5
 I_ENC_K, I_IMU_K, I_CUFF_K, I_ENC_H, I_IMU_H, I_CUFF_H = 6, 7, 8, 9, 10, 11
-N_I = 12
+# offsets of the blocks inside the one flat buffer B (fewer kernel arguments: each array
+# argument costs its unboxing on every call)
+O_P, O_S3, O_MATS, O_SC, O_QVA, O_D, O_NOISE, I_KD = 12, 13, 14, 15, 16, 17, 18, 19
+N_I = 20
 # scalars in SC
 S_H, S_KSTOP, S_ENC_RES, S_VEL_RES = 0, 1, 2, 3
 S_SIG_V, S_SIG_Q0, S_SIG_V0, S_SIG_A0, S_SIG_F = 4, 5, 6, 7, 8
@@ -37,13 +41,24 @@ N_SC = 9
 
 _OPTS = dict(cache=True, nogil=True)
 # MATS (5, n, n): K A, C A, Bᵀ, B K A, B C A (Plant._KA, _CA, _B.T, _BKA, _BCA)
-_SIG_BEGIN = ("int64(float64[:, ::1], float64[:, :, ::1], float64[:, ::1], float64[:, :, ::1], "
-              "float64[::1], int64[::1], float64[:])")
-_SIG_SAMPLE = "int64(float64[:, ::1], float64[:, :, ::1], float64[::1], int64[::1], float64[::1])"
-_SIG_SUB = ("int64(float64[:, ::1], float64[:, :, ::1], float64[:, :, ::1], float64[::1], "
-            "int64[::1], float64[:], int64)")
-_SIG_END = ("int64(float64[:, ::1], float64[:, :, ::1], float64[:, ::1], float64[:, :, ::1], "
-            "float64[:, :, ::1], float64[::1], int64[::1], float64[::1])")
+_SIG_BEGIN = "int64(float64[::1], int64[::1], float64[:])"
+_SIG_SAMPLE = "int64(float64[::1], int64[::1])"
+_SIG_SUB = "int64(float64[::1], int64[::1], float64[:], int64)"
+_SIG_END = "int64(float64[::1], int64[::1])"
+
+
+@njit(**_OPTS)
+def _views(B, I):  # noqa: ANN001, ANN202
+    """(P, S3, MATS, SC, QVA, D, noise) as views of the flat buffer B."""
+    n, S, kd = I[I_N], I[I_S], I[I_KD]
+    P = B[I[O_P]:I[O_P] + N_ROWS * n].reshape((N_ROWS, n))
+    S3 = B[I[O_S3]:I[O_S3] + (S + 1) * 4 * n].reshape((S + 1, 4, n))
+    MATS = B[I[O_MATS]:I[O_MATS] + 5 * n * n].reshape((5, n, n))
+    SC = B[I[O_SC]:I[O_SC] + N_SC]
+    QVA = B[I[O_QVA]:I[O_QVA] + (S + 1) * 3 * n].reshape((S + 1, 3 * n))
+    D = B[I[O_D]:I[O_D] + 6 * kd * n].reshape((6, kd, n))
+    noise = B[I[O_NOISE]:I[O_D]]
+    return P, S3, MATS, SC, QVA, D, noise
 
 
 @njit(**_OPTS)
@@ -95,11 +110,12 @@ def _substep_force(P, S3, MATS, I, SC, s):  # noqa: ANN001, ANN202
 
 
 @njit(_SIG_BEGIN, **_OPTS)
-def begin(P, S3, QVA, MATS, SC, I, u_set):  # noqa: ANN001, ANN201
+def begin(B, I, u_set):  # noqa: ANN001, ANN201
     """Setpoints held (clamped to ±limit, ActuatorDynamics.set_setpoint; only with the
     actuators), user cuff terms per substep time, actuators over the period, τ of the first
     substep. Returns 1, changing nothing, for a non-finite setpoint (the caller raises as
     the generic check does), else 0. QVA: [q0 | q̇0 | q̈0] per time."""
+    P, S3, MATS, SC, QVA, D, noise = _views(B, I)
     n, S = I[I_N], I[I_S]
     if I[I_USE_ACT] != 0:
         tot = 0.0
@@ -171,9 +187,10 @@ def begin(P, S3, QVA, MATS, SC, I, u_set):  # noqa: ANN001, ANN201
 
 
 @njit(_SIG_SUB, **_OPTS)
-def substep(P, S3, MATS, SC, I, a, s):  # noqa: ANN001, ANN201
+def substep(B, I, a, s):  # noqa: ANN001, ANN201
     """Semi-implicit Euler with the ABA result a of substep s (v⁺ = v + h a, q⁺ = q + h v⁺),
     then τ of substep s + 1 if there is one."""
+    P, S3, MATS, SC, QVA, D, noise = _views(B, I)
     n, h = I[I_N], SC[S_H]
     q, v = P[Q], P[V]
     for i in range(n):
@@ -209,10 +226,11 @@ def _put(buf, head, k, row, started):  # noqa: ANN001, ANN202
 
 
 @njit(_SIG_SAMPLE, **_OPTS)
-def sample(P, D, SC, I, noise):  # noqa: ANN001, ANN201
+def sample(B, I):  # noqa: ANN001, ANN201
     """SensorModel.sample then SensorModel.read into rows M_*. D: the delay lines
     (6, K + 1, n), rows q, q̇ (encoder latency), q0, q̇0, q̈0 (IMU), f (cuff). noise: the
     sample's draws of the noisy channels in the order q̇, q0, q̇0, q̈0, f."""
+    P, S3, MATS, SC, QVA, D, noise = _views(B, I)
     n = I[I_N]
     started = I[I_STARTED] != 0
     x = P[SG]
@@ -258,10 +276,11 @@ def sample(P, D, SC, I, noise):  # noqa: ANN001, ANN201
 
 
 @njit(_SIG_END, **_OPTS)
-def end(P, S3, QVA, MATS, D, SC, I, noise):  # noqa: ANN001, ANN201
+def end(B, I):  # noqa: ANN001, ANN201
     """End of the period: the user's motion at t + dt, the cuff moments, the sensors' sample
     (noise drawn by the caller from the plant's Generator, in SensorModel's channel order) and
     the delayed measurement into rows M_*. D: the delay lines (6, K + 1, n)."""
+    P, S3, MATS, SC, QVA, D, noise = _views(B, I)
     n, S = I[I_N], I[I_S]
     KA, CA = MATS[0], MATS[1]
     q, v, f = P[Q], P[V], P[F]
@@ -277,5 +296,5 @@ def end(P, S3, QVA, MATS, D, SC, I, noise):  # noqa: ANN001, ANN201
         for j in range(n):
             b += CA[i, j] * v[j]
         f[i] = S3[S, 0, i] - (a + b)
-    sample(P, D, SC, I, noise)
+    sample(B, I)
     return 0

@@ -23,10 +23,35 @@ class PlantEngine:
     def __init__(self, plant: Any) -> None:
         self.plant = p = plant
         n = p.n
-        self.P = P = np.zeros((K.N_ROWS, n))
+        S = p._S
+        c = p.sensors.config
+        sig = (c.velocity_noise, c.imu_angle_noise, c.imu_rate_noise, c.imu_accel_noise,
+               c.cuff_noise)
+        n_noise = sum(n for x in sig if x > 0.0)
+        kd = max(c.encoder_latency, c.imu_latency, c.cuff_latency) + 1
         self.I = I = np.zeros(K.N_I, dtype=np.int64)
-        self.SC = SC = np.zeros(K.N_SC)
-        I[K.I_N] = n
+        sizes = ((K.O_P, K.N_ROWS * n), (K.O_S3, (S + 1) * 4 * n), (K.O_MATS, 5 * n * n),
+                 (K.O_SC, K.N_SC), (K.O_QVA, (S + 1) * 3 * n), (K.O_NOISE, n_noise),
+                 (K.O_D, 6 * kd * n))
+        o = 0
+        for key, size in sizes:
+            I[key] = o
+            o += size
+        self.B = B = np.zeros(o)
+        I[K.I_N], I[K.I_S], I[K.I_KD] = n, S, kd
+
+        def view(key: int, size: int, shape: tuple[int, ...]) -> np.ndarray:
+            return B[I[key]:I[key] + size].reshape(shape)
+
+        self.P = P = view(K.O_P, K.N_ROWS * n, (K.N_ROWS, n))
+        self.S3 = view(K.O_S3, (S + 1) * 4 * n, (S + 1, 4, n))
+        self.SC = SC = view(K.O_SC, K.N_SC, (K.N_SC,))
+        self.D = view(K.O_D, 6 * kd * n, (6, kd, n))
+        self._noise = view(K.O_NOISE, n_noise, (n_noise,))
+        QVA = view(K.O_QVA, (S + 1) * 3 * n, (S + 1, 3 * n))
+        QVA[...] = p._QVA
+        p._QVA = QVA
+        p._Q0, p._V0, p._A0 = QVA[:, :n], QVA[:, n:2 * n], QVA[:, 2 * n:]
         # rebind the plant's state to rows of P (values copied first)
         for name, row in (("_q", K.Q), ("_v", K.V), ("_a", K.A), ("_f", K.F),
                           ("_tau_act", K.TAU_ACT), ("_tau", K.TAU), ("_tau_hold", K.TAU_HOLD),
@@ -51,29 +76,18 @@ class PlantEngine:
         I[K.I_HAS_PASSIVE] = 1 if p._has_passive else 0
         if p._has_passive:
             P[K.PASS_K], P[K.PASS_C] = p.robot.passive_stiffness, p.robot.passive_damping
-        self.MATS = np.ascontiguousarray(np.stack([p._KA, p._CA, p._B.T, p._BKA, p._BCA]))
-        self._alloc(p._S)
+        view(K.O_MATS, 5 * n * n, (5, n, n))[...] = np.stack([p._KA, p._CA, p._B.T, p._BKA, p._BCA])
+        self._hS = (float("nan"), 0)
         # sensors
-        c = p.sensors.config
         SC[K.S_ENC_RES], SC[K.S_VEL_RES] = c.encoder_resolution, c.velocity_resolution
-        sig = (c.velocity_noise, c.imu_angle_noise, c.imu_rate_noise, c.imu_accel_noise,
-               c.cuff_noise)
         SC[K.S_SIG_V:K.S_SIG_F + 1] = sig
         I[K.I_SIGMA_ON] = sum(1 << k for k, x in enumerate(sig) if x > 0.0)
-        self._noise = np.zeros(sum(n for x in sig if x > 0.0))
         I[K.I_ENC_K], I[K.I_IMU_K], I[K.I_CUFF_K] = c.encoder_latency, c.imu_latency, c.cuff_latency
-        kmax = max(c.encoder_latency, c.imu_latency, c.cuff_latency)
-        self.D = np.zeros((6, kmax + 1, n))
         self._rng = p.sensors.rng
         self._meas = Measurement(0.0, P[K.M_Q], P[K.M_V], P[K.M_F], P[K.M_Q0], P[K.M_V0],
                                  P[K.M_A0])
         self._aba = pin.aba
         self._shape = (n,)
-
-    def _alloc(self, S: int) -> None:
-        self.I[K.I_S] = S
-        self.S3 = np.zeros((S + 1, 4, self.plant.n))
-        self._hS = (float("nan"), 0)
 
     def reset_sensors(self) -> None:
         """After SensorModel.reset (the bias drawn): the first sample fills every delay line."""
@@ -82,7 +96,7 @@ class PlantEngine:
         self.I[K.I_ENC_H] = self.I[K.I_IMU_H] = self.I[K.I_CUFF_H] = 0
         if self._noise.size:
             self._rng.standard_normal(out=self._noise)
-        K.sample(self.P, self.D, self.SC, self.I, self._noise)
+        K.sample(self.B, self.I)
 
     def read(self, t: float) -> Measurement:
         m = self._meas
@@ -113,19 +127,19 @@ class PlantEngine:
             act._hS = (h, S)
             S3[:S, 3] = act._E
         I[K.I_USE_ACT] = 1 if use_actuators else 0
-        QVA, MATS = p._QVA, self.MATS
+        B = self.B
         if u is None:
             u = P[K.ACT_U]  # already held (step_torque: unused)
         elif not (type(u) is np.ndarray and u.shape == self._shape and u.dtype == np.float64):
             act._check(u, "setpoint")   # the generic errors (shape, finiteness)
             u = np.array(u, dtype=np.float64)
-        if K.begin(P, S3, QVA, MATS, SC, I, u):
+        if K.begin(B, I, u):
             act._check(u, "setpoint")   # raises, naming the actuator
         q, v, tau = P[K.Q], P[K.V], P[K.TAU]
         model, data, aba, sub = p._model, p._data, self._aba, K.substep
         for s in range(S):
-            sub(P, S3, MATS, SC, I, aba(model, data, q, v, tau), s)
+            sub(B, I, aba(model, data, q, v, tau), s)
         p.t += dt
         if self._noise.size:
             self._rng.standard_normal(out=self._noise)
-        K.end(P, S3, QVA, MATS, self.D, SC, I, self._noise)
+        K.end(B, I)
