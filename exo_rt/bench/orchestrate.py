@@ -35,24 +35,54 @@ PY = sys.executable
 PLANT_PRIORITY = 20
 TAP_PRIORITY = 10
 HELPER_PRIORITY = 5
+# The orchestrator itself (this process and the namespace's supervisor, which starts the children)
+# while it starts, arms and walks: above every SCHED_OTHER process, below every bench helper. At
+# SCHED_OTHER it saw the daemon's "-> fault" 30 s late on the loaded machine and its 10 s wait
+# for the reset ran out. Children start at SCHED_OTHER (reset on fork); the report is built back
+# at SCHED_OTHER.
+ORCHESTRATOR_PRIORITY = 2
 
 
-def promote(pid: int, priority: int) -> bool:
-    """SCHED_FIFO ``priority`` for every thread of ``pid`` (threads it creates later inherit it).
-    The bench starts its helpers at SCHED_OTHER and promotes them once they are READY, so that
-    start-up work (imports, numba compilation) never runs at a real-time priority, where it
-    would hold a core for seconds; False if not permitted."""
+def promote(pid: int, priority: int, reset_on_fork: bool = False) -> bool:
+    """SCHED_FIFO ``priority`` for every thread of ``pid`` (threads it creates later inherit it;
+    with ``reset_on_fork`` its child processes start at SCHED_OTHER). The bench starts its
+    helpers at SCHED_OTHER and promotes them once they are READY, so that start-up work
+    (imports, numba compilation) never runs at a real-time priority, where it would hold a core
+    for seconds; False if not permitted."""
     try:
         tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
     except OSError:
         return False
+    policy = os.SCHED_FIFO | (os.SCHED_RESET_ON_FORK if reset_on_fork else 0)
     ok = True
     for tid in tids:
         try:
-            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+            os.sched_setscheduler(tid, policy, os.sched_param(priority))
         except (OSError, PermissionError):
             ok = False
     return ok
+
+
+def demote(pid: int) -> None:
+    """Back to SCHED_OTHER (every thread of ``pid``)."""
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        return
+    for tid in tids:
+        try:
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        except (OSError, PermissionError):
+            pass
+
+
+def cpu_seconds(pid: int) -> float | None:
+    """User + system CPU time of a whole process (every thread), s; None if it is gone."""
+    try:
+        fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def rt_prefix(priority: int) -> list[str]:
@@ -119,6 +149,7 @@ class RunRecord:
     canlog_done: dict[str, Any] | None = None
     baseline_done: dict[str, Any] | None = None
     dashboard_url: str | None = None
+    cpu_share: dict[str, float] = field(default_factory=dict)  # CPU over the walk, of one core
     progress: list[dict[str, Any]] = field(default_factory=list)
     stats_json: Path | None = None
     truth: Path | None = None
@@ -225,6 +256,11 @@ class Bench:
         daemon = self._spawn("daemon", [PY, "-m", "exo_rt.cli", "run", "--config", str(rec.configs.daemon),
                                         "--stats-json", str(rec.stats_json)])
         _wait_until(lambda: "buses open" in daemon.errors(), daemon, "'buses open' in its log", 120.0, self.stop)
+        # The daemon raised its loop thread itself; its log writer thread started before that and
+        # would stay SCHED_OTHER, starved under the bench's real-time load: its lines (which the
+        # bench reads to arm) then reached the file seconds late (seen: a reset's "fault -> ready"
+        # 7 s after the cycle it names, and the bench's 10 s wait for it ran out).
+        self._promote("daemon", rec.configs.daemon_priority)
         self.say("daemon running its loop")
         rec.phase = "monitor"
         mon = self._spawn("monitor", [PY, "-m", "exo_rt.bench.monitor", "--connect",
@@ -321,6 +357,7 @@ class Bench:
         rec.phase = "walking"
         daemon, mon = self.children["daemon"], self.children["monitor"]
         self.start_baseline()
+        cpu0 = {n: cpu_seconds(c.pid) for n, c in self.children.items() if c.poll() is None}
         start = time.monotonic()
         rec.walk_started = time.time()
         next_tick = start + 1.0
@@ -340,6 +377,10 @@ class Bench:
                 next_tick += 1.0
             time.sleep(0.05)
         rec.walk_seconds = time.monotonic() - start
+        for n, c0 in cpu0.items():
+            c1 = cpu_seconds(self.children[n].pid)
+            if c0 is not None and c1 is not None:
+                rec.cpu_share[n] = round((c1 - c0) / rec.walk_seconds, 4)
         self._term("baseline")
         rec.baseline_done = _line_doc(self.children["baseline"].output(), "DONE")
 
@@ -403,9 +444,14 @@ class Bench:
         configs = write_run_configs(o.out, transport, o.seed, o.state_hz, o.can_log,
                                     mode="lockstep" if o.lockstep else "free")
         self.record = RunRecord(transport, configs)
+        me = os.getpid()
         try:
+            promote(me, ORCHESTRATOR_PRIORITY, reset_on_fork=True)
             self.launcher = launcher_for(transport)
             self.record.launcher_identity = self.launcher.identity()
+            sup = self.record.launcher_identity.get("supervisor_pid")
+            if sup is not None:
+                promote(sup, ORCHESTRATOR_PRIORITY, reset_on_fork=True)
             self.start()
             self.arm()
             self.walk(progress)
@@ -418,4 +464,5 @@ class Bench:
             self.say(f"FAILED: {exc}")
         finally:
             self.shutdown()
+            demote(me)
         return self.record

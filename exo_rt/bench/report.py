@@ -484,6 +484,7 @@ def build(rec: Any, opts: Any, *, offline: bool = True, figures: bool = True) ->
         "transitions": transitions,
         "failures": rec.failures, "report_errors": errors,
         "exit_codes": rec.exit_codes,
+        "cpu_share_during_walk": getattr(rec, "cpu_share", None),
         "emulator": rec.plant_done, "can_tap": rec.canlog_done, "telemetry": {k: v for k, v in (rec.monitor_done or {}).items()
                                                   if k != "transitions_seen"},
         "progress": rec.progress,
