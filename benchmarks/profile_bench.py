@@ -9,7 +9,9 @@ with ``py-spy record --nonblocking --threads`` for ``--duration`` seconds at ``-
 once. ``--nonblocking`` never stops a process to read it (a paused SCHED_FIFO loop would be a
 measurement artefact). py-spy samples only threads that are running (not waiting in a system
 call), so a thread's busy share is its samples over ``rate x duration`` and the rest of its time
-is waiting. Output in benchmarks/results/profiles/TAG/: per process the collapsed stacks
+is waiting; samples whose innermost frame is a line calling select/sleep/wait count as waiting
+too (py-spy's non-blocking mode does not always tell). Output in benchmarks/results/profiles/TAG/:
+per process the collapsed stacks
 (``<role>.txt``, flame-graph input, one root frame per thread) and ``summary.json``: per process and
 thread the busy share, the share of the samples per category (send, receive, physics, pipeline,
 E2E/CRC, codec, telemetry, recording ...: the innermost frame that names one decides), the top 15
@@ -32,6 +34,7 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results" / "profiles"
+SPY_PRIORITY = 30  # SCHED_FIFO of the samplers (the bench's highest is 20)
 ROLES = {"daemon": "exo_rt.cli run", "plant": "plant_emulator.cli", "canlog": "exo_rt.bench.canlog",
          "monitor": "exo_rt.bench.monitor", "panel": "exo_rt.bench.panel"}
 
@@ -92,7 +95,36 @@ def _thread_of(root: str) -> str:
     return root.split(" (")[0].strip('"') if root.startswith("thread") else root
 
 
+_WAIT_CALLS = ("select.select(", "select(", "time.sleep(", "sleep(", ".wait(", "sub.get(", "_q.get(",
+               "recv_datagrams(", "clock.wait(", "inbox.get(", ".acquire(", "gotit = waiter.acquire")
+_line_cache: dict[tuple[str, int], str] = {}
+
+
+def _source_line(frame: str) -> str:
+    """The source line a py-spy frame 'func (path:line)' points at ('' if not found)."""
+    try:
+        where = frame.rsplit("(", 1)[1].rstrip(")")
+        path, line = where.rsplit(":", 1)
+        key = (path, int(line))
+    except (IndexError, ValueError):
+        return ""
+    if key not in _line_cache:
+        text = ""
+        for base in [ROOT, *map(Path, sys.path)]:
+            f = base / path
+            if f.is_file():
+                lines = f.read_text(errors="replace").splitlines()
+                text = lines[key[1] - 1] if 0 < key[1] <= len(lines) else ""
+                break
+        _line_cache[key] = text
+    return _line_cache[key]
+
+
 def _category(frames: list[str]) -> str:
+    # py-spy --nonblocking also samples a thread blocked in select/sleep (the innermost Python
+    # frame is then the line making the call): those samples are waiting, not work
+    if frames and any(c in _source_line(frames[-1]) for c in _WAIT_CALLS):
+        return "wait"
     for fr in reversed(frames):
         hit = next((c for c, keys in CATEGORIES if any(k in fr for k in keys)), None)
         if hit is not None:
@@ -121,8 +153,10 @@ def categorize(collapsed: Path, expected_samples: float) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for tid, t in sorted(threads.items(), key=lambda kv: -kv[1]["samples"]):
         total = t["samples"]
-        out[tid] = {"samples": total, "busy_share": round(total / expected_samples, 4),
-                    "share_of_busy": {c: round(v / total, 4) for c, v in t["cats"].most_common()},
+        waiting = t["cats"].get("wait", 0)
+        out[tid] = {"samples": total, "sampled_share": round(total / expected_samples, 4),
+                    "busy_share": round((total - waiting) / expected_samples, 4),
+                    "share_of_samples": {c: round(v / total, 4) for c, v in t["cats"].most_common()},
                     "top_innermost": [[f, round(v / total, 4)] for f, v in t["leaf"].most_common(15)]}
     return out
 
@@ -131,7 +165,7 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--rate", type=int, default=200)
-    ap.add_argument("--duration", type=float, default=12.0)
+    ap.add_argument("--duration", type=int, default=12)
     ap.add_argument("--tag", default="run")
     ap.add_argument("extra", nargs="*", help="more exo-rt bench arguments (after --)")
     a = ap.parse_args()
@@ -163,9 +197,11 @@ def main() -> int:
             raise RuntimeError("bench ended before the controller ran:\n" + "".join(log[-30:]))
         time.sleep(1.0)  # past the enable transient
         roles = _find_roles(bench.pid)
+        # py-spy above every bench process: a starved sampler samples only when they wait
+        chrt = [c for c in (shutil.which("chrt"),) if c] + ["-f", str(SPY_PRIORITY)]
         for role, pid in roles.items():
             spies[role] = subprocess.Popen(
-                [spy, "record", "--pid", str(pid), "--rate", str(a.rate), "--duration", str(a.duration),
+                [*(chrt if len(chrt) == 3 else []), spy, "record", "--pid", str(pid), "--rate", str(a.rate), "--duration", str(int(a.duration)),
                  "--nonblocking", "--threads", "--format", "raw", "--output", str(out / f"{role}.txt")],
                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         for s in spies.values():
@@ -202,7 +238,7 @@ def main() -> int:
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     for role, threads in summary["processes"].items():
         for tid, t in list(threads.items())[:2]:
-            print(f"{role:8s} {tid[:28]:28s} busy {t['busy_share']:.2f}  {t['share_of_busy']}")
+            print(f"{role:8s} {tid[:28]:28s} busy {t['busy_share']:.2f}  {t['share_of_samples']}")
     print(json.dumps(summary.get("bench"), indent=1))
     return 0
 

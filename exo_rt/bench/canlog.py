@@ -35,6 +35,10 @@ TAP_RCVBUF = 64 * 1024 * 1024
 SPOOL_RECORD = struct.Struct("<dI")  # kernel receive time (s), datagram length; then the bytes
 SPOOL_BUFFER = 1 << 20
 STOP_DRAIN_S = 2.0  # after SIGTERM: read what is queued, at most this long
+# The tap needs no low latency: it wakes every BATCH_S and takes everything queued in one go (the
+# 64 MiB buffer holds seconds of traffic), so each datagram costs a hot recvmsg and write instead
+# of a wake-up: 5,000 wake-ups a second cost it about 10 % of a core (bench report, cpu share).
+BATCH_S = 0.02
 
 
 def spool_to_log(spool: Path, log: Path, channel: Any = None) -> dict[str, int]:
@@ -70,12 +74,15 @@ def _spool_loop(ports: list[Any], spools: list[BinaryIO], stop: dict[str, bool])
     stop_by = None
     while True:
         ready, _, _ = select.select(list(fds), [], [], 0.1)
+        if ready and not stop["now"]:
+            time.sleep(BATCH_S)  # let a batch queue up (module docstring)
+            ready, _, _ = select.select(list(fds), [], [], 0.0)
         if stop["now"] and stop_by is None:
             stop_by = time.monotonic() + STOP_DRAIN_S
         for fd in ready:
             i = fds[fd]
             fh = spools[i]
-            for data, ts in ports[i].bus.recv_datagrams(0.0):
+            for data, ts in ports[i].bus.recv_datagrams(0.0, 1 << 16):
                 fh.write(pack(ts, len(data)))
                 fh.write(data)
                 counts[i] += 1

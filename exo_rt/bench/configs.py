@@ -62,7 +62,7 @@ def _load(path: Path) -> dict[str, Any]:
 
 
 def daemon_doc(base: dict[str, Any], base_dir: Path, t: Transport, can_log: Path | None,
-               state_hz: int, mode: str = "free") -> dict[str, Any]:
+               state_hz: int, mode: str = "free", rate_hz: float | None = None) -> dict[str, Any]:
     doc = copy.deepcopy(base)
     can = doc.setdefault("can", {})
     dbc = can.get("dbc", [])
@@ -78,14 +78,19 @@ def daemon_doc(base: dict[str, Any], base_dir: Path, t: Transport, can_log: Path
     doc.pop("recording", None)  # CAN logs come from the bench's tap process (exo_rt.bench.canlog)
     if mode == "lockstep":
         doc.setdefault("loop", {})["collect_fraction"] = COLLECT_FRACTION
+    if rate_hz is not None:
+        doc.setdefault("loop", {})["rate_hz"] = float(rate_hz)
     return doc
 
 
-def plant_doc(base: dict[str, Any], t: Transport, seed: int, mode: str = "free") -> dict[str, Any]:
+def plant_doc(base: dict[str, Any], t: Transport, seed: int, mode: str = "free",
+              rate_hz: float | None = None) -> dict[str, Any]:
     doc = copy.deepcopy(base)
     emu = doc.setdefault("emulator", {})
     emu["seed"] = seed
     emu["clock"] = mode
+    if rate_hz is not None:
+        emu["dt_ms"] = 1000.0 / rate_hz  # the physics period is the loop's
     if mode == "lockstep":
         emu["free_run_after_periods"] = PLANT_FREE_RUN_AFTER_PERIODS
     doc.setdefault("drives", {})["watchdog_ms"] = DRIVE_WATCHDOG_MS
@@ -99,14 +104,14 @@ def plant_doc(base: dict[str, Any], t: Transport, seed: int, mode: str = "free")
 
 def write_run_configs(out: Path, t: Transport, seed: int, state_hz: int, can_log_on: bool = True,
                       daemon_base: Path = DAEMON_BASE, plant_base: Path = PLANT_BASE,
-                      mode: str = "free") -> RunConfigs:
+                      mode: str = "free", rate_hz: float | None = None) -> RunConfigs:
     if mode not in MODES:
         raise ValueError(f"bench mode {mode!r}; known: {list(MODES)}")
     base = _load(daemon_base)
     can_log = out / "can" / "bus.blf"
     can_log.parent.mkdir(parents=True, exist_ok=True)
-    ddoc = daemon_doc(base, daemon_base.parent, t, None, state_hz, mode)
-    pdoc = plant_doc(_load(plant_base), t, seed, mode)
+    ddoc = daemon_doc(base, daemon_base.parent, t, None, state_hz, mode, rate_hz)
+    pdoc = plant_doc(_load(plant_base), t, seed, mode, rate_hz)
     dpath, ppath = out / "daemon.toml", out / "plant.toml"
     dpath.write_text(f"# written by exo-rt bench from {daemon_base}\n" + tomli_w.dumps(ddoc))
     ppath.write_text(f"# written by exo-rt bench from {plant_base}\n" + tomli_w.dumps(pdoc))

@@ -43,7 +43,7 @@ HELPER_PRIORITY = 5
 ORCHESTRATOR_PRIORITY = 2
 
 
-def promote(pid: int, priority: int, reset_on_fork: bool = False) -> bool:
+def promote(pid: int, priority: int, reset_on_fork: bool = False, cpus: set[int] | None = None) -> bool:
     """SCHED_FIFO ``priority`` for every thread of ``pid`` (threads it creates later inherit it;
     with ``reset_on_fork`` its child processes start at SCHED_OTHER). The bench starts its
     helpers at SCHED_OTHER and promotes them once they are READY, so that start-up work
@@ -58,9 +58,24 @@ def promote(pid: int, priority: int, reset_on_fork: bool = False) -> bool:
     for tid in tids:
         try:
             os.sched_setscheduler(tid, policy, os.sched_param(priority))
+            if cpus:
+                os.sched_setaffinity(tid, cpus)
         except (OSError, PermissionError):
             ok = False
     return ok
+
+
+def cpu_layout() -> dict[str, set[int]]:
+    """Which CPUs each bench process may use: the daemon's loop alone on the last CPU (its cache
+    is not the emulator's, and nothing of the bench at its priority competes for it), the
+    emulator, tap, panel and monitor on the others; the sleep-loop baseline beside the daemon.
+    One CPU: no pinning."""
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < 2:
+        return {}
+    loop, rest = {cpus[-1]}, set(cpus[:-1])
+    return {"daemon": loop, "baseline": loop, "plant": rest, "canlog": rest, "panel": rest,
+            "monitor": rest}
 
 
 def demote(pid: int) -> None:
@@ -128,6 +143,8 @@ class BenchOptions:
     can_log: bool = True
     lockstep: bool = False  # the physics waits for the controller: a co-simulation
     dashboard_port: int | None = None  # exo-telemetry serve beside the run, on 127.0.0.1:PORT
+    pin_cpus: bool = True  # cpu_layout(): the daemon's loop on a CPU of its own
+    rate_hz: float | None = None  # loop and physics rate (None: the shipped config's)
 
 
 @dataclass
@@ -150,6 +167,7 @@ class RunRecord:
     baseline_done: dict[str, Any] | None = None
     dashboard_url: str | None = None
     cpu_share: dict[str, float] = field(default_factory=dict)  # CPU over the walk, of one core
+    cpus: dict[str, list[int]] = field(default_factory=dict)  # the CPUs each process was pinned to
     progress: list[dict[str, Any]] = field(default_factory=list)
     stats_json: Path | None = None
     truth: Path | None = None
@@ -195,6 +213,7 @@ class Bench:
         self.record: RunRecord | None = None
         self._n_ctl = 0
         self.relay: Any = None
+        self.cpus = cpu_layout() if opts.pin_cpus else {}
 
     def say(self, text: str) -> None:
         self.log.write(f"bench: {text}\n")
@@ -298,7 +317,10 @@ class Bench:
     def _promote(self, name: str, priority: int) -> None:
         rec = self.record
         assert rec is not None
-        ok = promote(self.children[name].pid, priority)
+        cpus = self.cpus.get(name)
+        ok = promote(self.children[name].pid, priority, cpus=cpus)
+        if cpus:
+            rec.cpus[name] = sorted(cpus)
         rec.priorities[name] = priority if ok else None
         if not ok:
             self.say(f"SCHED_FIFO not permitted: {name} runs unprioritised (expect late frames)")
@@ -442,7 +464,7 @@ class Bench:
         transport = choose(o.transport)
         self.say(f"bus: {transport.kind} ({transport.detail})")
         configs = write_run_configs(o.out, transport, o.seed, o.state_hz, o.can_log,
-                                    mode="lockstep" if o.lockstep else "free")
+                                    mode="lockstep" if o.lockstep else "free", rate_hz=o.rate_hz)
         self.record = RunRecord(transport, configs)
         me = os.getpid()
         try:

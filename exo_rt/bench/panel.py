@@ -16,6 +16,7 @@ import argparse
 import signal
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -46,19 +47,25 @@ def run(config: Path, commands: Path) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     queue: list[bytes] = []
-    read_pos = 0
     sent = 0
-    with open_bus(bus) as port:
-        port.accept_only([enc.frame_id])  # it needs nothing it hears: keep the bus traffic in the kernel
+    if bus.interface == "exo_mcast":
+        # it hears nothing it needs: no receive socket, so no sender's datagrams are copied to it
+        bus = replace(bus, options={**bus.options, "receive": False})
+    pending = ""
+    with open_bus(bus) as port, open(commands, "a+") as cmd_file:
+        cmd_file.seek(0)
+        if bus.interface != "exo_mcast":
+            port.accept_only([enc.frame_id])  # keep the bus traffic in the kernel
         print("READY", flush=True)
         due = time.monotonic()
         while not stop["now"]:
-            text = commands.read_text() if commands.exists() else ""
-            for word in text[read_pos:].split():
+            # the file stays open: one read a period sees what the bench appended
+            pending += cmd_file.read()
+            words, _, pending = pending.rpartition("\n")
+            for word in words.split():
                 if word in NAMES:
                     queue.extend(enc.press(Button[word.upper()], PRESS_FRAMES))
                     print(f"press {word}", flush=True)
-            read_pos = len(text)
             payload = queue.pop(0) if queue else enc.payload()
             sent += port.send(enc.message_for(payload))
             due += period

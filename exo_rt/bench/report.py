@@ -166,12 +166,20 @@ def metrics_from_files(truth_path: Path, mcap: Path, window: tuple[int, int | No
     return out
 
 
-def offline_metrics(scenario: str, law: str, seconds: float, seed: int) -> dict[str, Any]:
+def offline_metrics(scenario: str, law: str, seconds: float, seed: int,
+                    rate_hz: float | None = None) -> dict[str, Any]:
+    """The offline simulator's run of ``scenario``; at the bench's control rate if given (the
+    same discretisation as the bench's controller and plant)."""
+    import dataclasses
+
     from exo_rt.sim.metrics import compute
     from exo_rt.sim.scenarios import get
     from exo_rt.sim.simulator import run_law
 
-    res = run_law(get(scenario), law, seconds, seed, progress=None)
+    sc = get(scenario)
+    if rate_hz is not None and abs(sc.dt * rate_hz - 1.0) > 1e-9:
+        sc = dataclasses.replace(sc, dt=1.0 / rate_hz)
+    res = run_law(sc, law, seconds, seed, progress=None)
     out = compute(res.trace, res.robot, law, stopped_early=res.stopped_early)
     out["scenario"], out["seed"], out["wall_seconds"] = scenario, seed, res.wall_seconds
     return out
@@ -244,6 +252,7 @@ def realtime_timing(stats: dict[str, Any] | None, plant_done: dict[str, Any] | N
     phases = rt.get("phases") or {}
     fb = rt.get("feedback") or {}
     busy = phases.get("busy") or {}
+    cpu = rt.get("cpu") or {}
     executed = run.get("executed")
     base_ratio = (baseline or {}).get("overrun_ratio")
     overrun_ratio = _ratio(run.get("overruns"), executed)
@@ -263,7 +272,10 @@ def realtime_timing(stats: dict[str, Any] | None, plant_done: dict[str, Any] | N
         "overrun_vs_baseline": (None if overrun_ratio is None or base_ratio is None else
                                 (0.0 if overrun_ratio == 0 else
                                  (round(overrun_ratio / base_ratio, 3) if base_ratio else float("inf")))),
-        "busy_p50_us": busy.get("p50_us"), "busy_p99_us": busy.get("p99_us"),
+        # busy: the loop thread's CPU time per running cycle (its waits cost none); the wall
+        # time of the non-waiting phases beside it (includes waiting for a core or the GIL)
+        "busy_p50_us": cpu.get("p50_us"), "busy_p99_us": cpu.get("p99_us"),
+        "busy_wall_p50_us": busy.get("p50_us"), "busy_wall_p99_us": busy.get("p99_us"),
         "daemon_cycle": phases or None,
         "emulator_step": (plant_done or {}).get("phases"),
         "feedback_policy": fb or None,
@@ -426,7 +438,7 @@ def build(rec: Any, opts: Any, *, offline: bool = True, figures: bool = True) ->
     plant_seconds = float(metrics["seconds_simulated"]) if metrics else walked
     if offline and walked > 0:
         off = _guard(errors, "offline", offline_metrics, opts.scenario, rec.configs.law,
-                     max(plant_seconds, 1.5), opts.seed)
+                     max(plant_seconds, 1.5), opts.seed, getattr(rec.configs, "rate_hz", None))
     logs = {p.stem.split("-", 1)[1]: p for p in sorted((out / "can").glob("bus-*.blf"))}
     from exo_rt.bench.configs import _load
     dbcs = [Path(p) for p in _load(rec.configs.daemon).get("can", {}).get("dbc", [])]
@@ -470,7 +482,7 @@ def build(rec: Any, opts: Any, *, offline: bool = True, figures: bool = True) ->
         problems.extend(rt_problems)
     report: dict[str, Any] = {
         "transport": {**rec.transport.to_report(), **rec.launcher_identity,
-                      "sched_fifo": rec.priorities},
+                      "sched_fifo": rec.priorities, "cpus": getattr(rec, "cpus", None)},
         "success": not problems, "success_problems": problems,
         "seconds": {"requested": opts.seconds, "walked": walked, "plant": round(plant_seconds, 3)},
         "scenario": opts.scenario, "seed": opts.seed, "law": rec.configs.law,

@@ -46,6 +46,16 @@ def _rate(text: str) -> int:
     return v
 
 
+def _loop_rate(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--rate-hz: {text!r} is not a number") from None
+    if not math.isfinite(v) or not 10.0 <= v <= 1000.0:
+        raise argparse.ArgumentTypeError(f"--rate-hz: must be in [10, 1000], got {text!r}")
+    return v
+
+
 def _port(text: str) -> int:
     try:
         v = int(text)
@@ -73,6 +83,8 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help="step the emulator's physics once per SYNC (it waits for the controller: a "
                         "deterministic co-simulation for debugging, not real time); default: free "
                         "running on the wall clock")
+    p.add_argument("--rate-hz", type=_loop_rate, default=None, metavar="HZ",
+                   help="control loop and physics rate (default: the shipped config's)")
     p.add_argument("--dashboard", type=_port, default=None, metavar="PORT",
                    help="also serve the browser dashboard (exo-telemetry serve) on http://127.0.0.1:PORT/ "
                         "during the run (relayed from the bench's private namespace)")
@@ -171,7 +183,7 @@ def run(args: argparse.Namespace) -> int:
     opts = BenchOptions(seconds=args.seconds, out=args.out.resolve(), scenario=args.scenario,
                         seed=args.seed, transport=args.transport, state_hz=args.state_hz,
                         can_log=not args.no_can_log, lockstep=args.lockstep,
-                        dashboard_port=args.dashboard)
+                        dashboard_port=args.dashboard, rate_hz=args.rate_hz)
     bench = Bench(opts, stop)
     try:
         try:

@@ -136,7 +136,9 @@ class FeedbackPolicy:
                 self._pred_per_slot[s] += 1
             else:
                 self._held_per_slot[s] += 1
-        self._ages = np.zeros(max(self.n_slots, 1), dtype=np.int64)
+        self._old = [0] * self.n_slots  # per slot: its age if older than 0, else 0 (apply's scratch)
+        self._held_list = self._held_per_slot.tolist()
+        self._pred_list = self._pred_per_slot.tolist()
 
     def reset(self) -> None:
         """Forget the previous control step (a re-arm): the next one integrates one period."""
@@ -161,33 +163,47 @@ class FeedbackPolicy:
         if self.n_slots == 0 or int(slot_cycle.min()) >= k:  # the usual cycle: all fresh
             v.fresh, v.missing, v.max_age, v.persisted = True, 0, 0, False
             return v
-        ages = self._ages
-        np.subtract(k, slot_cycle, out=ages)
-        never = slot_cycle <= NEVER // 2
-        old = (ages > 0) & ~never
-        v.missing = int(np.count_nonzero(ages > 0))
-        v.fresh = False
-        heard_ages = ages[~never]
-        v.max_age = int(heard_ages.max()) if heard_ages.size else 0
-        v.persisted = bool(v.max_age > self.settings.max_missing_cycles) or bool(np.any(never))
+        # a few slots: plain Python over ints beats numpy's per-call overhead here
         st.incomplete += 1
-        st.never_heard += int(np.count_nonzero(never))
-        st.max_age = max(st.max_age, v.max_age)
+        v.fresh = False
+        cyc = slot_cycle.tolist()
+        missing = max_age = 0
+        never_any = False
+        old = self._old
+        for s_, c in enumerate(cyc):
+            if c <= NEVER // 2:
+                never_any = True
+                st.never_heard += 1
+                missing += 1
+                st.missing_per_slot[s_] += 1
+                old[s_] = 0
+                continue
+            a = k - c
+            if a > 0:
+                missing += 1
+                st.missing_per_slot[s_] += 1
+                if a > max_age:
+                    max_age = a
+            old[s_] = a if a > 0 else 0
+        v.missing, v.max_age = missing, max_age
+        v.persisted = max_age > self.settings.max_missing_cycles or never_any
+        if max_age > st.max_age:
+            st.max_age = max_age
         if v.persisted:
             st.persisted += 1
-        for s in np.flatnonzero(ages > 0).tolist():
-            st.missing_per_slot[s] += 1
-        st.held += int(self._held_per_slot[old].sum())
-        if self.settings.policy == "predict" and self.settings.max_predict_periods > 0:
+        held, pred = self._held_list, self._pred_list
+        predict = self.settings.policy == "predict" and self.settings.max_predict_periods > 0
+        for s_, a in enumerate(old):
+            if a:
+                st.held += held[s_] if predict else held[s_] + pred[s_]
+        if predict:
             hmax = self.settings.max_predict_periods
             dt = self.dt
             for pos, rate, pairs in self._pred:
                 x, r = getattr(meas, pos), getattr(meas, rate)
-                for i, s in pairs:
-                    a = int(ages[s])
-                    if a > 0 and not never[s]:
-                        x[i] = x[i] + r[i] * (min(a, hmax) * dt)
+                for i, s_ in pairs:
+                    a = old[s_]
+                    if a:
+                        x[i] = x[i] + r[i] * ((a if a < hmax else hmax) * dt)
                         st.predicted += 1
-        else:
-            st.held += int(self._pred_per_slot[old].sum())
         return v
