@@ -16,6 +16,7 @@ import sys
 COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("exo_rt.sim.cli_sim", "run one offline scenario and write metrics.json and figures"),
     "paper": ("exo_rt.sim.cli_paper", "run every paper scenario and write summary.md"),
+    "robots": ("exo_rt.model.cli_robots", "list the shipped robot descriptions (or check one)"),
     "busload": ("exo_rt.can.cli_busload", "compute each bus's load from the DBC and rates"),
     "check": ("exo_rt.loop.cli_check", "validate a daemon config without touching a bus"),
     "run": ("exo_rt.loop.cli_run", "run the control daemon"),

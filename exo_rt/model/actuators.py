@@ -31,6 +31,11 @@ class Actuator:
 
     ``parent_point``/``child_point`` are the cylinder's attachment points (x, z) in metres in the
     joint frame of the parent link and of the child link; ignored for motors.
+
+    ``gear_ratio`` (motors): joint turns per motor turn, N. The setpoint, limits and rate limit
+    are at the JOINT (Nm, r = 1, as for every motor); a drive that takes and reports motor-side
+    quantities (ODrive CAN Simple: Set_Input_Torque in Nm, encoder estimates in turns) is sent
+    u / N and its turns are q N / 2π (the bus side, `motor_torque`, `motor_turns`).
     """
 
     name: str
@@ -41,6 +46,7 @@ class Actuator:
     bandwidth_hz: float
     parent_point: tuple[float, float] = (0.0, 0.0)
     child_point: tuple[float, float] = (0.0, 0.0)
+    gear_ratio: float = 1.0
     _geom: tuple[float, float, float, float] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -51,6 +57,13 @@ class Actuator:
             value = getattr(self, attr)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{where}: {attr} must be a finite number > 0, got {value!r}")
+        g = self.gear_ratio
+        if not (isinstance(g, (int, float)) and not isinstance(g, bool) and math.isfinite(g)
+                and g > 0):
+            raise ValueError(f"{where}: gear_ratio must be a finite number > 0, got {g!r}")
+        if self.kind == "cylinder" and g != 1.0:
+            raise ValueError(f"{where}: only motors have a gear ratio, got {g!r}")
+        object.__setattr__(self, "gear_ratio", float(g))
         a = tuple(float(x) for x in self.parent_point)
         b = tuple(float(x) for x in self.child_point)
         if len(a) != 2 or len(b) != 2:
@@ -66,6 +79,14 @@ class Actuator:
     @property
     def unit(self) -> str:
         return "N" if self.kind == "cylinder" else "Nm"
+
+    def motor_torque(self, u: float) -> float:
+        """Motor-side torque (Nm) of a joint torque setpoint u: u / gear_ratio (motors)."""
+        return u / self.gear_ratio
+
+    def motor_turns(self, q_joint: float) -> float:
+        """Motor turns of a joint angle (rad): q N / 2π (motors)."""
+        return q_joint * self.gear_ratio / (2.0 * math.pi)
 
     def length(self, q_joint: float) -> float:
         """Cylinder length L(q) in m (motors: 0)."""

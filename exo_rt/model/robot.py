@@ -126,9 +126,11 @@ class RobotModel:
                  cuff_frame_ids: Sequence[int], cuff_components: Sequence[int],
                  load: LoadSpec | None, load_joint_id: int, actuators: Sequence[Actuator],
                  p_true: np.ndarray, passive_stiffness: np.ndarray, passive_damping: np.ndarray,
-                 name: str = "robot") -> None:
+                 name: str = "robot", description: object = None) -> None:
         self._model = model
         self.name = name
+        #: the robot description it was built from (exo_rt.model.description), or None
+        self.description = description
         self.joint_names: tuple[str, ...] = tuple(joint_names)
         self.link_names: tuple[str, ...] = tuple(link_names)
         self.cuff_frame_ids: tuple[int, ...] = tuple(int(i) for i in cuff_frame_ids)
@@ -373,12 +375,18 @@ def from_urdf(path: str | Path, joint_names: Sequence[str], cuff_links: Sequence
               cuff_components: Sequence[str] | None = None,
               passive_stiffness: Sequence[float] | None = None,
               passive_damping: Sequence[float] | None = None,
-              name: str | None = None) -> RobotModel:
+              armature: Sequence[float] | None = None,
+              joint_limits: np.ndarray | None = None,
+              name: str | None = None, description: object = None) -> RobotModel:
     """Build a RobotModel from a URDF of the known robot (no load).
 
     ``joint_names`` must list every moving joint of the URDF in Pinocchio's order (it becomes q's
     order). ``cuff_links``: one link per cuff (order of f); ``cuff_components``: which Jacobian row
     the cuff acts along ("ry" pitch moment by default, "tx" for a linear force, ...).
+    ``armature``: reflected rotor inertia per joint, added to M's diagonal (Pinocchio's
+    ``model.armature``: crba, rnea and aba all include it). ``joint_limits``: (n, 2) position
+    limits replacing the URDF's. ``description``: the robot description it came from
+    (`exo_rt.model.description`), kept as ``robot.description``.
     """
     path = Path(path)
     if not path.is_file():
@@ -387,9 +395,35 @@ def from_urdf(path: str | Path, joint_names: Sequence[str], cuff_links: Sequence
         model = pin.buildModelFromUrdf(str(path))
     except (RuntimeError, ValueError) as exc:
         raise ValueError(f"{path}: cannot parse URDF: {exc}") from exc
-    where = name or path.stem
+    return from_model(model, joint_names, cuff_links, load, actuators, p_true=p_true,
+                      cuff_placements=cuff_placements, cuff_components=cuff_components,
+                      passive_stiffness=passive_stiffness, passive_damping=passive_damping,
+                      armature=armature, joint_limits=joint_limits, name=name or path.stem,
+                      description=description)
+
+
+def from_model(model: pin.Model, joint_names: Sequence[str], cuff_links: Sequence[str],
+               load: LoadSpec | None, actuators: Sequence[Actuator], *,
+               p_true: Sequence[float] | None = None,
+               cuff_placements: Sequence[pin.SE3] | None = None,
+               cuff_components: Sequence[str] | None = None,
+               passive_stiffness: Sequence[float] | None = None,
+               passive_damping: Sequence[float] | None = None,
+               armature: Sequence[float] | None = None,
+               joint_limits: np.ndarray | None = None,
+               name: str = "robot", description: object = None) -> RobotModel:
+    """`from_urdf` on a pin.Model already built (the model is taken over, not copied)."""
+    where = name
     _check_joints(model, list(joint_names), where)
     n = model.nv
+    if armature is not None:
+        model.armature = _vec_or_zeros(armature, n, "armature", where)
+    if joint_limits is not None:
+        lim = np.asarray(joint_limits, dtype=np.float64)
+        if lim.shape != (n, 2) or not np.all(np.isfinite(lim)) or np.any(lim[:, 0] >= lim[:, 1]):
+            raise ValueError(f"{where}: joint_limits must be ({n}, 2) finite with lower < upper")
+        model.lowerPositionLimit = lim[:, 0].copy()
+        model.upperPositionLimit = lim[:, 1].copy()
 
     m = len(cuff_links)
     placements = list(cuff_placements) if cuff_placements is not None else [pin.SE3.Identity()] * m
@@ -432,7 +466,7 @@ def from_urdf(path: str | Path, joint_names: Sequence[str], cuff_links: Sequence
     stiff = _vec_or_zeros(passive_stiffness, n, "passive_stiffness", where)
     damp = _vec_or_zeros(passive_damping, n, "passive_damping", where)
     return RobotModel(model, joint_names, cuff_links, frame_ids, comp_ids, load, load_jid, acts,
-                      pt, stiff, damp, name=where)
+                      pt, stiff, damp, name=where, description=description)
 
 
 def _check_joints(model: pin.Model, joint_names: list[str], where: str) -> None:

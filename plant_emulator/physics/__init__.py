@@ -5,9 +5,10 @@ the emulator process both call it. Pure: no I/O, no clocks, no threads; seeded.
 """
 
 from .actuator_dynamics import ActuatorDynamics
-from .cuffs import EXO7_CUFFS, ONEDOF_CUFFS, CuffConfig, cuff_moments, default_cuffs
+from .cuffs import EXO7_CUFFS, ONEDOF_CUFFS, CuffConfig, cuff_moments, default_cuffs, robot_cuffs
 from .gait import (
     EXO7_LINK_MAP,
+    GaitJoint,
     GaitReference,
     KeyframeProfile,
     Profile,
@@ -20,6 +21,6 @@ from .sensors import Measurement, SensorConfig, SensorModel
 
 __all__ = [
     "ActuatorDynamics", "CuffConfig", "EXO7_CUFFS", "ONEDOF_CUFFS", "cuff_moments", "default_cuffs",
-    "EXO7_LINK_MAP", "GaitReference", "KeyframeProfile", "Profile", "SinusoidPath", "StandingProfile",
+    "robot_cuffs", "EXO7_LINK_MAP", "GaitJoint", "GaitReference", "KeyframeProfile", "Profile", "SinusoidPath", "StandingProfile",
     "link_pitch", "Plant", "PlantConfig", "PlantState", "Measurement", "SensorConfig", "SensorModel",
 ]

@@ -7,7 +7,8 @@ In absolute link angles θ = A q (A = Bᵀ, NOTES.md), for each link i
 is the moment the USER applies to the ROBOT link (the user receives −f); a robot lagging
 behind its user is pushed toward the user. In the plant it enters as B f (eq. 6).
 
-Default values (exo7, link order torso, thigh_l, shank_l, foot_l, thigh_r, shank_r, foot_r):
+Default values: each robot description's ``[[cuffs]] k, c`` (`robot_cuffs`). exo7's (link order
+torso, thigh_l, shank_l, foot_l, thigh_r, shank_r, foot_r), also `EXO7_CUFFS`:
 
 - torso k = 1500 Nm/rad, c = 40 Nm s/rad. The torso with the 50 kg backpack is an inverted
   pendulum on the hip axis: its gravity stiffness is about −(h_g m_l + m z_torso) g =
@@ -37,7 +38,7 @@ from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["CuffConfig", "EXO7_CUFFS", "ONEDOF_CUFFS", "default_cuffs", "cuff_moments"]
+__all__ = ["CuffConfig", "EXO7_CUFFS", "ONEDOF_CUFFS", "default_cuffs", "robot_cuffs", "cuff_moments"]
 
 
 @dataclass(frozen=True)
@@ -75,6 +76,15 @@ EXO7_CUFFS = CuffConfig(
     c=(40.0, 20.0, 15.0, 10.0, 20.0, 15.0, 10.0),
 )
 ONEDOF_CUFFS = CuffConfig(k=(1000.0,), c=(20.0,))
+
+
+def robot_cuffs(robot: object) -> CuffConfig:
+    """The cuffs' k, c of the robot's description (``[[cuffs]] k, c``); a robot built without a
+    description falls back on `default_cuffs` by its number of links."""
+    desc = getattr(robot, "description", None)
+    if desc is not None:
+        return CuffConfig(k=desc.cuff_k, c=desc.cuff_c)
+    return default_cuffs(len(robot.link_names))  # type: ignore[attr-defined]
 
 
 def default_cuffs(m: int) -> CuffConfig:

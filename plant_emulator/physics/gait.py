@@ -11,7 +11,9 @@ Profiles:
   `shared/paper/anthropometry-and-gait.md` (hip, knee, ankle in anatomical degrees), the right
   leg half a cycle behind the left, plus a torso lean. The table has no trunk; the project's
   choice is a 5 deg forward lean oscillating ±2 deg at twice the stride frequency (the trunk
-  pitches once per step, i.e. twice per stride), phase zero at left heel strike.
+  pitches once per step, i.e. twice per stride), phase zero at left heel strike. Which angle
+  drives which robot joint, on which side and with which sign is the robot description's
+  (``[[joints]] gait, side, sign``; `GaitReference.for_robot`).
 - `StandingProfile`: a constant posture.
 - `KeyframeProfile`: (time, posture) keyframes joined by quintic blends with zero velocity and
   acceleration at every keyframe (so repeated postures are holds); used to drive the robot into
@@ -27,11 +29,11 @@ from typing import Protocol, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from exo_rt.model.exo7 import ANATOMICAL_SIGN
-
 FloatArray = NDArray[np.float64]
 
 __all__ = [
+    "GAIT_SOURCES",
+    "GaitJoint",
     "EXO7_ANATOMICAL_SIGN",
     "EXO7_LINK_MAP",
     "FourierSeries",
@@ -46,10 +48,24 @@ __all__ = [
     "link_pitch",
 ]
 
-# Robot joint coordinate = sign × anatomical angle (its own inverse, signs are ±1): torso forward
-# lean = +q, hip flexion = −q, knee flexion = +q, ankle dorsiflexion = −q. Owned by the model.
-EXO7_ANATOMICAL_SIGN: FloatArray = np.array(ANATOMICAL_SIGN, dtype=np.float64)
+# exo7's robot joint coordinate = sign × anatomical angle (its own inverse, signs are ±1): torso
+# forward lean = +q, hip flexion = −q, knee flexion = +q, ankle dorsiflexion = −q (its robot.toml).
+EXO7_ANATOMICAL_SIGN: FloatArray = np.array((1, -1, 1, -1, -1, 1, -1), dtype=np.float64)
 EXO7_ANATOMICAL_SIGN.flags.writeable = False
+
+#: what can drive a robot joint: the trunk lean, a leg angle of the table, or nothing (q0 = 0)
+GAIT_SOURCES: tuple[str, ...] = ("torso", "hip", "knee", "ankle", "none")
+
+
+@dataclass(frozen=True)
+class GaitJoint:
+    """How one robot joint follows the walking user: ``gait`` (one of GAIT_SOURCES), ``side``
+    ("l", "r"; legs only: the right leg runs half a cycle behind) and ``sign`` (anatomical
+    angle = sign × q). The robot description's `JointSpec` has the same three fields."""
+
+    gait: str
+    side: str | None = None
+    sign: float = 1.0
 
 # Absolute link pitch θ = A q for the exo7 tree (world → torso at the fixed hip axis, torso →
 # thigh → shank → foot per side, so the hip angle is the thigh relative to the trunk, as in the
@@ -152,15 +168,16 @@ def _as_times(t: FloatArray | Sequence[float] | float, where: str) -> FloatArray
 
 
 class GaitReference:
-    """Normal walking in exo7 robot joint coordinates (see the module docstring).
+    """Normal walking in a robot's joint coordinates (see the module docstring).
 
     stride_period: s per stride at speed_scale 1 (default 1.1 s, the slow end of the table's
     1.0 to 1.1 s). speed_scale: multiplies the stride frequency (2 → twice as fast; the joint
     amplitudes stay, as a first approximation). phase0: stride phase at t = 0 (cycles, 0 =
     left heel strike). The right leg lags by half a cycle.
+    joints: one `GaitJoint` (or description `JointSpec`) per robot joint, in q order (None:
+    exo7's, from its description); link_map: A with absolute link pitch θ = A q, for
+    `pitch_many` (None: exo7's when joints is None). `for_robot(robot)` takes both from a robot.
     """
-
-    n = 7
 
     def __init__(
         self,
@@ -169,8 +186,9 @@ class GaitReference:
         torso_lean_deg: float = 5.0,
         torso_swing_deg: float = 2.0,
         phase0: float = 0.0,
-        sign: FloatArray | Sequence[float] = EXO7_ANATOMICAL_SIGN,
         series: tuple[FourierSeries, FourierSeries, FourierSeries] = (HIP_SERIES, KNEE_SERIES, ANKLE_SERIES),
+        joints: Sequence[GaitJoint] | None = None,
+        link_map: FloatArray | None = None,
     ) -> None:
         for name, val in (("stride_period", stride_period), ("speed_scale", speed_scale)):
             if not (np.isfinite(val) and val > 0.0):
@@ -178,9 +196,27 @@ class GaitReference:
         for name, val in (("torso_lean_deg", torso_lean_deg), ("torso_swing_deg", torso_swing_deg), ("phase0", phase0)):
             if not np.isfinite(val):
                 raise ValueError(f"GaitReference: {name} must be finite, got {val}")
-        sign_arr = np.asarray(sign, dtype=np.float64)
-        if sign_arr.shape != (7,) or not np.all(np.abs(sign_arr) == 1.0):
-            raise ValueError(f"GaitReference: sign must be 7 entries of ±1, got {sign_arr}")
+        if joints is None:
+            from exo_rt.model.description import load_description
+            joints = load_description("exo7").joints
+            link_map = EXO7_LINK_MAP if link_map is None else link_map
+        self.joints = tuple(GaitJoint(j.gait, j.side, float(j.sign)) for j in joints)
+        if not self.joints:
+            raise ValueError("GaitReference: joints must name at least one joint")
+        for i, j in enumerate(self.joints):
+            if j.gait not in GAIT_SOURCES:
+                raise ValueError(f"GaitReference: joints[{i}].gait must be one of {list(GAIT_SOURCES)}, got {j.gait!r}")
+            if j.gait in ("hip", "knee", "ankle") and j.side not in ("l", "r"):
+                raise ValueError(f"GaitReference: joints[{i}] ({j.gait}) needs side 'l' or 'r', got {j.side!r}")
+        self.n = n = len(self.joints)
+        sign_arr = np.array([j.sign for j in self.joints], dtype=np.float64)
+        if not np.all(np.abs(sign_arr) == 1.0):
+            raise ValueError(f"GaitReference: every joint's sign must be ±1, got {sign_arr}")
+        if link_map is not None:
+            lm = np.asarray(link_map, dtype=np.float64)
+            if lm.ndim != 2 or lm.shape[1] != n:
+                raise ValueError(f"GaitReference: link_map must have {n} columns, got shape {lm.shape}")
+            link_map = lm
         self.stride_period = float(stride_period)
         self.speed_scale = float(speed_scale)
         self.period = self.stride_period / self.speed_scale
@@ -189,7 +225,7 @@ class GaitReference:
         self.torso_lean = np.deg2rad(torso_lean_deg)
         self.torso_swing = np.deg2rad(torso_swing_deg)
         self.sign = sign_arr.copy()
-        self.link_map = EXO7_LINK_MAP
+        self.link_map = link_map
 
         nh = len(series[0].a)
         if any(len(s.a) != nh for s in series):
@@ -206,56 +242,73 @@ class GaitReference:
         self._Gc = np.ascontiguousarray(np.vstack([G[0:nh], G[nh2 : nh2 + nh]]))
         self._Gs = np.ascontiguousarray(np.vstack([G[nh:nh2], G[nh2 + nh :]]))
         self._ws: dict[int, tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]] = {}
-        self._q1 = np.empty((1, 7))
-        self._v1 = np.empty((1, 7))
-        self._a1 = np.empty((1, 7))
+        self._q1 = np.empty((1, n))
+        self._v1 = np.empty((1, n))
+        self._a1 = np.empty((1, n))
         self._t1 = np.empty(1)
 
+    @classmethod
+    def for_robot(cls, robot: object, **settings: float) -> "GaitReference":
+        """The walking user of `robot` (a RobotModel built from a description): its joints' gait
+        sources and A = Bᵀ as the link map. settings: the other constructor arguments."""
+        desc = getattr(robot, "description", None)
+        if desc is None or not getattr(desc, "has_gait", False):
+            raise ValueError(f"GaitReference.for_robot: robot {getattr(robot, 'name', robot)!r} has no "
+                             "gait sources in its description ([[joints]] gait = ...)")
+        data = robot.create_data()  # type: ignore[attr-defined]
+        B = np.array(robot.cuff_map(data, np.zeros(robot.nv)))  # type: ignore[attr-defined]
+        return cls(joints=desc.joints, link_map=B.T, **settings)  # type: ignore[arg-type]
+
     def _build_map(self, series: tuple[FourierSeries, ...], nh: int) -> tuple[FloatArray, FloatArray]:
-        """Linear map from the harmonic basis to [q0 | q̇0 | q̈0] (21 columns).
+        """Linear map from the harmonic basis to [q0 | q̇0 | q̈0] (3n columns).
 
         Basis per time: [cos 2πkφ_l, sin 2πkφ_l, cos 2πkφ_r, sin 2πkφ_r], k = 1..nh. The series
-        is differentiated analytically (exact q̇0, q̈0) and the anatomical signs and joint
-        order are folded in, so one evaluation is a handful of array calls for any number of
-        times. The torso swing sin(2·2πφ_l) is the left leg's second sine harmonic.
+        is differentiated analytically (exact q̇0, q̈0) and the anatomical signs and the joints'
+        gait sources are folded in, so one evaluation is a handful of array calls for any number
+        of times. The torso swing sin(2·2πφ_l) is the left leg's second sine harmonic.
         """
         k = self._k
         w = self.omega * k
-        G = np.zeros((4 * nh, 21))
-        offset = np.zeros(21)
-        for leg in (0, 1):
-            c0 = 2 * nh * leg  # cos block start, sin block = c0 + nh
-            for j, s in enumerate(series):
-                col = 1 + 3 * leg + j
-                sg = self.sign[col]
-                a = np.deg2rad(np.asarray(s.a))
-                b = np.deg2rad(np.asarray(s.b))
-                G[c0 : c0 + nh, col] = sg * a
-                G[c0 + nh : c0 + 2 * nh, col] = sg * b
-                G[c0 : c0 + nh, 7 + col] = sg * w * b
-                G[c0 + nh : c0 + 2 * nh, 7 + col] = -sg * w * a
-                G[c0 : c0 + nh, 14 + col] = -sg * w * w * a
-                G[c0 + nh : c0 + 2 * nh, 14 + col] = -sg * w * w * b
-                offset[col] = sg * np.deg2rad(s.a0)
-        sg = self.sign[0]
+        n = self.n
+        G = np.zeros((4 * nh, 3 * n))
+        offset = np.zeros(3 * n)
+        by_source = {"hip": 0, "knee": 1, "ankle": 2}
         w2 = 2.0 * self.omega
-        G[nh + 1, 0] = sg * self.torso_swing  # sin(2·2πφ_l)
-        G[1, 7] = sg * self.torso_swing * w2  # cos(2·2πφ_l)
-        G[nh + 1, 14] = -sg * self.torso_swing * w2 * w2
-        offset[0] = sg * self.torso_lean
+        for col, jt in enumerate(self.joints):
+            sg = self.sign[col]
+            if jt.gait == "torso":
+                G[nh + 1, col] = sg * self.torso_swing  # sin(2·2πφ_l)
+                G[1, n + col] = sg * self.torso_swing * w2  # cos(2·2πφ_l)
+                G[nh + 1, 2 * n + col] = -sg * self.torso_swing * w2 * w2
+                offset[col] = sg * self.torso_lean
+                continue
+            if jt.gait == "none":
+                continue
+            s = series[by_source[jt.gait]]
+            c0 = 2 * nh * (1 if jt.side == "r" else 0)  # cos block start, sin block = c0 + nh
+            a = np.deg2rad(np.asarray(s.a))
+            b = np.deg2rad(np.asarray(s.b))
+            G[c0 : c0 + nh, col] = sg * a
+            G[c0 + nh : c0 + 2 * nh, col] = sg * b
+            G[c0 : c0 + nh, n + col] = sg * w * b
+            G[c0 + nh : c0 + 2 * nh, n + col] = -sg * w * a
+            G[c0 : c0 + nh, 2 * n + col] = -sg * w * w * a
+            G[c0 + nh : c0 + 2 * nh, 2 * n + col] = -sg * w * w * b
+            offset[col] = sg * np.deg2rad(s.a0)
         return G, offset
 
     def _workspace(self, T: int) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
         ws = self._ws.get(T)
         if ws is None:
             nh2 = 2 * self._k.size
-            ws = (np.zeros((T, nh2)), np.zeros((T, nh2)), np.zeros((T, nh2)), np.zeros((T, 21)), np.zeros((T, 21)))
+            n3 = 3 * self.n
+            ws = (np.zeros((T, nh2)), np.zeros((T, nh2)), np.zeros((T, nh2)), np.zeros((T, n3)), np.zeros((T, n3)))
             self._ws[T] = ws
         return ws
 
     # -- preallocated -------------------------------------------------------------------
     def evaluate_stacked(self, t: FloatArray, out: FloatArray) -> None:
-        """Write [q0 | q̇0 | q̈0] at the times t (T,) into a preallocated C-contiguous (T, 21)
+        """Write [q0 | q̇0 | q̈0] at the times t (T,) into a preallocated C-contiguous (T, 3n)
         array (the plant keeps its per-substep motion in one, so nothing is copied)."""
         arg, c, s, _, tmp = self._workspace(t.shape[0])
         np.multiply.outer(t, self._rate, out=arg)
@@ -268,12 +321,13 @@ class GaitReference:
         out += self._offset
 
     def evaluate_into(self, t: FloatArray, Q: FloatArray, V: FloatArray, A: FloatArray) -> None:
-        """Write q0, q̇0, q̈0 at the times t (T,) into preallocated (T, 7) outputs."""
+        """Write q0, q̇0, q̈0 at the times t (T,) into preallocated (T, n) outputs."""
         res = self._workspace(t.shape[0])[3]
         self.evaluate_stacked(t, res)
-        Q[:] = res[:, 0:7]
-        V[:] = res[:, 7:14]
-        A[:] = res[:, 14:21]
+        n = self.n
+        Q[:] = res[:, 0:n]
+        V[:] = res[:, n : 2 * n]
+        A[:] = res[:, 2 * n : 3 * n]
 
     def evaluate(self, t: float, q: FloatArray, v: FloatArray, a: FloatArray) -> None:
         self._t1[0] = _check_finite_time(t, "GaitReference.evaluate")
@@ -284,7 +338,7 @@ class GaitReference:
 
     def evaluate_many(self, t: FloatArray | Sequence[float]) -> tuple[FloatArray, FloatArray, FloatArray]:
         tt = _as_times(t, "GaitReference.evaluate_many")
-        Q = np.empty((tt.size, 7))
+        Q = np.empty((tt.size, self.n))
         V = np.empty_like(Q)
         A = np.empty_like(Q)
         self.evaluate_into(tt, Q, V, A)
@@ -296,7 +350,9 @@ class GaitReference:
         return np.rad2deg(Q * self.sign)
 
     def pitch_many(self, t: FloatArray | Sequence[float]) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Absolute user segment pitch angles θ, θ̇, θ̈ (link order), each (len(t), 7)."""
+        """Absolute user segment pitch angles θ, θ̇, θ̈ (link order), each (len(t), m)."""
+        if self.link_map is None:
+            raise ValueError("GaitReference.pitch_many: no link_map (give one, or use for_robot)")
         Q, V, A = self.evaluate_many(t)
         return link_pitch(self.link_map, Q), link_pitch(self.link_map, V), link_pitch(self.link_map, A)
 

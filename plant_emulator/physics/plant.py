@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 from exo_rt.model import RobotModel
 
 from .actuator_dynamics import ActuatorDynamics
-from .cuffs import CuffConfig, default_cuffs
+from .cuffs import CuffConfig, robot_cuffs
 from .gait import GaitReference, Profile, SinusoidPath
 from .sensors import Measurement, SensorConfig, SensorModel
 
@@ -53,11 +53,11 @@ class PlantConfig:
     """Everything that defines one emulated plant (immutable; build a new one to change).
 
     p_true: the true load [m_l, j_l, h_g m_l, h_g² m_l] (None: `robot.p_true`).
-    cuffs: per-link cuff k, c (None: `cuffs.default_cuffs`, values justified there).
+    cuffs: per-link cuff k, c (None: the robot description's, `cuffs.robot_cuffs`).
     sensors: `SensorConfig` (default realistic; `SensorConfig.ideal()` for exact tests).
     substeps: integration substeps per `step` (default 5; h = dt / substeps).
-    profile: the user's motion (None: `GaitReference()` for a 7-joint robot, `SinusoidPath()`
-      for a 1-joint robot).
+    profile: the user's motion (None: `GaitReference.for_robot(robot)` for a robot whose
+      description names gait sources, `SinusoidPath()` for a 1-joint robot without).
     q_init, v_init: initial robot state (None: on the user's motion, the paper's "desired
       position and velocity").
     joint_limits: (n, 2) [lower, upper] in q (None: `robot.joint_limits`, from the URDF).
@@ -154,10 +154,10 @@ class Plant:
         self.n, self.m = n, m
         self._where = f"Plant({robot.name})"
 
-        self._profile: Profile = cfg.profile if cfg.profile is not None else self._default_profile(n)
+        self._profile: Profile = cfg.profile if cfg.profile is not None else self._default_profile(robot)
         if self._profile.n != n:
             raise ValueError(f"{self._where}: profile has {self._profile.n} joints, the robot has {n}")
-        cuffs = cfg.cuffs if cfg.cuffs is not None else default_cuffs(m)
+        cuffs = cfg.cuffs if cfg.cuffs is not None else robot_cuffs(robot)
         cuffs.check_links(robot.link_names)
         self.cuffs = cuffs
         self._k = np.array(cuffs.k)
@@ -221,12 +221,14 @@ class Plant:
 
     # -- construction helpers ---------------------------------------------------------------
     @staticmethod
-    def _default_profile(n: int) -> Profile:
-        if n == 7:
-            return GaitReference()
-        if n == 1:
+    def _default_profile(robot: RobotModel) -> Profile:
+        desc = robot.description
+        if desc is not None and getattr(desc, "has_gait", False):
+            return GaitReference.for_robot(robot)
+        if robot.nv == 1:
             return SinusoidPath()
-        raise ValueError(f"Plant: no default user profile for a {n}-joint robot: give PlantConfig.profile")
+        raise ValueError(f"Plant({robot.name}): no default user profile (the robot's description names no "
+                         "gait sources): give PlantConfig.profile")
 
     def _constant_cuff_map(self) -> tuple[FloatArray, FloatArray]:
         """B, and A = Bᵀ; absolute link angles θ = A q need B independent of q (planar chain)."""
