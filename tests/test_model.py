@@ -165,7 +165,7 @@ def test_exo7_geometry_signs():
     assert d.oMf[fid["foot_l"]].translation[2] == pytest.approx(-0.86)
     user = load_exo7_user()
     masses = [user.model.inertias[j].mass for j in range(1, 8)]
-    np.testing.assert_allclose(masses, [50.85, 7.5, 3.49, 1.09, 7.5, 3.49, 1.09])
+    np.testing.assert_allclose(masses, [50.85, 7.5, 3.4875, 1.0875, 7.5, 3.4875, 1.0875])
 
 
 def test_onedof():

@@ -85,7 +85,10 @@ def test_exo7_user_model_from_the_same_description():
     assert user.joint_names == robot.joint_names and user.link_names == robot.link_names
     assert user.cuff_frame_ids == robot.cuff_frame_ids
     masses = [user.model.inertias[j].mass for j in range(1, 8)]
-    np.testing.assert_allclose(masses, [50.85, 7.5, 3.49, 1.09, 7.5, 3.49, 1.09])
+    # Winter's table for 75 kg (exo7_user.urdf, which this replaced, rounded to 3.49 and 1.09)
+    np.testing.assert_allclose(masses, [50.85, 7.5, 3.4875, 1.0875, 7.5, 3.4875, 1.0875])
+    np.testing.assert_allclose(user.model.inertias[1].lever, [0, 0, 0.626 * 0.288 * 1.75], atol=1e-12)
+    np.testing.assert_allclose(user.model.inertias[4].lever, [0.1330, 0, 0], atol=1e-3)
     assert user.n_load_params == 0
 
 
@@ -154,7 +157,11 @@ BROKEN = [
     ("unknown key", _sub("[load]\n", "[load]\nmass = 3\n"), "load", "unknown key"),
     ("unknown top-level table", _sub("[user]", "[wearer]"), "(top level)", "unknown key"),
     ("urdf missing", _sub('urdf = "exo7.urdf"', 'urdf = "nope.urdf"'), "robot.urdf", "not found"),
-    ("user urdf missing", _sub('urdf = "exo7_user.urdf"', 'urdf = "nobody.urdf"'), "user.urdf", "not found"),
+    ("user urdf missing", _sub("height_m = 1.75\n", 'height_m = 1.75\nurdf = "nobody.urdf"\n'), "user.urdf", "not found"),
+    ("user urdf and segments", _sub("height_m = 1.75\n", 'height_m = 1.75\nurdf = "exo7.urdf"\n'), "user.segments", "not both"),
+    ("user segment unknown", _sub('segment = "hat"', 'segment = "head"'), "user.segments[0].segment", "head"),
+    ("user segment missing", _sub('[[user.segments]]\nlink = "foot_r"\nsegment = "foot"\ncom_axis = [1.0, 0.0, 0.0]\n', ''), "user.segments", "foot_r"),
+    ("user too light", _sub("mass_kg = 75.0", "mass_kg = 5.0"), "user.mass", "outside"),
     ("passive wrong length", _sub("[user]", "[passive]\ndamping = [1.0, 2.0]\n\n[user]"), "passive.damping", "7 finite"),
     ("limits reversed", _sub('name = "torso"\ngait = "torso"\nsign = 1', 'name = "torso"\ngait = "torso"\nsign = 1\nlimits_deg = [10.0, -10.0]'), "joints[0].limits_deg", "lower"),
     ("not TOML", _sub("[robot]", "[robot"), "robot.toml", "not valid TOML"),

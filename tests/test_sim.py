@@ -53,3 +53,28 @@ def test_cli_rejects_bad_scenario_and_seconds(tmp_path, capsys):
     with pytest.raises(SystemExit):
         cli.main(["sim", "--scenario", "paper-1dof", "--out", str(tmp_path), "--seconds", "-3"])
     assert "--seconds must be finite and > 0" in capsys.readouterr().err
+
+
+def test_sim_robot_option_selects_the_robots_scenarios(tmp_path, capsys):
+    out = tmp_path / "hk4"
+    assert cli.main(["sim", "--robot", "hk4", "--scenario", "no-control", "--seconds", "0.3",
+                     "--out", str(out), "--no-figures", "--quiet"]) == 0
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["scenario"] == "hk4-no-control"
+    assert doc["runs"]["no_control"]["joints"] == ["hip_l", "knee_l", "hip_r", "knee_r"]
+    assert "hk4-no-control no_control: stable=True" in capsys.readouterr().out
+    assert cli.main(["sim", "--robot", "hk4", "--scenario", "exo7-singular", "--out", str(out)]) == 2
+    assert "is for robot 'exo7', not 'hk4'" in capsys.readouterr().err
+    assert cli.main(["sim", "--robot", "nobot", "--scenario", "adaptive", "--out", str(out)]) == 2
+    assert "no shipped robot 'nobot'" in capsys.readouterr().err
+
+
+def test_robots_command_lists_the_shipped_robots(capsys):
+    assert cli.main(["robots"]) == 0
+    names = capsys.readouterr().out.split()
+    assert {"exo7", "hk4", "onedof"} <= set(names) and names == sorted(names)
+    assert cli.main(["robots", "hk4"]) == 0
+    text = capsys.readouterr().out
+    assert "hip_l_motor" in text and "identified: m_l, j_l + h_g^2 m_l, h_g m_l" in text
+    assert cli.main(["robots", "./no/such/robot"]) == 2
+    assert "robot description not found" in capsys.readouterr().err

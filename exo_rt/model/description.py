@@ -531,26 +531,30 @@ def load_robot(name_or_path: str | Path | RobotDescription) -> Any:
             else load_description(name_or_path))
     import pinocchio as pin
 
-    from .robot import LoadSpec, from_urdf
+    from .robot import LoadSpec, from_model
 
     model = _urdf_model(desc, desc.urdf, "robot.urdf")
     _check_joints_in_urdf(desc, model)
     _check_links_in_urdf(desc, model)
     limits = _joint_limits(desc, model)
     _check_actuator_geometry(desc, limits)
+    _check_user(desc, model)
     load = None
     if desc.load is not None:
         load = LoadSpec(body=desc.load.body, axis=desc.load.axis)
     placements = [pin.SE3(np.eye(3), np.array(c.frame)) for c in desc.cuffs]
-    robot = from_urdf(desc.urdf, desc.joint_names, desc.link_names, load, desc.actuators,
-                      p_true=desc.load.p_true if desc.load is not None else None,
-                      cuff_placements=placements,
-                      cuff_components=[c.component for c in desc.cuffs],
-                      passive_stiffness=desc.passive_stiffness,
-                      passive_damping=desc.passive_damping,
-                      armature=desc.armature,
-                      joint_limits=limits if any(j.limits for j in desc.joints) else None,
-                      name=desc.name, description=desc)
+    try:
+        robot = from_model(model, desc.joint_names, desc.link_names, load, desc.actuators,
+                           p_true=desc.load.p_true if desc.load is not None else None,
+                           cuff_placements=placements,
+                           cuff_components=[c.component for c in desc.cuffs],
+                           passive_stiffness=desc.passive_stiffness,
+                           passive_damping=desc.passive_damping,
+                           armature=desc.armature,
+                           joint_limits=limits if any(j.limits for j in desc.joints) else None,
+                           name=desc.name, description=desc)
+    except ValueError as exc:  # anything the checks above did not name more precisely
+        raise RobotDescriptionError(f"{desc.where}: {exc}") from None
     if desc.load is not None:
         _check_identified(desc, robot)
     return robot
@@ -579,6 +583,17 @@ def load_user(name_or_path: str | Path | RobotDescription) -> Any:
     model = _urdf_model(desc, desc.urdf, "robot.urdf")
     _set_segment_inertias(desc, model)
     return from_model(model, desc.joint_names, desc.link_names, None, desc.actuators, **kw)
+
+
+def _check_user(desc: RobotDescription, model: Any) -> None:
+    """The user model must be buildable: so a robot that loads also has its wearer."""
+    import pinocchio as pin
+    if desc.user is None:
+        return
+    if desc.user.urdf is not None:
+        _check_joints_in_urdf(desc, _urdf_model(desc, desc.user.urdf, "user.urdf"), key="user.urdf")
+    else:
+        _set_segment_inertias(desc, pin.Model(model))
 
 
 def _urdf_model(desc: RobotDescription, urdf: Path, key: str) -> Any:

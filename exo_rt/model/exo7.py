@@ -63,10 +63,10 @@ def exo7_actuators() -> tuple[Actuator, ...]:
 
 
 def urdf_path(user: bool = False) -> Path:
-    """Path of ``exo7.urdf`` (the exoskeleton) or ``exo7_user.urdf`` (the wearer, Winter)."""
+    """Path of ``exo7.urdf`` (the exoskeleton). The wearer has no URDF: `load_exo7_user` builds
+    it from Winter's segments (robot.toml ``[[user.segments]]``)."""
     if user:
-        assert _DESC.user is not None and _DESC.user.urdf is not None
-        return _DESC.user.urdf
+        raise ValueError("exo7's wearer is built from Winter's segments, not a URDF: load_exo7_user()")
     return _DESC.urdf
 
 

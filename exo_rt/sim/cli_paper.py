@@ -1,4 +1,5 @@
-"""`exo-rt paper --out DIR`: every scenario, then summary.md comparing the laws side by side."""
+"""`exo-rt paper --out DIR`: every paper scenario (paper-1dof, exo7-*; ``--scenario`` may name any
+other, e.g. hk4-adaptive), then summary.md comparing the laws side by side."""
 
 from __future__ import annotations
 
@@ -13,13 +14,15 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="output directory")
     parser.add_argument("--seconds", type=_positive, default=None, help="override every duration")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--scenario", action="append", default=None, help="only these (repeatable)")
+    parser.add_argument("--scenario", action="append", default=None,
+                        help="only these (repeatable; default: the paper's scenarios)")
     parser.add_argument("--quiet", action="store_true")
 
 
 def run(args: argparse.Namespace) -> int:
     from exo_rt.sim.paper import run_all
-    chosen = args.scenario or names()
+    from exo_rt.scenario_data import paper_names
+    chosen = args.scenario or paper_names()
     bad = [s for s in chosen if s not in names()]
     if bad:
         print(f"exo-rt paper: unknown scenario(s) {bad}; choose from {names()}", file=sys.stderr)

@@ -1,4 +1,7 @@
-"""`exo-rt sim --scenario NAME --out DIR`: one offline scenario → metrics.json and figures."""
+"""`exo-rt sim [--robot NAME] --scenario S --out DIR`: one offline scenario → metrics.json and
+figures. Scenarios belong to a robot (exo_rt.scenario_data): ``--robot hk4 --scenario adaptive``
+and ``--scenario hk4-adaptive`` name the same one; the robot defaults to exo7 (a full scenario
+name selects its own robot)."""
 
 from __future__ import annotations
 
@@ -20,7 +23,12 @@ def _positive(text: str) -> float:
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--scenario", required=True, help=f"one of {', '.join(names())}")
+    from exo_rt.model.description import robot_names
+    parser.add_argument("--robot", default=None,
+                        help=f"shipped robot ({', '.join(robot_names())}; default exo7, or the "
+                             "robot of a full scenario name)")
+    parser.add_argument("--scenario", required=True,
+                        help=f"one of {', '.join(names())} (or the part after the robot's name)")
     parser.add_argument("--out", required=True, help="output directory")
     parser.add_argument("--seconds", type=_positive, default=None, help="override the duration")
     parser.add_argument("--seed", type=int, default=0)
@@ -29,13 +37,26 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
 
 
+def resolve(robot: str | None, scenario: str) -> str:
+    """The full scenario name of (--robot, --scenario); ValueError naming the choices."""
+    from exo_rt import scenario_data
+    from exo_rt.model.description import robot_names
+    if robot is not None and robot not in robot_names():
+        raise ValueError(f"--robot: no shipped robot {robot!r}; shipped: {', '.join(robot_names())}")
+    if robot is None and scenario in scenario_data.SCENARIOS:
+        return scenario
+    return scenario_data.find(scenario, robot or "exo7").name
+
+
 def run(args: argparse.Namespace) -> int:
     from exo_rt.sim.paper import run_scenario
-    if args.scenario not in names():
-        print(f"exo-rt sim: unknown scenario {args.scenario!r}; choose one of {names()}", file=sys.stderr)
+    try:
+        name = resolve(args.robot, args.scenario)
+    except ValueError as exc:
+        print(f"exo-rt sim: {exc}", file=sys.stderr)
         return 2
     try:
-        doc = run_scenario(args.scenario, args.out, args.seconds, args.seed,
+        doc = run_scenario(name, args.out, args.seconds, args.seed,
                            None if args.quiet else sys.stderr, args.law, not args.no_figures)
     except ValueError as exc:
         print(f"exo-rt sim: {exc}", file=sys.stderr)

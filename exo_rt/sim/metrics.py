@@ -12,7 +12,8 @@ warm start does not dominate; the whole run is plotted):
 - cond_M_hat: min/max of cond(M(q, p̂)) (sampled; Lu-Meng every step);
 - stable: everything finite, q within the joint range ± 0.1 rad, desired setpoints within
   2 × the actuator limits, and the run not stopped early;
-- singular (robots with a load joint, e.g. exo7): M(q, p) depends on p only through
+- singular (robots whose load joint turns about a fixed axis, e.g. exo7; None otherwise, e.g.
+  hk4's shank load): M(q, p) depends on p only through
   ĵ_l + ĥ_g² m̂_l on the load joint's diagonal, M(p) = M(0) + (j_l + h_g² m_l) e eᵀ, so
   det M̂ = det M(q, 0) (1 + (ĵ_l + ĥ_g² m̂_l) [M(q, 0)⁻¹]_ee) and M̂ is singular exactly where that
   estimate reaches −I_load = −1/[M(q, 0)⁻¹]_ee (exo7: −0.55 kg m², the robot torso's own inertia
@@ -193,6 +194,10 @@ def singular_inertia_value(robot: Any, q: np.ndarray | None = None) -> float | N
     (module docstring). None for robots without a load joint."""
     lj = getattr(robot, "load_joint_id", None)
     if robot.n_load_params != 4 or lj is None:
+        return None
+    if robot.model.parents[lj] != 0:
+        # The load's joint moves (e.g. hk4's shank load): M(q, p) then depends on m_l and
+        # h_g m_l too, and no single value of ĵ_l + ĥ_g² m̂_l marks where M̂ turns singular.
         return None
     data = robot.create_data()
     q = np.zeros(robot.nv) if q is None else q

@@ -10,7 +10,7 @@ import time
 from typing import Any, Sequence, TextIO
 
 from exo_rt.sim import figures, metrics
-from exo_rt.sim.scenarios import Scenario, get, names
+from exo_rt.sim.scenarios import Scenario, get
 from exo_rt.sim.simulator import run_law
 
 
@@ -142,6 +142,7 @@ def run_all(out_dir: Path | str, seconds: float | None = None, seed: int = 0,
             progress: TextIO | None = sys.stderr, scenario_names: Sequence[str] | None = None,
             command: str = "exo-rt paper") -> list[dict[str, Any]]:
     out = Path(out_dir)
-    docs = [run_scenario(n, out / n, seconds, seed, progress) for n in (scenario_names or names())]
+    from exo_rt.scenario_data import paper_names
+    docs = [run_scenario(n, out / n, seconds, seed, progress) for n in (scenario_names or paper_names())]
     (out / "summary.md").write_text(summary_markdown(docs, command))
     return docs

@@ -175,7 +175,8 @@ class GaitReference:
     amplitudes stay, as a first approximation). phase0: stride phase at t = 0 (cycles, 0 =
     left heel strike). The right leg lags by half a cycle.
     joints: one `GaitJoint` (or description `JointSpec`) per robot joint, in q order (None:
-    exo7's, from its description); link_map: A with absolute link pitch θ = A q, for
+    exo7's, from its description); sign: per-joint signs replacing the joints' (None: theirs);
+    link_map: A with absolute link pitch θ = A q, for
     `pitch_many` (None: exo7's when joints is None). `for_robot(robot)` takes both from a robot.
     """
 
@@ -186,6 +187,7 @@ class GaitReference:
         torso_lean_deg: float = 5.0,
         torso_swing_deg: float = 2.0,
         phase0: float = 0.0,
+        sign: FloatArray | Sequence[float] | None = None,
         series: tuple[FourierSeries, FourierSeries, FourierSeries] = (HIP_SERIES, KNEE_SERIES, ANKLE_SERIES),
         joints: Sequence[GaitJoint] | None = None,
         link_map: FloatArray | None = None,
@@ -203,6 +205,11 @@ class GaitReference:
         self.joints = tuple(GaitJoint(j.gait, j.side, float(j.sign)) for j in joints)
         if not self.joints:
             raise ValueError("GaitReference: joints must name at least one joint")
+        if sign is not None:  # per-joint signs replacing the joints' own
+            sg = np.asarray(sign, dtype=np.float64)
+            if sg.shape != (len(self.joints),):
+                raise ValueError(f"GaitReference: sign must have {len(self.joints)} entries, got {sg}")
+            self.joints = tuple(GaitJoint(j.gait, j.side, float(x)) for j, x in zip(self.joints, sg))
         for i, j in enumerate(self.joints):
             if j.gait not in GAIT_SOURCES:
                 raise ValueError(f"GaitReference: joints[{i}].gait must be one of {list(GAIT_SOURCES)}, got {j.gait!r}")
