@@ -53,6 +53,9 @@ def _run(argv: Sequence[str]) -> int:
         print(f"exo-plant: {e}", file=sys.stderr)
         return 2
     from .runner import build_emulator, install_stop_signals  # heavy imports after arg checks
+    from exo_rt.control.compiled import warm_up
+
+    warm_up()  # compile or load the numba kernels before READY (issue 12)
 
     try:
         emu = build_emulator(cfg, truth_path=a.truth)
@@ -67,7 +70,7 @@ def _run(argv: Sequence[str]) -> int:
     try:
         if cfg.control is not None:
             server = ControlServer(cfg.control, emu.submit)
-        print("READY " + json.dumps({"dt": emu.dt, "nodes": [n.spec.name for n in emu.nodes],
+        print("READY " + json.dumps({"dt": emu.dt, "mode": emu.mode, "nodes": [n.spec.name for n in emu.nodes],
                                      "buses": [p.config.name for p in emu.ports],
                                      "watchdog_steps": emu.drives[0].watchdog_steps}), flush=True)
         emu.run()
