@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("exo_rt.loop.cli_replay", "replay a recorded CAN log through the controller"),
     "bench": ("exo_rt.loop.cli_bench", "emulator + daemon + telemetry on the bench bus"),
     "config": ("exo_rt.cli_config", "list the shipped configs, or copy one (with its DBCs) to edit"),
+    "sweep": ("exo_rt.sweep.cli", "tune controller settings over users and loads on Ray"),
 }
 
 
