@@ -154,7 +154,7 @@ def test_two_node_cluster_runs_trials_on_both(two_node_cluster, tiny, tmp_path):
     assert len(nodes) == 2
     assert set(df["node_id"]) == nodes  # every trial ran on a node of the cluster, both were used
     # the cluster outlives the command that used it
-    assert all(n.all_processes_alive() for n in two_node_cluster.list_all_nodes())
+    assert all(n.remaining_processes_alive() for n in two_node_cluster.list_all_nodes())
 
 
 @pytest.mark.slow

@@ -20,6 +20,7 @@ import math
 import os
 import socket
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -38,6 +39,7 @@ EXPERIMENT = "tune"
 STATE = "sweep-state.json"
 #: how long the local head may take to listen (measured 32 s at load average 25 on 2 cores)
 HEAD_START_S = 240.0
+HEAD_ATTEMPTS = 3
 
 
 # ---- Ray --------------------------------------------------------------------------------------
@@ -93,11 +95,12 @@ def _ray_cli() -> list[str]:
     return [sys.executable, "-c", "import sys; from ray.scripts.scripts import main; sys.exit(main())"]
 
 
-def _start_head(cpus: int, stream: TextIO | None) -> tuple[Any, str]:
+def _start_head(cpus: int, log_path: Path) -> tuple[Any, str]:
     """A local head node on 127.0.0.1 as `ray start --head --block`, in its own session (the
-    terminal's Ctrl+C reaches the sweep, which then stops it). Every port is chosen here: with
-    them fixed, the raylet does not wait for its agents to publish theirs (it gave up after
-    about 35 s on this loaded machine), and nothing listens beyond loopback."""
+    terminal's Ctrl+C reaches the sweep, which then stops it), its output in `log_path`. Every
+    port is chosen here: with them fixed, the raylet does not wait for its agents to publish
+    theirs (it gave up after about 35 s on this loaded machine), and nothing listens beyond
+    loopback. Ready when `ray start` says it blocks (the node is registered)."""
     import subprocess
 
     gcs = _free_port()
@@ -108,22 +111,21 @@ def _start_head(cpus: int, stream: TextIO | None) -> tuple[Any, str]:
                         f"--num-cpus={cpus}", "--num-gpus=0", "--include-dashboard=false",
                         "--disable-usage-stats", f"--object-store-memory={200 * 1024 * 1024}",
                         *(f"{k}={v}" for k, v in ports.items())]
-    log = open(os.devnull, "w")
-    head = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=log,
-                            start_new_session=True, env=dict(os.environ))
+    with open(log_path, "w") as log:
+        head = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+                                start_new_session=True, env=dict(os.environ))
     deadline = time.monotonic() + HEAD_START_S
     while time.monotonic() < deadline:
         if head.poll() is not None:
+            tail = log_path.read_text()[-1500:]
             raise SweepError(f"the local Ray head exited during start-up (code {head.returncode}); "
-                             "its logs are in /tmp/ray/session_latest/logs")
-        try:
-            with socket.create_connection(("127.0.0.1", gcs), timeout=1.0):
-                return head, f"127.0.0.1:{gcs}"
-        except OSError:
-            time.sleep(0.25)
+                             f"{log_path}:\n{tail}")
+        if "block forever" in log_path.read_text():
+            return head, f"127.0.0.1:{gcs}"
+        time.sleep(0.25)
     _stop_head(head)
-    raise SweepError(f"the local Ray head did not listen within {HEAD_START_S:.0f} s "
-                     f"(load average {os.getloadavg()[0]:.1f})")
+    raise SweepError(f"the local Ray head was not up within {HEAD_START_S:.0f} s (load average "
+                     f"{os.getloadavg()[0]:.1f}); {log_path}")
 
 
 def _stop_head(head: Any) -> None:
@@ -140,7 +142,7 @@ def _stop_head(head: Any) -> None:
 
 
 def start_ray(address: str | None = None, workers: int | None = None,
-              stream: TextIO | None = None) -> RayHandle:
+              log_dir: Path | None = None) -> RayHandle:
     """Connect to `address` or start a local Ray on 127.0.0.1 (module docstring)."""
     import logging
 
@@ -161,8 +163,16 @@ def start_ray(address: str | None = None, workers: int | None = None,
         n = default_workers() if workers is None else int(workers)
         if n < 1:
             raise SweepError(f"--workers must be >= 1, got {workers}")
-        head, address_local = _start_head(n, stream)
-        target = address_local
+        folder = Path(log_dir) if log_dir is not None else Path(tempfile.gettempdir())
+        for attempt in range(1, HEAD_ATTEMPTS + 1):
+            try:
+                head, target = _start_head(n, folder / "ray-head.log")
+                break
+            except SweepError:
+                # Ray's raylet gives its Python agents a fixed ~30 s to come up, which a loaded
+                # 2-core machine can miss (seen at load average 20): start afresh.
+                if attempt == HEAD_ATTEMPTS:
+                    raise
     else:
         target = address
     try:
@@ -170,6 +180,7 @@ def start_ray(address: str | None = None, workers: int | None = None,
     except Exception as exc:  # noqa: BLE001 - Ray raises several kinds for a bad cluster
         if head is not None:
             _stop_head(head)
+            raise SweepError(f"could not connect to the local Ray head at {target}: {exc}") from None
         raise SweepError(f"--address {target}: cannot join the Ray cluster: {exc}") from None
     nodes = [nd for nd in ray.nodes() if nd.get("Alive")]
     cpus = float(ray.cluster_resources().get("CPU", 0.0))
@@ -384,7 +395,7 @@ def run_sweep(spec: SweepSpec, out: Path, *, address: str | None = None, workers
     (out / "sweep.toml").write_text(spec.text)
 
     t0 = time.perf_counter()
-    handle = start_ray(address, workers, stream)
+    handle = start_ray(address, workers, out)
     try:
         if stream is not None:
             where = f"cluster {address}" if address else "local Ray on 127.0.0.1"
