@@ -75,6 +75,9 @@ def plant_doc(base: dict[str, Any], t: Transport, seed: int) -> dict[str, Any]:
     doc = copy.deepcopy(base)
     emu = doc.setdefault("emulator", {})
     emu["seed"] = seed
+    # Lockstep until the bench runs in real time (issue 11): the emulator's default became the free
+    # clock, and a free plant beside this VM's ~430 Hz loop walked 267x off the offline run.
+    emu["clock"] = "lockstep"
     emu["free_run_after_periods"] = PLANT_FREE_RUN_AFTER_PERIODS
     doc.setdefault("drives", {})["watchdog_ms"] = DRIVE_WATCHDOG_MS
     doc["truth"] = {"decimation": 1}  # metrics need every cycle (RMS over the run)
