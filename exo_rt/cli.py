@@ -21,7 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("exo_rt.loop.cli_run", "run the control daemon"),
     "ctl": ("exo_rt.loop.cli_ctl", "operator commands over the CAN panel frames"),
     "replay": ("exo_rt.loop.cli_replay", "replay a recorded CAN log through the controller"),
-    "bench": ("exo_rt.loop.cli_bench", "emulator + daemon + telemetry on the bench bus"),
+    "bench": ("exo_rt.bench.cli", "emulator + daemon + telemetry on the bench bus"),
 }
 
 

@@ -132,7 +132,7 @@ def test_continues_the_counter_of_a_panel_already_on_the_bus() -> None:
 
 def test_config_selects_the_bus_carrying_the_panel() -> None:
     # configs/exo7-virtual.toml: left = virtual "exo7_left"; Panel's DBC Bus attribute is "left"
-    rc, frames = collect("exo7_left", ["enable", "--config", str(ROOT / "configs/exo7-virtual.toml"),
+    rc, frames = collect("exo7_left", ["enable", "--config", str(ROOT / "exo_rt/data/configs/exo7-virtual.toml"),
                                        "--period-ms", "1", "--listen-ms", "0", "--repeat", "2"])
     assert rc == 0 and buttons(frames) == [(1, 0, 0, 0)] * 2 + [(0, 0, 0, 0)]
 
@@ -142,9 +142,9 @@ def test_config_selects_the_bus_carrying_the_panel() -> None:
     (["enable", "--config", "/nonexistent/daemon.toml"], "/nonexistent/daemon.toml: cannot read config"),
     (["enable", "--bus", "left", "--bus-interface", "virtual"], "--bus names a bus of --config"),
     (["enable", "--channel", "can0"], "--channel/--fd need --bus-interface"),
-    (["enable", "--config", str(ROOT / "configs/exo7-virtual.toml"), "--bus", "middle"],
+    (["enable", "--config", str(ROOT / "exo_rt/data/configs/exo7-virtual.toml"), "--bus", "middle"],
      "--bus 'middle': the config has buses ['left', 'right']"),
-    (["enable", "--bus-interface", "virtual", "--dbc", str(ROOT / "dbc/exo7_fd.map.toml")], "--dbc"),
+    (["enable", "--bus-interface", "virtual", "--dbc", str(ROOT / "exo_rt/data/dbc/exo7_fd.map.toml")], "--dbc"),
 ])
 def test_bad_arguments_name_the_problem(argv: list[str], needle: str, capsys: pytest.CaptureFixture) -> None:
     assert main(["ctl", *argv]) == 2

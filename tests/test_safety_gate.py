@@ -5,13 +5,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from exo_rt.loop.config import LimitSettings
+from exo_rt.control.limits import LimiterSettings
 from exo_rt.loop.safety import SetpointGate
 from exo_rt.model import load_exo7
 
 
 def test_gate_zeroes_non_finite_and_clamps_to_the_limits() -> None:
-    g = SetpointGate(load_exo7(), LimitSettings(fraction=0.8), None, 0.05)
+    g = SetpointGate(load_exo7(), LimiterSettings(limit_scale=0.8), None, 0.05)
     rng = np.random.default_rng(0)
     fixed = 0
     for _ in range(5000):
@@ -29,7 +29,7 @@ def test_gate_zeroes_non_finite_and_clamps_to_the_limits() -> None:
 
 def test_joint_limit_is_past_the_limit_by_more_than_the_margin() -> None:
     robot = load_exo7()
-    g = SetpointGate(robot, LimitSettings(), None, 0.05)
+    g = SetpointGate(robot, LimiterSettings(), None, 0.05)
     rng = np.random.default_rng(1)
     for _ in range(5000):
         q = rng.uniform(-3.0, 3.0, 7)

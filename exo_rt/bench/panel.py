@@ -25,14 +25,12 @@ NAMES = ("enable", "disable", "reset", "estop")
 
 def run(config: Path, commands: Path) -> int:
     from exo_rt.can.bus import open_bus
-    from exo_rt.loop.cli_ctl import CtlError, _config_bus, _load_daemon_config, _panel_dbc
+    from exo_rt.loop.cli_ctl import CtlError, panel_target
     from exo_rt.loop.operator import Button, PanelEncoder
     from exo_rt.can.dbcload import load_dbc
 
     try:
-        cfg = _load_daemon_config(config)
-        dbc_path, panel_msg = _panel_dbc(cfg.dbc_paths)
-        bus = _config_bus(cfg, None, panel_msg)
+        bus, dbc_path = panel_target(config)
     except CtlError as exc:
         print(f"panel: {exc}", file=sys.stderr)
         return 2

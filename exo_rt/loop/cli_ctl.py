@@ -201,6 +201,14 @@ def _config_bus(cfg: Any, name: str | None, panel: Any) -> BusConfig:
     raise CtlError(f"--config: no [[bus]] carries the Panel frame (DBC Bus = {carried!r}); use --bus")
 
 
+def panel_target(config: Path) -> tuple[BusConfig, Path]:
+    """The bus that carries the operator panel frame and the DBC that describes it, from a daemon
+    config (read without loading the model); raises CtlError naming the problem."""
+    cfg = _load_daemon_config(config)
+    dbc_path, panel = _panel_dbc(cfg.dbc_paths)
+    return _config_bus(cfg, None, panel), dbc_path
+
+
 # ---- buttons ------------------------------------------------------------------------------------
 
 def _encoder(dbc_path: Path) -> PanelEncoder:

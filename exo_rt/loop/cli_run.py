@@ -53,18 +53,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def write_stats(daemon: object, path: str) -> None:
+    """The daemon's stats record as JSON (keys: docs/daemon.md)."""
     import json
 
-    d = daemon  # type: ignore[assignment]
-    out = {
-        "timing": d.stats.summary(d.clock.overruns),  # type: ignore[attr-defined]
-        "transitions": d.transitions,  # type: ignore[attr-defined]
-        "gate": vars(d.gate.counters),  # type: ignore[attr-defined]
-        "e2e_errors": d.hw.counters.e2e_errors.tolist(),  # type: ignore[attr-defined]
-        "stop_signal_ns": d.stop_signal_ns,  # type: ignore[attr-defined]
-        "last_fault": d.last_fault.name.lower(),  # type: ignore[attr-defined]
-        "last_disabled_ns": d.last_disabled_ns,  # type: ignore[attr-defined]
-        "bus": d.hw.cycle_report(),  # type: ignore[attr-defined]
-    }
     with open(path, "w") as fh:
-        json.dump(out, fh)
+        json.dump(daemon.stats_json(), fh)  # type: ignore[attr-defined]

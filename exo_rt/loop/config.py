@@ -13,15 +13,18 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 from exo_rt.can.bus import BUS_KEYS, BusConfig, BusConfigError
 from exo_rt.can.busload import BusBudget, BusLoad, BusLoadError, check_budget, parse_budget
 
+if TYPE_CHECKING:  # the control package loads Pinocchio: not for `exo-rt ctl`, which reads this module
+    from exo_rt.control.estimation import EstimatorSettings, UserMotionSettings
+    from exo_rt.control.limits import LimiterSettings
+
 __all__ = [
     "ConfigError", "DaemonConfig", "LoopSettings", "LifecycleSettings", "ControllerSettings",
-    "EstimationSettings", "LimitSettings", "SafeStateSettings", "BusEntry", "load_config",
-    "parse_config",
+    "SafeStateSettings", "BusEntry", "ESTIMATION_KEYS", "LIMIT_KEYS", "load_config", "parse_config",
 ]
 
 TOP_KEYS = ("device_id", "loop", "model", "can", "bus", "lifecycle", "controller", "estimation",
@@ -124,46 +127,6 @@ class ControllerSettings:
 
 
 @dataclass(frozen=True)
-class EstimationSettings:
-    """Maps onto exo_rt.control.estimation.EstimatorSettings."""
-
-    velocity: str = "drive"  # "drive" (the drive's own rate) or "differentiate" (from position)
-    cutoff_hz: float = 40.0
-    zeta: float = 0.7
-    mode: str = "difference"  # "difference" or "filter" (docs/tuning.md)
-    user_motion: Mapping[str, Any] = field(default_factory=dict)  # UserMotionSettings fields
-
-    def build(self) -> Any:
-        from exo_rt.control.estimation import EstimatorSettings
-
-        return EstimatorSettings(self.cutoff_hz, self.zeta, self.velocity == "drive", self.mode)
-
-    def build_user_motion(self) -> Any:
-        """UserMotionSettings for the IMU Kalman filter (enabled unless `enabled = false`)."""
-        from exo_rt.control.estimation import UserMotionSettings
-
-        return UserMotionSettings(**dict(self.user_motion))
-
-
-@dataclass(frozen=True)
-class LimitSettings:
-    """Maps onto exo_rt.control.limits.LimiterSettings (fractions of each actuator's ratings)."""
-
-    fraction: float = 1.0
-    rate_fraction: float = 1.0
-    wall_margin_rad: float = 0.026
-    wall_stiffness: float = 2000.0
-    wall_damping: float = 20.0
-    nonfinite_decay: float = 0.9
-
-    def build(self) -> Any:
-        from exo_rt.control.limits import LimiterSettings
-
-        return LimiterSettings(self.fraction, self.rate_fraction, self.wall_margin_rad,
-                               self.wall_stiffness, self.wall_damping, self.nonfinite_decay)
-
-
-@dataclass(frozen=True)
 class SafeStateSettings:
     mode: str = "ramp"
     ramp_cycles: int = 20
@@ -188,8 +151,9 @@ class DaemonConfig:
     buses: tuple[BusEntry, ...]
     lifecycle: LifecycleSettings
     controller: ControllerSettings
-    estimation: EstimationSettings
-    limits: LimitSettings
+    estimation: EstimatorSettings
+    user_motion: UserMotionSettings
+    limits: LimiterSettings
     safe_state: SafeStateSettings
     telemetry: Any  # exo_rt.telemetry.config.TelemetryConfig
     rt: Mapping[str, Any]
@@ -237,9 +201,8 @@ def parse_config(doc: Mapping[str, Any], base: Path, path: Path = Path("<config>
     lifecycle = _lifecycle(top.sub("lifecycle", tuple(LifecycleSettings.__dataclass_fields__)))
     controller = _controller(top.sub("controller", tuple(ControllerSettings.__dataclass_fields__)),
                              robot, loop.rate_hz)
-    estimation = _estimation(top.sub("estimation", tuple(EstimationSettings.__dataclass_fields__)),
-                             loop.rate_hz)
-    limits = _limits(top.sub("limits", tuple(LimitSettings.__dataclass_fields__)), robot, loop.rate_hz)
+    estimation, user_motion = _estimation(top.sub("estimation", ESTIMATION_KEYS), loop.rate_hz)
+    limits = _limits(top.sub("limits", tuple(LIMIT_KEYS)), robot, loop.rate_hz)
     safe = _safe(top.sub("safe_state", tuple(SafeStateSettings.__dataclass_fields__)))
     telemetry = _telemetry(doc.get("telemetry"), loop.rate_hz)
     rt = top.sub("rt", ("sched_fifo", "priority", "mlockall", "cpu_affinity", "gc_freeze")).d
@@ -254,7 +217,7 @@ def parse_config(doc: Mapping[str, Any], base: Path, path: Path = Path("<config>
     except BusLoadError as exc:
         raise ConfigError(f"bus: {exc}") from None
     return DaemonConfig(path, device_id, loop, model, dbc_paths, tuple(buses), lifecycle, controller,
-                        estimation, limits, safe, telemetry, dict(rt), recording, loads)
+                        estimation, user_motion, limits, safe, telemetry, dict(rt), recording, loads)
 
 
 def _loop(t: _T) -> LoopSettings:
@@ -413,42 +376,47 @@ def _controller(t: _T, robot: Any, rate_hz: float) -> ControllerSettings:
     return ControllerSettings(law, q0, dict(imp), adapt, p)
 
 
-def _user_motion_defaults() -> Any:
-    # the filter's own defaults, so the config and UserMotionSettings cannot drift apart
-    from exo_rt.control.estimation import UserMotionSettings
-
-    return UserMotionSettings()
-
-
-_USER_MOTION_KEYS = ("enabled", "angle_noise", "rate_noise", "accel_noise", "jerk",
-                     "predict_samples")
+# TOML key -> field of the control package's settings (the keys users write name their unit)
+LIMIT_KEYS = {"fraction": "limit_scale", "rate_fraction": "rate_scale", "wall_margin_rad": "wall_margin",
+              "wall_stiffness": "wall_stiffness", "wall_damping": "wall_damping",
+              "nonfinite_decay": "nonfinite_decay"}
+ESTIMATION_KEYS = ("velocity", "cutoff_hz", "zeta", "mode", "user_motion")
 
 
-def _estimation(t: _T, rate_hz: float) -> EstimationSettings:
-    vel = t.str("velocity", "drive", choices=("drive", "differentiate"))
-    nyq = rate_hz / 2.0
-    mode = t.str("mode", "difference", choices=("difference", "filter"))
-    u = t.sub("user_motion", _USER_MOTION_KEYS)
-    d = _user_motion_defaults()
-    um: dict[str, Any] = {"enabled": u.bool("enabled", d.enabled)}
+def _estimation(t: _T, rate_hz: float) -> tuple[EstimatorSettings, UserMotionSettings]:
+    """[estimation] -> EstimatorSettings (velocity "drive" = use_drive_velocity) and
+    [estimation.user_motion] -> UserMotionSettings; defaults are the dataclasses' own."""
+    from exo_rt.control.estimation import EstimatorSettings, UserMotionSettings
+
+    d = EstimatorSettings()
+    vel = t.str("velocity", "drive" if d.use_drive_velocity else "differentiate",
+                choices=("drive", "differentiate"))
+    mode = t.str("mode", d.mode, choices=("difference", "filter"))
+    est = EstimatorSettings(t.num("cutoff_hz", d.cutoff_hz, lo=0.0, hi=rate_hz / 2.0, lo_open=True),
+                            t.num("zeta", d.zeta, lo=0.0, hi=10.0, lo_open=True), vel == "drive", mode)
+    u = t.sub("user_motion", tuple(UserMotionSettings.__dataclass_fields__))
+    du = UserMotionSettings()
+    um: dict[str, Any] = {"enabled": u.bool("enabled", du.enabled)}
     for k in ("angle_noise", "rate_noise", "accel_noise", "jerk"):
-        um[k] = u.num(k, getattr(d, k), lo=0.0, lo_open=True)
-    um["predict_samples"] = u.int("predict_samples", d.predict_samples, lo=0, hi=50)
-    return EstimationSettings(vel, t.num("cutoff_hz", 40.0, lo=0.0, hi=nyq, lo_open=True),
-                              t.num("zeta", 0.7, lo=0.0, hi=10.0, lo_open=True), mode, um)
+        um[k] = u.num(k, getattr(du, k), lo=0.0, lo_open=True)
+    um["predict_samples"] = u.int("predict_samples", du.predict_samples, lo=0, hi=50)
+    return est, UserMotionSettings(**um)
 
 
-def _limits(t: _T, robot: Any, rate_hz: float) -> LimitSettings:
-    s = LimitSettings(
-        t.num("fraction", 1.0, lo=0.0, hi=1.0, lo_open=True),
-        t.num("rate_fraction", 1.0, lo=0.0, hi=1.0, lo_open=True),
-        t.num("wall_margin_rad", 0.026, lo=0.0, hi=1.0),
-        t.num("wall_stiffness", 2000.0, lo=0.0), t.num("wall_damping", 20.0, lo=0.0),
-        t.num("nonfinite_decay", 0.9, lo=0.0, hi=1.0))
+def _limits(t: _T, robot: Any, rate_hz: float) -> LimiterSettings:
+    from exo_rt.control.limits import LimiterSettings
+
+    d = LimiterSettings()
+    hi = {"fraction": 1.0, "rate_fraction": 1.0, "wall_margin_rad": 1.0, "nonfinite_decay": 1.0}
+    kw = {}
+    for key, fname in LIMIT_KEYS.items():
+        lo_open = key in ("fraction", "rate_fraction")
+        kw[fname] = t.num(key, getattr(d, fname), lo=0.0, hi=hi.get(key), lo_open=lo_open)
+    s = LimiterSettings(**kw)
     from exo_rt.control.limits import CommandLimiter
 
     try:
-        CommandLimiter(robot, 1.0 / rate_hz, s.build())
+        CommandLimiter(robot, 1.0 / rate_hz, s)
     except ValueError as exc:
         raise ConfigError(f"limits: {exc}") from None
     return s

@@ -1,27 +1,35 @@
-"""Hardware interface of the daemon (ros2_control's "hardware" part): CAN I/O only.
+"""The daemon's hardware interface (ros2_control's "hardware" part): bus I/O and counting only.
 
-Owns the ``CanPort``s, the compiled codecs, E2E protectors (send) and the E2E checker (receive),
-and the map from DBC signals to the measurement arrays (exo7 naming: ``DriveFb_<joint>``,
-``DriveCmd_<joint>``, ``Moment_<link>``, ``Angle/Rate/Accel_<joint>``, ``Panel``, ``SYNC``,
-``CtrlState``). Per cycle:
+The daemon sees its hardware through the small ``Hardware`` protocol::
 
-    write_sync(k)                      SYNC k on every bus
-    collect(k, deadline_ns) -> Measurement   the cycle's feedback until complete or the deadline;
-                                       per-node freshness, panel edges, E2E errors, bus events
-    write_commands(u, mode, enable, reset)   one DriveCmd per joint (each value gated before)
-    write_state(state, fault, enabled)  CtrlState, the controller's heartbeat (every 10 ms)
+    open() / close()                 lifecycle: nothing is sent before open; close flushes recorders
+    read(k, deadline_ns) -> Measurement
+                                     start cycle k (SYNC k where the bus has one), then the
+                                     cycle's feedback until complete or the deadline
+    write(cmd: Command) -> int       every frame of the cycle, one call: the drives' commands, then
+                                     the controller's state frame when it is due; returns failed sends
+    health: HardwareHealth           counts (per node: cycles since its last usable frame, this
+                                     cycle's E2E errors; bus-off, error frames): no decisions
+    bus_counts(...)                  per bus: cumulative frames rx/tx, E2E errors, error frames,
+                                     wire seconds (for the measured load)
+    command_range(), measurement_ranges()   what the bus can carry (for the gate and the monitor)
+    report() -> dict                 receive accounting for --stats-json (off the loop)
 
-Bus input never raises: a frame with a wrong length, an unknown id, a bad CRC or a repeated
-counter is classified and counted, its data is not used. Drive fault reset is encoded as
-Mode = off with Enable = 1 (the DriveCmd layout has no spare bit on classic CAN; docs/daemon.md).
+``CanHardware`` is the CAN implementation: ``CanPort``s, compiled codecs, E2E protectors (send)
+and the E2E checker (receive). It classifies and counts, it decides nothing: which counts are a
+fault is the fault monitor's (``exo_rt.loop.faults``). Bus input never raises: a frame with a
+wrong length, an unknown id, a bad CRC or a repeated counter is counted, its data is not used.
+Drive fault reset is encoded as Mode = off with Enable = 1 (the DriveCmd layout has no spare bit
+on classic CAN; docs/daemon.md).
 """
 
 from __future__ import annotations
 
+import enum
 import select
 import time
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any, Protocol, Sequence
 
 import can
 import numpy as np
@@ -33,17 +41,29 @@ from exo_rt.can.e2e import E2EChecker, E2EProfile, E2EProtector, E2EStatus, budg
 from exo_rt.can.recording import CanRecorder
 from exo_rt.loop.config import BusEntry, DaemonConfig
 
-MODE_OFF, MODE_FORCE, MODE_HOLD, MODE_SAFE_STOP = 0, 1, 2, 3
+__all__ = ["CanHardware", "Command", "DriveMode", "Hardware", "HardwareHealth", "Measurement",
+           "PANEL_BUTTONS"]
+
 STATUS_FAULT = 4
 PANEL_NODE = 1
+PANEL_BUTTONS = ("Enable", "Disable", "Reset", "EStop")
 
 # target array codes for the rx map
 _Q, _V, _OUT, _STATUS, _DFAULT, _F, _Q0, _V0, _A0, _PANEL = range(10)
 
 
+class DriveMode(enum.IntEnum):
+    """What the daemon asks of a drive (the reference DBC's DriveCmd.Mode table)."""
+
+    OFF = 0
+    FORCE = 1
+    HOLD = 2
+    SAFE_STOP = 3
+
+
 @dataclass
 class Measurement:
-    """One cycle's inputs, preallocated; arrays are overwritten by each collect."""
+    """One cycle's inputs, preallocated; arrays are overwritten by each read."""
 
     n: int
     m: int
@@ -57,6 +77,7 @@ class Measurement:
     a0: np.ndarray = field(init=False)
     drive_status: np.ndarray = field(init=False)
     drive_fault: np.ndarray = field(init=False)
+    drive_faulted: np.ndarray = field(init=False)  # per joint, as the drive's profile reads it
     panel: np.ndarray = field(init=False)  # Enable, Disable, Reset, EStop (last usable frame)
     complete: bool = False
     frames: int = 0
@@ -71,17 +92,91 @@ class Measurement:
         self.q0, self.v0, self.a0 = np.zeros(n), np.zeros(n), np.zeros(n)
         self.drive_status = np.zeros(n, dtype=np.int64)
         self.drive_fault = np.zeros(n, dtype=np.int64)
+        self.drive_faulted = np.zeros(n, dtype=bool)
         self.panel = np.zeros(4)
+
+    @property
+    def estop(self) -> bool:
+        return bool(self.panel[3] > 0.5)
+
+
+@dataclass
+class Command:
+    """One cycle's output: gated setpoints (actuator units) and what the drives must do.
+
+    ``state``/``fault`` are the lifecycle's codes for the controller's state frame."""
+
+    n: int
+    cycle: int = 0
+    u: np.ndarray = field(init=False)
+    mode: DriveMode = DriveMode.OFF
+    enable: bool = False
+    reset: bool = False
+    state: int = 0
+    fault: int = 0
+
+    def __post_init__(self) -> None:
+        self.u = np.zeros(self.n)
+
+
+@dataclass
+class HardwareHealth:
+    """What the hardware counted, per node (``node_ids``) and per bus; the fault monitor decides.
+
+    Ages count executed cycles (reads), not cycle numbers: a stalled daemon (its cycle number
+    jumps over skipped deadlines) asked nothing of the nodes meanwhile."""
+
+    node_ids: tuple[int, ...]
+    node_budget: np.ndarray  # cycles between a node's frames (its fastest message, >= 1)
+    node_age: np.ndarray  # executed cycles since the node's last usable frame (huge: never heard)
+    e2e_errors: np.ndarray  # this cycle's rejected frames per node (CRC, length, repeated, stale)
+    e2e_total: np.ndarray  # the same, cumulative
+    panel: int = -1  # index of the operator panel in node_ids, -1 if the bus has none
+    bus_off: bool = False
+    error_frames: int = 0
+    send_failed: int = 0
+
+    def silent(self, timeout_cycles: int) -> np.ndarray:
+        """Per node: no usable frame for more than ``timeout_cycles`` × its own budget."""
+        return self.node_age > timeout_cycles * self.node_budget
+
+    def silent_ids(self, timeout_cycles: int) -> list[int]:
+        return [self.node_ids[i] for i in np.flatnonzero(self.silent(timeout_cycles))]
+
+
+class Hardware(Protocol):
+    """The daemon's view of its hardware (module docstring)."""
+
+    health: HardwareHealth
+    n_buses: int
+
+    def open(self) -> None: ...
+
+    def close(self) -> None: ...
+
+    def read(self, k: int, deadline_ns: int) -> Measurement: ...
+
+    def write(self, cmd: Command) -> int: ...
+
+    def command_range(self) -> Sequence[float]: ...
+
+    def measurement_ranges(self) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def bus_counts(self, rx: np.ndarray, tx: np.ndarray, e2e: np.ndarray, error_frames: np.ndarray,
+                   wire_s: np.ndarray) -> None: ...
+
+    def report(self) -> dict[str, Any]: ...
 
 
 class _Rx:
     """One received message: codec, value buffer, (signal index, target code, target index)."""
 
-    __slots__ = ("codec", "vals", "targets", "node_idx", "every_cycle", "slot", "is_panel")
+    __slots__ = ("codec", "vals", "targets", "node_idx", "every_cycle", "slot", "is_panel", "wire")
 
     def __init__(self, codec: Codec, targets: list[tuple[int, int, int]], node_idx: int,
                  every_cycle: bool, slot: int, is_panel: bool) -> None:
         self.codec = codec
+        self.wire: tuple[float, ...] = ()  # worst-case seconds on the wire, per port
         self.vals: list[float] = [0.0] * len(codec.names)
         self.targets = tuple(targets)
         self.node_idx = node_idx
@@ -93,10 +188,12 @@ class _Rx:
 class _Tx:
     """One sent message: codec, protector, prebuilt python-can Message, value list."""
 
-    __slots__ = ("codec", "prot", "msg", "vals", "port")
+    __slots__ = ("codec", "prot", "msg", "vals", "port", "pi", "wire", "acc")
 
-    def __init__(self, codec: Codec, port: CanPort) -> None:
+    def __init__(self, codec: Codec, port: CanPort, pi: int, acc: list[float]) -> None:
         self.codec = codec
+        self.pi, self.acc = pi, acc  # the port's index, the per-port wire-time accumulator
+        self.wire = _wire_s(codec, port.config)
         self.prot = E2EProtector(E2EProfile.from_codec(codec))
         self.msg = can.Message(arbitration_id=codec.frame_id, is_extended_id=codec.is_extended,
                                data=bytearray(codec.length), is_fd=codec.is_fd,
@@ -108,19 +205,24 @@ class _Tx:
         payload = self.prot.protect(self.codec.encode_seq(self.vals))
         self.msg.data = payload
         self.msg.timestamp = time.time()
-        return self.port.send(self.msg)
+        if self.port.send(self.msg):
+            self.acc[self.pi] += self.wire
+            return True
+        return False
 
 
-@dataclass
-class BusCounters:
-    e2e_errors: np.ndarray  # per node: corrupted + repeated + stale, total
-    error_frames: int = 0
-    bus_off: bool = False
-    send_failed: int = 0
+def _wire_s(codec: Codec, bus: Any) -> float:
+    """Worst-case seconds one frame of ``codec`` takes on ``bus`` (exo_rt.can.busload)."""
+    from exo_rt.can.busload import FrameSpec, frame_bits_and_time
+
+    fd = bool(codec.is_fd) and bus.fd
+    spec = FrameSpec(codec.name, codec.frame_id, codec.length, codec.is_extended, fd,
+                     fd and bus.data_bitrate is not None, 0.0)
+    return frame_bits_and_time(spec, bus.bitrate, bus.data_bitrate)[1]
 
 
-class HardwareInterface:
-    """See the module docstring. ``open()`` opens the buses; nothing is sent before it."""
+class CanHardware:
+    """``Hardware`` on CAN (module docstring). ``open()`` opens the buses; nothing is sent before."""
 
     def __init__(self, cfg: DaemonConfig, robot: Any, allow_multicast_outside_netns: bool = False) -> None:
         self.cfg = cfg
@@ -128,6 +230,7 @@ class HardwareInterface:
         self.links: tuple[str, ...] = tuple(robot.link_names)
         self.n, self.m = len(self.joints), len(self.links)
         self.meas = Measurement(self.n, self.m)
+        self.n_buses = len(cfg.buses)
         self._allow = allow_multicast_outside_netns
         self.ports: list[CanPort] = []
         self.recorders: list[CanRecorder] = []
@@ -136,7 +239,35 @@ class HardwareInterface:
             for msg in load_dbc(p).messages:
                 self._messages.setdefault(msg.name, msg)
         self.period_ms = 1000.0 / cfg.loop.rate_hz
-        self.q0_from_encoders = cfg.controller.q0_source == "encoders"
+        self._wire: list[float] = []
+        self._port_e2e: list[int] = []
+        self.health = HardwareHealth((), np.ones(0, dtype=np.int64), np.zeros(0, dtype=np.int64),
+                                     np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
+
+    # ---- what the description says (no bus needed) ---------------------------------------
+    def command_range(self) -> list[float]:
+        """Per joint: the largest |setpoint| the command signal can carry."""
+        out = []
+        for j in self.joints:
+            sig = next(s for s in self._messages[f"DriveCmd_{j}"].signals if s.name == "Setpoint")
+            out.append(min(abs(sig.minimum), abs(sig.maximum)))
+        return out
+
+    def measurement_ranges(self) -> tuple[np.ndarray, np.ndarray]:
+        """Plausible range of [q, v, f, q0, v0, a0] from the signals' [min|max] (±inf: none)."""
+        lo = np.full(5 * self.n + self.m, -np.inf)
+        hi = np.full_like(lo, np.inf)
+        msgs = self._messages
+        n = self.n
+        for i, j in enumerate(self.joints):
+            for name, off in (("Position", 0), ("Velocity", n)):
+                s = next(s for s in msgs[f"DriveFb_{j}"].signals if s.name == name)
+                lo[off + i], hi[off + i] = s.minimum, s.maximum
+        for s in (s for msg in msgs.values() for s in msg.signals):
+            for k, link in enumerate(self.links):
+                if s.name == f"Moment_{link}" and s.minimum is not None:
+                    lo[2 * n + k], hi[2 * n + k] = s.minimum, s.maximum
+        return lo, hi
 
     # ---- set-up ---------------------------------------------------------------------------
     def _bus_of(self, msg: Any) -> str:
@@ -169,7 +300,7 @@ class HardwareInterface:
         jidx = {j: i for i, j in enumerate(self.joints)}
         lidx = {l: i for i, l in enumerate(self.links)}
         self._rx: dict[int, _Rx] = {}
-        self.node_ids: list[int] = []
+        node_ids: list[int] = []
         profiles, cycle_ms = [], {}
         slots = 0
         for name, msg in msgs.items():
@@ -184,14 +315,15 @@ class HardwareInterface:
             if not targets:
                 continue
             node = msg.frame_id >> 5
-            if node not in self.node_ids:
-                self.node_ids.append(node)
+            if node not in node_ids:
+                node_ids.append(node)
             every = bool(msg.cycle_time) and msg.cycle_time <= self.period_ms + 1e-9
-            self._rx[msg.frame_id] = _Rx(codec, targets, self.node_ids.index(node), every,
+            self._rx[msg.frame_id] = _Rx(codec, targets, node_ids.index(node), every,
                                          slots if every else -1, name == "Panel")
             slots += 1 if every else 0
             profiles.append(E2EProfile.from_codec(codec))
             cycle_ms[msg.frame_id] = msg.cycle_time or self.period_ms
+        self.node_ids = node_ids
         self.n_expected = slots
         self._seen = np.full(max(slots, 1), -1, dtype=np.int64)
         # per-cycle accounting (reported, never used for decisions): frames of the cycle that
@@ -208,38 +340,41 @@ class HardwareInterface:
         self.late_frames = 0
         budgets = budgets_from_cycle_times(cycle_ms, self.period_ms)
         self.checker = E2EChecker(profiles, budgets)
-        nn = len(self.node_ids)
-        self.node_budget = np.ones(nn, dtype=np.int64)
+        nn = len(node_ids)
+        node_budget = np.ones(nn, dtype=np.int64)
         for fid, rx in self._rx.items():
-            self.node_budget[rx.node_idx] = max(self.node_budget[rx.node_idx], budgets[fid])
-        # Heartbeat ages count the SYNCs actually sent, not the cycle number: a stalled daemon
-        # (its cycle number jumps over skipped deadlines) asked nothing of the nodes meanwhile.
-        self.n_sent = 0
-        self.node_last = np.full(nn, -(10**9), dtype=np.int64)
-        self.node_seen = np.zeros(nn, dtype=bool)
-        self.panel_idx = self.node_ids.index(PANEL_NODE) if PANEL_NODE in self.node_ids else -1
-        self.counters = BusCounters(np.zeros(nn, dtype=np.int64))
-        self._e2e_window = np.zeros((self.cfg.lifecycle.e2e_window_cycles, nn), dtype=np.int64)
-        self._e2e_sum = np.zeros(nn, dtype=np.int64)  # column sums of the window, kept per error
+            node_budget[rx.node_idx] = max(node_budget[rx.node_idx], budgets[fid])
+        self.n_reads = 0
+        self._node_last = np.full(nn, -(10**9), dtype=np.int64)
+        self.health = HardwareHealth(
+            tuple(node_ids), node_budget, np.zeros(nn, dtype=np.int64), np.zeros(nn, dtype=np.int64),
+            np.zeros(nn, dtype=np.int64),
+            panel=node_ids.index(PANEL_NODE) if PANEL_NODE in node_ids else -1)
         self._panel_prev = np.zeros(4)
         # tx
-        self._sync = [_Tx(Codec(msgs["SYNC"]), self.ports[i]) for i in self._port_index("both")]
-        self._state_tx = [_Tx(Codec(msgs["CtrlState"]), self.ports[i]) for i in self._port_index("both")]
+        self._wire = [0.0] * len(self.ports)
+        self._port_e2e = [0] * len(self.ports)
+        for rx in self._rx.values():
+            rx.wire = tuple(_wire_s(rx.codec, p.config) for p in self.ports)
+        acc = self._wire
+        self._sync = [_Tx(Codec(msgs["SYNC"]), self.ports[i], i, acc) for i in self._port_index("both")]
+        self._state_tx = [_Tx(Codec(msgs["CtrlState"]), self.ports[i], i, acc)
+                          for i in self._port_index("both")]
         self.state_every = max(1, round((msgs["CtrlState"].cycle_time or 10) / self.period_ms))
         self._cmd: list[_Tx] = []
         for j in self.joints:
             m = msgs[f"DriveCmd_{j}"]
             codec = Codec(m, default_policy=Policy.REFUSE)
-            port = self.ports[self._port_index(self._bus_of(m))[0]]
-            self._cmd.append(_Tx(codec, port))
+            pi = self._port_index(self._bus_of(m))[0]
+            self._cmd.append(_Tx(codec, self.ports[pi], pi, acc))
         c0 = self._cmd[0].codec
         self._i_mode, self._i_en, self._i_sp = (c0.index["Mode"], c0.index["Enable"], c0.index["Setpoint"])
         sc = self._sync[0].codec if self._sync else None
         self._i_cycle = sc.index["Cycle"] if sc else 0
         s = self._state_tx[0].codec
         self._i_state, self._i_sfault, self._i_jen = s.index["State"], s.index["Fault"], s.index["JointsEnabled"]
+        self._all_enabled = (1 << self.n) - 1
         self._fds = self._filenos()
-        self._last_err = [0] * len(self.ports)
         # Like a CAN controller's acceptance filter: on udp_multicast every process would
         # otherwise receive (and pay Python time for) its own SYNC/commands too.
         self.filtered = [p.accept_only(self._rx) for p in self.ports]
@@ -253,7 +388,7 @@ class HardwareInterface:
             i = lidx.get(sig[7:])
             return None if i is None else (_F, i)
         if msg == "Panel":
-            k = ("Enable", "Disable", "Reset", "EStop").index(sig) if sig in ("Enable", "Disable", "Reset", "EStop") else -1
+            k = PANEL_BUTTONS.index(sig) if sig in PANEL_BUTTONS else -1
             return None if k < 0 else (_PANEL, k)
         for prefix, code in (("Angle", _Q0), ("Rate", _V0), ("Accel", _A0)):
             if sig == prefix and msg.startswith("Motion_"):
@@ -286,8 +421,13 @@ class HardwareInterface:
         for r in self.recorders:
             r.close()
 
-    # ---- per cycle --------------------------------------------------------------------------
-    def write_sync(self, k: int) -> bool:
+    # ---- per cycle: read ----------------------------------------------------------------------
+    def read(self, k: int, deadline_ns: int) -> Measurement:
+        """SYNC k, then the cycle's feedback until complete or ``deadline_ns``."""
+        self.start_cycle(k)
+        return self.collect(k, deadline_ns)
+
+    def start_cycle(self, k: int) -> bool:
         """SYNC k on every bus, then takes in what is already queued: late answers to earlier
         cycles, because the nodes answer SYNC k only after a physics step (hundreds of us).
         Taken after the sends so that a CAN log records them in cycle k, where they are used."""
@@ -296,23 +436,18 @@ class HardwareInterface:
             tx.vals[self._i_cycle] = k & 0xFFFF
             tx.prot.counter = k & tx.prot.profile.counter.mask  # the cycle is SYNC's counter
             ok = tx.send() and ok
-        self.n_sent += 1
-        self._take_late(k)
-        return ok
-
-    def _take_late(self, k: int) -> None:
-        win = self._e2e_window[self.n_sent % len(self._e2e_window)]  # executed cycles: k skips
-        self._e2e_sum -= win  # the cycle leaving the window
-        win.fill(0)
+        self.n_reads += 1
+        self.health.e2e_errors.fill(0)  # this cycle's count starts with the late frames
         n = 0
-        for p in self.ports:
+        for pi, p in enumerate(self.ports):
             while True:
                 msg = p.recv(0.0)
                 if msg is None:
                     break
-                if self._on_frame(msg, k - 1, win, late=True) >= 0:
+                if self._on_frame(msg, k - 1, pi, late=True) >= 0:
                     n += 1
         self.late_frames += n
+        return ok
 
     def collect(self, k: int, deadline_ns: int) -> Measurement:
         """Receive until every per-cycle frame of cycle ``k`` arrived or ``deadline_ns``."""
@@ -323,14 +458,13 @@ class HardwareInterface:
         need = self.n_expected
         ports = self.ports
         np_ = len(ports)
-        win = self._e2e_window[self.n_sent % len(self._e2e_window)]  # executed cycles: k skips
         while True:
-            for p in ports:
+            for pi, p in enumerate(ports):
                 while True:
                     msg = p.recv(0.0)
                     if msg is None:
                         break
-                    got += self._on_frame(msg, k, win) > 0
+                    got += self._on_frame(msg, k, pi) > 0
             if got >= need:
                 break
             now = time.monotonic_ns()
@@ -342,40 +476,43 @@ class HardwareInterface:
             elif np_ == 1:
                 msg = ports[0].recv(left * 1e-9)
                 if msg is not None:
-                    got += self._on_frame(msg, k, win) > 0
+                    got += self._on_frame(msg, k, 0) > 0
             else:
                 time.sleep(min(left * 1e-9, 100e-6))
         ms.complete = got >= need
         self.frames_hist[min(got, len(self.frames_hist) - 1)] += 1
         if not ms.complete:
             self.slot_missing += self._seen != k
+        np.equal(ms.drive_status, STATUS_FAULT, out=ms.drive_faulted)
         self._panel_edges()
         self._bus_events()
+        np.subtract(self.n_reads, self._node_last, out=self.health.node_age)
         return ms
 
     def mark_nodes_alive(self) -> None:
         """Every node has been heard: feedback missing from now on counts as lost."""
         np.copyto(self.slot_missing_at_alive, self.slot_missing)
 
-    def _on_frame(self, msg: can.Message, k: int, win: np.ndarray, late: bool = False) -> int:
+    def _on_frame(self, msg: can.Message, k: int, pi: int, late: bool = False) -> int:
         """1 if the frame completes one more per-cycle slot of cycle ``k``, 0 if usable otherwise,
-        -1 if not usable. ``late``: stored (newest data) but counts for no cycle's completeness."""
+        -1 if not usable. ``late``: stored (newest data) but counts for no cycle's completeness.
+        ``pi``: the port it came from."""
         fid = msg.arbitration_id
         rx = self._rx.get(fid)
         if rx is None or msg.is_extended_id != rx.codec.is_extended:
             return -1
+        self._wire[pi] += rx.wire[pi]
         data = msg.data
         st = self.checker.check(fid, data, k)
         if not st.usable:
             if st is not E2EStatus.UNKNOWN_ID:
-                self._count_e2e_error(rx.node_idx, win)
+                self._count_e2e_error(rx.node_idx, pi)
             return -1
         if rx.codec.decode_into(data, rx.vals) != DecodeStatus.OK:  # may be a plain int
-            self._count_e2e_error(rx.node_idx, win)
+            self._count_e2e_error(rx.node_idx, pi)
             return -1
         self._store(rx)
-        self.node_last[rx.node_idx] = self.n_sent
-        self.node_seen[rx.node_idx] = True
+        self._node_last[rx.node_idx] = self.n_reads
         if late:
             if rx.slot >= 0:
                 self.slot_late[rx.slot] += 1
@@ -386,10 +523,10 @@ class HardwareInterface:
             return 1
         return 0
 
-    def _count_e2e_error(self, node: int, win: np.ndarray) -> None:
-        win[node] += 1
-        self._e2e_sum[node] += 1
-        self.counters.e2e_errors[node] += 1
+    def _count_e2e_error(self, node: int, pi: int) -> None:
+        self._port_e2e[pi] += 1
+        self.health.e2e_errors[node] += 1
+        self.health.e2e_total[node] += 1
 
     def _store(self, rx: _Rx) -> None:
         ms = self.meas
@@ -408,17 +545,53 @@ class HardwareInterface:
         np.copyto(prev, p)
 
     def _bus_events(self) -> None:
-        c = self.counters
-        c.bus_off = False
-        c.send_failed = 0
-        ef = 0
+        h = self.health
+        bus_off = False
+        failed = ef = 0
         for p in self.ports:
-            c.bus_off = c.bus_off or p.bus_off
-            c.send_failed += p.stats.send_failed
+            bus_off = bus_off or p.bus_off
+            failed += p.stats.send_failed
             ef += p.stats.error_frames
-        c.error_frames = ef
+        h.bus_off, h.send_failed, h.error_frames = bus_off, failed, ef
 
-    def cycle_report(self) -> dict[str, Any]:
+    # ---- per cycle: write ------------------------------------------------------------------------
+    def write(self, cmd: Command) -> int:
+        """One DriveCmd per joint, then CtrlState when due (every ``state_every`` cycles);
+        returns how many sends failed. ``cmd.u`` is already gated."""
+        failed = 0
+        reset = cmd.reset
+        en = 1.0 if (cmd.enable or reset) else 0.0
+        md = float(DriveMode.OFF if reset else cmd.mode)
+        u = cmd.u
+        for i, tx in enumerate(self._cmd):
+            v = tx.vals
+            v[self._i_mode] = md
+            v[self._i_en] = en
+            v[self._i_sp] = float(u[i]) if cmd.enable else 0.0
+            if not tx.send():
+                failed += 1
+        if cmd.cycle % self.state_every == 0:
+            mask = float(self._all_enabled if cmd.enable else 0)
+            for tx in self._state_tx:
+                v = tx.vals
+                v[self._i_state] = float(min(cmd.state, 5))
+                v[self._i_sfault] = float(cmd.fault)
+                v[self._i_jen] = mask
+                if not tx.send():
+                    failed += 1
+        return failed
+
+    # ---- reporting (off the loop) -------------------------------------------------------------
+    def bus_counts(self, rx: np.ndarray, tx: np.ndarray, e2e: np.ndarray, error_frames: np.ndarray,
+                   wire_s: np.ndarray) -> None:
+        """Per bus, cumulative: frames received, sent, rejected (E2E/length), error frames, and
+        the worst-case wire seconds of the frames sent and received (the measured load's base)."""
+        for i, p in enumerate(self.ports):
+            s = p.stats
+            rx[i], tx[i], e2e[i], error_frames[i] = s.received, s.sent, self._port_e2e[i], s.error_frames
+            wire_s[i] = self._wire[i]
+
+    def report(self) -> dict[str, Any]:
         """Per-cycle receive accounting and port counters, for --stats-json (off the loop)."""
         return {
             "frames_per_cycle_hist": self.frames_hist.tolist(),
@@ -429,7 +602,8 @@ class HardwareInterface:
                 self.slot_names, (self.slot_missing - self.slot_missing_at_alive).tolist())),
             "late_per_slot": dict(zip(self.slot_names, self.slot_late.tolist())),
             "kernel_filter": self.filtered,
-            "rx_accounting": {"recv_failed": {p.config.name: p.stats.recv_failed for p in self.ports}, "e2e_nodes": {str(n): vars(c) for n, c in self.checker.counters.items()}},
+            "rx_accounting": {"recv_failed": {p.config.name: p.stats.recv_failed for p in self.ports},
+                              "e2e_nodes": {str(n): vars(c) for n, c in self.checker.counters.items()}},
             "ports": {p.config.name: {"sent": p.stats.sent, "received": p.stats.received,
                                       "send_failed": p.stats.send_failed,
                                       "error_frames": p.stats.error_frames,
@@ -442,46 +616,3 @@ class HardwareInterface:
         for p in self.ports:
             out.extend(p.pop_events())
         return out
-
-    # ---- node health -------------------------------------------------------------------------
-    def silent_nodes(self, k: int, timeout_cycles: int) -> int:
-        """Nodes without a usable frame for more than timeout × their budget SYNCs sent
-        (``k`` is kept for the callers; ages count SYNCs, see ``n_sent``)."""
-        late = (self.n_sent - self.node_last) > timeout_cycles * self.node_budget
-        return int(np.count_nonzero(late))
-
-    def silent_node_ids(self, k: int, timeout_cycles: int) -> list[int]:
-        late = (self.n_sent - self.node_last) > timeout_cycles * self.node_budget
-        return [self.node_ids[i] for i in np.flatnonzero(late)]
-
-    def panel_silent(self, k: int, timeout_cycles: int) -> bool:
-        if self.panel_idx < 0:
-            return True
-        return bool(self.n_sent - self.node_last[self.panel_idx] > timeout_cycles * self.node_budget[self.panel_idx])
-
-    def e2e_errors_in_window(self) -> int:
-        """Largest per-node E2E error count over the last e2e_window_cycles."""
-        return int(self._e2e_sum.max()) if self._e2e_sum.size else 0
-
-    # ---- commands ------------------------------------------------------------------------------
-    def write_commands(self, u: np.ndarray, mode: int, enable: bool, reset: bool) -> int:
-        """One DriveCmd per joint; returns how many sends failed. ``u`` is already gated."""
-        failed = 0
-        en = 1.0 if (enable or reset) else 0.0
-        md = float(MODE_OFF if reset else mode)
-        for i, tx in enumerate(self._cmd):
-            v = tx.vals
-            v[self._i_mode] = md
-            v[self._i_en] = en
-            v[self._i_sp] = float(u[i]) if enable else 0.0
-            if not tx.send():
-                failed += 1
-        return failed
-
-    def write_state(self, state_code: int, fault_code: int, enabled_mask: int) -> None:
-        for tx in self._state_tx:
-            v = tx.vals
-            v[self._i_state] = float(min(state_code, 5))
-            v[self._i_sfault] = float(fault_code)
-            v[self._i_jen] = float(enabled_mask)
-            tx.send()

@@ -2,16 +2,16 @@
 
 A daemon run with ``[recording] can_log = "run.blf"`` writes one python-can log per bus
 (``run-left.blf``, ``run-right.blf``; Tx and Rx frames in the order the loop sent and read them).
-Replay builds the same ``Daemon`` from the same config, but with every bus replaced by a
-python-can ``virtual`` bus private to the replay, and runs the loop's cycle body offline:
+Replay builds the same ``Daemon`` from the same config, with its own ``CanHardware`` on python-can
+``virtual`` buses private to the replay, and calls the loop's own ``Daemon.step`` offline:
 
     for each recorded cycle k (delimited by the daemon's SYNC k on every bus):
-        feed the frames the daemon read before sending SYNC k (late answers), per bus
-        write_sync(k)                     the daemon's SYNC encode path
-        feed the frames the daemon read after it in cycle k, in order, per bus
-        collect(k, now)                   the daemon's decode path, E2E checks, freshness
-        _cycle(k, meas)                   fault detection, lifecycle, ControlPipeline, gate, DriveCmd
-        write_state(...) every state_every cycles
+        Daemon.step(k, now) with the hardware's read fed from the log (``_ReplayHardware``):
+            the frames the daemon read before sending SYNC k (late answers), per bus
+            SYNC k                        the daemon's SYNC encode path
+            the frames the daemon read after it in cycle k, in order, per bus
+            collect                       the daemon's decode path, E2E checks, freshness
+        then fault monitor, lifecycle, ControlPipeline, gate, commands and CtrlState, as live
         compare every frame it sent in cycle k with the recorded Tx frames of cycle k
 
 The daemon's control math takes its time from the cycle number (t = k dt), not from a clock, so
@@ -19,9 +19,10 @@ given the same frames per cycle it must produce the same bytes. Frames the daemo
 collect deadline are recorded in the next cycle, which is where they were used.
 
 The only input that is not on the bus is the stop request (SIGTERM, ``--max-cycles``). It is
-inferred: (1) in RUNNING, the first cycle whose recorded DriveCmd frames start the safe ramp while
-no fault and no operator disable explains it; (2) outside RUNNING/SAFE_STOP, STOP_DISABLED_CYCLES
-before the end of the log (the loop exits that many cycles after reaching STOPPED; with cycles
+inferred (``Daemon.step``'s ``stop_request`` hook, after the cycle's fault is known): (1) in
+RUNNING, the first cycle whose recorded DriveCmd frames start the safe ramp while no fault and no
+operator disable explains it; (2) outside RUNNING/SAFE_STOP, STOP_DISABLED_CYCLES before the end
+of the log (the loop exits that many cycles after reaching STOPPED; with cycles
 skipped by overruns the earliest cycle that fits is taken, ``_quiet_stop_cycle``).
 """
 
@@ -245,19 +246,43 @@ def _quiet_stop_cycle(keys: Sequence[int], after: int) -> int | None:
     return next((k for k in keys if lo <= k <= hi), None)
 
 
+class _ReplayHardware:
+    """The daemon's own ``CanHardware`` on private virtual buses, fed the recorded frames at the
+    points the daemon read them: before SYNC k (late answers) and after it (cycle k's feedback).
+    Everything else (write, health, counts) is the CAN hardware's, unchanged."""
+
+    def __init__(self, hw: Any, peers: Mapping[str, Any]) -> None:
+        self.hw = hw
+        self.peers = peers
+        self.frames: Mapping[str, CycleFrames] = {}
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.hw, name)
+
+    def read(self, k: int, deadline_ns: int) -> Any:
+        for bus, cf in self.frames.items():
+            for m in cf.early:
+                self.peers[bus].send(_to_bus(m))
+        self.hw.start_cycle(k)  # the daemon takes in what is queued before it sends SYNC k
+        for bus, cf in self.frames.items():
+            for m in cf.rx:
+                self.peers[bus].send(_to_bus(m))
+        return self.hw.collect(k, time.monotonic_ns())  # everything is queued already: no waiting
+
+
 def replay(cfg: DaemonConfig, logs: Sequence[Path], max_report: int = 100) -> ReplayResult:
-    """Replay the logs through a Daemon built from ``cfg``; see the module docstring."""
+    """Replay the logs through ``Daemon.step`` built from ``cfg``; see the module docstring."""
     from exo_rt.loop.daemon import STOP_DISABLED_CYCLES, Daemon
-    from exo_rt.loop.hardware import MODE_SAFE_STOP
+    from exo_rt.loop.hardware import CanHardware, DriveMode
     from exo_rt.loop.lifecycle import Fault, State
-    from exo_rt.loop.systemd import Notifier
 
     names = [e.bus.name for e in cfg.buses]
     files = resolve_logs(list(logs), names)
     offline = offline_config(cfg, uuid.uuid4().hex[:12])
-    daemon = Daemon(offline)
-    hw = daemon.hw
-    messages = hw._messages
+    from exo_rt.loop.daemon import build_robot
+
+    can_hw = CanHardware(offline, build_robot(offline))
+    messages = can_hw._messages
     if SYNC_MESSAGE not in messages:
         raise ReplayError(f"config {cfg.path}: the DBC has no {SYNC_MESSAGE} message")
     cycles = load_cycles(files, messages[SYNC_MESSAGE])
@@ -265,36 +290,28 @@ def replay(cfg: DaemonConfig, logs: Sequence[Path], max_report: int = 100) -> Re
         raise ReplayError(f"{[str(p) for p in files.values()]}: no cycles")
     cmd = _Cmd(messages)
     stop_k = _quiet_stop_cycle(list(cycles), STOP_DISABLED_CYCLES)
-    notifier = Notifier()  # no socket: the replay reports to nobody
     result = ReplayResult()
-    daemon._open_telemetry()  # disabled: a no-op publisher the transition hook can call
     peers = {e.bus.name: can.Bus(interface="virtual", channel=e.bus.channel) for e in offline.buses}
-    hw.open()
+    hw = _ReplayHardware(can_hw, peers)
+    daemon = Daemon(offline, hardware=hw)
+    frames: Mapping[str, CycleFrames] = {}
+
+    def stop_request(k: int, meas: Any, fault: Fault) -> bool:
+        # the one input not on the bus: SIGTERM / --max-cycles (module docstring)
+        state = daemon.lifecycle.state
+        if state is State.RUNNING:
+            return (not meas.disable_edge and fault is Fault.NONE
+                    and cmd.starts_safe_ramp(frames, int(DriveMode.SAFE_STOP)))
+        return k == stop_k and state not in (State.SAFE_STOP, State.STOPPED)
+
+    daemon.open()
     try:
         for k, frames in cycles.items():
-            for bus, cf in frames.items():
-                for m in cf.early:
-                    peers[bus].send(_to_bus(m))
-            hw.write_sync(k)  # the daemon takes in what is queued before it sends SYNC k
-            for bus, cf in frames.items():
-                for m in cf.rx:
-                    peers[bus].send(_to_bus(m))
-            meas = hw.collect(k, time.monotonic_ns())  # everything is queued already: no waiting
-            if daemon.lifecycle.state is State.RUNNING and not daemon._stop and not meas.disable_edge \
-                    and cmd.starts_safe_ramp(frames, MODE_SAFE_STOP):
-                pending = daemon._pending_fault
-                fault = daemon._detect(k, meas)  # pure but for the pending fault, restored below
-                daemon._pending_fault = pending
-                if fault is Fault.NONE:
-                    daemon._stop, result.shutdown_cycle = True, k
-            elif (k == stop_k and not daemon._stop
-                  and daemon.lifecycle.state not in (State.RUNNING, State.SAFE_STOP, State.STOPPED)):
-                daemon._stop, result.shutdown_cycle = True, k
-            act = daemon._cycle(k, meas)
-            if act.transition is not None:
-                daemon._on_transition(k, act, notifier, daemon.telemetry)
-            if k % hw.state_every == 0:
-                hw.write_state(int(act.state), daemon.lifecycle.fault.bus_code, 0x7F if act.drive_enable else 0)
+            hw.frames = frames
+            stopped = daemon.stop_requested
+            daemon.step(k, time.monotonic_ns(), stop_request)
+            if daemon.stop_requested and not stopped:
+                result.shutdown_cycle = k
             bad = False
             for bus in names:
                 got = [m for m in iter(lambda b=bus: peers[b].recv(0.0), None)]
@@ -303,10 +320,8 @@ def replay(cfg: DaemonConfig, logs: Sequence[Path], max_report: int = 100) -> Re
             result.mismatch_cycles += bad
             result.cycles += 1
     finally:
-        hw.close()
+        daemon.close()
         for p in peers.values():
             p.shutdown()
-        if daemon.telemetry is not None:
-            daemon.telemetry.close()
-    result.transitions = list(daemon.transitions)
+    result.transitions = list(daemon.stats.transitions)
     return result

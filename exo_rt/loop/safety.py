@@ -2,7 +2,7 @@
 
 * ``SetpointGate.check(u)``: the last check right before encoding, on whatever is about to be
   sent (controller, safe output or zero): a non-finite value becomes 0, a value beyond the
-  actuator's limit (× ``limits.fraction``) or the DBC signal's range is clamped; both counted.
+  actuator's limit (× ``limits.limit_scale``, the config's ``limits.fraction``) or the DBC signal's range is clamped; both counted.
   It is the one place the "never send outside the limits" rule is enforced, independent of what
   computed the setpoint.
 * ``joint_limit_violated(q)``: a joint past its URDF limit by more than the margin is a fault.
@@ -19,7 +19,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from exo_rt.loop.config import LimitSettings, SafeStateSettings
+from exo_rt.control.limits import LimiterSettings
+from exo_rt.loop.config import SafeStateSettings
 from exo_rt.model.actuators import setpoints_from_torques
 
 
@@ -30,10 +31,10 @@ class GateCounters:
 
 
 class SetpointGate:
-    def __init__(self, robot: Any, limits: LimitSettings, dbc_range: Sequence[float] | None = None,
+    def __init__(self, robot: Any, limits: LimiterSettings, dbc_range: Sequence[float] | None = None,
                  joint_limit_margin: float = 0.05) -> None:
         acts = robot.actuators
-        u_max = np.array([a.limit * limits.fraction for a in acts])
+        u_max = np.array([a.limit * limits.limit_scale for a in acts])
         if dbc_range is not None:
             u_max = np.minimum(u_max, np.asarray(dbc_range, dtype=np.float64))
         self.u_max = u_max

@@ -1,0 +1,130 @@
+"""The daemon's fault policy, in one place: which of a cycle's inputs and counts is a fault.
+
+The hardware only counts (``HardwareHealth``: per node the cycles since its last usable frame,
+this cycle's rejected frames; bus-off); the lifecycle only reacts to the fault it is given. This
+monitor turns counts into the cycle's fault, first match wins:
+
+    a fault left by the previous cycle (adaptation diverged: ``defer``)
+    bus-off on any bus                                   BUS_OFF
+    e-stop pressed (panel level)                         ESTOP
+    -- not checked while WAITING, CONFIGURING or STOPPED --
+    panel silent (when ``panel_required``)               ESTOP (the panel's heartbeat is the e-stop loop)
+    any node silent > heartbeat_timeout × its budget     BUS_TIMEOUT
+    a node's rejected frames in the last e2e_window_cycles > e2e_max_errors   E2E
+    a drive reports a fault (not while a reset is held)  DRIVE_FAULT
+    a measurement non-finite or outside its signal range SENSOR_FAULT
+    a joint past its limit by more than the margin       LIMIT
+
+plus the drive-reset hold: after an operator reset the drives are sent their reset until every
+drive reports no fault, at most ``reset_hold`` cycles (one frame can be lost, and the feedback
+that shows the cleared state comes one or more cycles later); meanwhile a drive fault is not a
+new fault and an enable is refused.
+
+``observe(health)`` must be called once per executed cycle (the E2E window moves by one);
+``detect`` is then pure but for consuming a deferred fault. Later detectors (stuck sensors,
+late feedback) belong here, as more steps of ``detect``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from exo_rt.loop.config import LifecycleSettings
+from exo_rt.loop.hardware import HardwareHealth, Measurement
+from exo_rt.loop.lifecycle import Fault, State
+
+__all__ = ["FaultMonitor"]
+
+_QUIET_STATES = (State.WAITING, State.CONFIGURING, State.STOPPED)
+
+
+class FaultMonitor:
+    def __init__(self, settings: LifecycleSettings, n_nodes: int, ranges: tuple[np.ndarray, np.ndarray],
+                 joint_limit_violated: Any, reset_hold: int) -> None:
+        self.s = settings
+        self._lo, self._hi = ranges
+        self._buf = np.zeros_like(self._lo)
+        self._limit = joint_limit_violated
+        self.reset_hold = reset_hold
+        self.resetting = 0  # cycles left of the drive reset hold
+        self._deferred = Fault.NONE
+        self.resize(n_nodes)
+
+    def resize(self, n_nodes: int) -> None:
+        """The node count is known once the hardware has built its tables (``open``)."""
+        self._win = np.zeros((self.s.e2e_window_cycles, n_nodes), dtype=np.int64)
+        self._sum = np.zeros(n_nodes, dtype=np.int64)  # column sums of the window
+        self._i = -1
+
+    # ---- per cycle ---------------------------------------------------------------------------
+    def observe(self, health: HardwareHealth) -> None:
+        """Move the E2E window on by this cycle's rejected frames (once per executed cycle)."""
+        self._i = (self._i + 1) % len(self._win)
+        row = self._win[self._i]
+        if row.any() or health.e2e_errors.any():
+            self._sum -= row
+            np.copyto(row, health.e2e_errors)
+            self._sum += row
+
+    def e2e_errors_in_window(self) -> int:
+        """Largest per-node count of rejected frames over the last e2e_window_cycles."""
+        return int(self._sum.max()) if self._sum.size else 0
+
+    def silent_nodes(self, health: HardwareHealth) -> int:
+        return int(np.count_nonzero(health.silent(self.s.heartbeat_timeout_cycles)))
+
+    def detect(self, meas: Measurement, health: HardwareHealth, state: State,
+               silent: int | None = None) -> Fault:
+        """The first fault present in this cycle's inputs (module docstring), Fault.NONE if none."""
+        if self._deferred is not Fault.NONE:
+            f, self._deferred = self._deferred, Fault.NONE
+            return f
+        if health.bus_off:
+            return Fault.BUS_OFF
+        if meas.estop:
+            return Fault.ESTOP
+        if state in _QUIET_STATES:
+            return Fault.NONE
+        s = self.s
+        if s.panel_required and self._panel_silent(health):
+            return Fault.ESTOP
+        if silent is None:
+            silent = self.silent_nodes(health)
+        if silent:
+            return Fault.BUS_TIMEOUT
+        if self.e2e_errors_in_window() > s.e2e_max_errors:
+            return Fault.E2E
+        if self.resetting == 0 and meas.drive_faulted.any():
+            return Fault.DRIVE_FAULT
+        if self._implausible(meas):
+            return Fault.SENSOR_FAULT
+        if self._limit(meas.q):
+            return Fault.LIMIT
+        return Fault.NONE
+
+    def defer(self, fault: Fault) -> None:
+        """A fault found after this cycle's commands were computed: reported by the next detect."""
+        self._deferred = fault
+
+    def after_detect(self, meas: Measurement) -> None:
+        """Count the reset hold down; it ends early once no drive reports a fault."""
+        if self.resetting:
+            self.resetting = 0 if not meas.drive_faulted.any() else self.resetting - 1
+
+    def start_reset(self) -> None:
+        self.resetting = self.reset_hold
+
+    # ---- helpers -----------------------------------------------------------------------------
+    def _panel_silent(self, h: HardwareHealth) -> bool:
+        if h.panel < 0:
+            return True
+        return bool(h.node_age[h.panel] > self.s.heartbeat_timeout_cycles * h.node_budget[h.panel])
+
+    def _implausible(self, meas: Measurement) -> bool:
+        b = self._buf
+        n, m = meas.n, meas.m
+        b[:n], b[n:2 * n], b[2 * n:2 * n + m] = meas.q, meas.v, meas.f
+        b[2 * n + m:3 * n + m], b[3 * n + m:4 * n + m], b[4 * n + m:] = meas.q0, meas.v0, meas.a0
+        return bool(not np.all(np.isfinite(b)) or np.any(b < self._lo) or np.any(b > self._hi))
