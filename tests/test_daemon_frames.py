@@ -1,0 +1,58 @@
+"""Every frame the daemon sends, pinned: the scripted session of tests/frame_pin.py (enable,
+e-stop, reset, a drive fault, a bad CRC, disable; CAN FD and classic exo7 buses) must produce the
+transcript that the daemon of commit 6a7387e produced (tests/data/daemon_frames_exo7_*.txt.gz,
+made with ``PYTHONPATH=<that checkout> python tests/frame_pin.py LAYOUT OUT <that checkout>``).
+A changed gain shows that the comparison can fail."""
+
+from __future__ import annotations
+
+import gzip
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+import frame_pin  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _golden(layout: str) -> list[str]:
+    with gzip.open(ROOT / "tests" / "data" / f"daemon_frames_exo7_{layout}.txt.gz", "rt") as fh:
+        return fh.read().splitlines()
+
+
+def _first_difference(a: list[str], b: list[str]) -> str:
+    for i, (x, y) in enumerate(zip(a, b)):
+        if x != y:
+            return f"line {i}: expected {x!r}, got {y!r}"
+    return f"lengths {len(a)} vs {len(b)}"
+
+
+@pytest.mark.parametrize("layout", ["fd", "classic"])
+def test_the_daemon_sends_the_pinned_frames(layout: str) -> None:
+    got = frame_pin.run(ROOT, layout)
+    want = _golden(layout)
+    kinds = [ln.split(" ", 2)[2] for ln in got if ln.startswith("transition")]
+    assert "ready running operator enable" in kinds and "running safe_stop fault drive_fault" in kinds
+    assert got == want, _first_difference(want, got)
+
+
+def test_a_changed_gain_changes_the_frames(monkeypatch: pytest.MonkeyPatch) -> None:
+    real = frame_pin._config
+
+    def stiffer(root: Path, layout: str):  # the same session with Kd 100 -> 101
+        import dataclasses
+
+        cfg = real(root, layout)
+        imp = dict(cfg.controller.impedance, Kd=101.0)
+        return dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller, impedance=imp))
+
+    monkeypatch.setattr(frame_pin, "_config", stiffer)
+    got, want = frame_pin.run(ROOT, "fd"), _golden("fd")
+    assert len(got) == len(want)
+    differ = [i for i, (x, y) in enumerate(zip(want, got)) if x != y]
+    assert differ
+    cycle, _bus, fid, _data = want[differ[0]].split()
+    assert int(cycle) > 40 and fid not in ("001", "002")  # a command, after the enable
