@@ -55,6 +55,7 @@ STOP_DISABLED_CYCLES = 3  # disabled commands after the ramp, so every drive see
 # at most this long: one frame can be lost, and the feedback that shows the cleared state comes
 # back through the bus one or more cycles later (many under load on the bench).
 DRIVE_RESET_HOLD_S = 0.05
+BUS_STATS_EVERY = 16  # cycles between bus-count updates when no telemetry reads them each cycle
 
 # stop_request(k, meas, fault) -> True to request a stop in cycle k (replay infers SIGTERM so)
 StopRequest = Callable[[int, Measurement, Fault], bool]
@@ -400,20 +401,15 @@ class Daemon:
 
     def _publish(self, k: int, r: CycleResult) -> None:
         st = self.stats
-        self.update_bus_stats()
-        ctrl = self.pipeline.out.control
-        if ctrl.p_hat is not None:
-            np.copyto(st.p_hat, ctrl.p_hat)
-            ad = self._adaptation
-            if ad is not None:
-                np.copyto(st.h_diag, ad.H.diagonal())
-            if ctrl.eps is not None:
-                np.copyto(st.eps, ctrl.eps)
         tel = self.telemetry
         if tel is None or not tel.enabled:
+            if k % BUS_STATS_EVERY == 0:  # the load's average takes any spacing
+                self.update_bus_stats()
             return
+        self.update_bus_stats()
+        self._update_adapt()
         t = k * self.dt
-        dm = self.meas
+        dm, ctrl = self.meas, self.pipeline.out.control
         tel.offer_state(k, t, dm.q, dm.v, dm.q0, ctrl.q_d, ctrl.e, dm.f, self.u_desired, self.command.u)
         if ctrl.p_hat is not None:
             tel.offer_adapt(k, t, st.p_hat, st.h_diag, st.eps)
@@ -423,8 +419,21 @@ class Daemon:
         tel.offer_bus(k, t, b.load, b.frames_rx, b.frames_tx, b.e2e_errors, b.error_frames)
         tel.offer_health(k, t, r.actions.state.name.lower(), st.faults_seen)
 
+    def _update_adapt(self) -> None:
+        """p̂, the diagonal of the adaptation's covariance H and ε into the stats record."""
+        st, ctrl = self.stats, self.pipeline.out.control
+        if ctrl.p_hat is None:
+            return
+        np.copyto(st.p_hat, ctrl.p_hat)
+        ad = self._adaptation
+        if ad is not None:
+            np.copyto(st.h_diag, ad.H.diagonal())
+        if ctrl.eps is not None:
+            np.copyto(st.eps, ctrl.eps)
+
     def stats_json(self) -> dict[str, Any]:
         """The ``--stats-json`` document (off the loop)."""
         self.update_bus_stats()
+        self._update_adapt()
         return self.stats.to_json(self.gate.counters, self.hw.report(),
                                   self.hw.health.e2e_total.tolist(), self.clock.overruns)
