@@ -25,9 +25,9 @@ BAD = [
     ("rate_vs_dbc", lambda s: s.replace("rate_hz = 1000", "rate_hz = 500"), "loop.rate_hz"),
     ("collect_fraction", lambda s: s.replace("collect_fraction = 0.6", "collect_fraction = 600.0"), "loop.collect_fraction"),
     ("gc_freeze_type", lambda s: s.replace("gc_freeze = true", "gc_freeze = 1"), "loop.gc_freeze"),
-    ("model", lambda s: s.replace('name = "exo7"', 'name = "bleex"'), "model.name"),
-    ("dbc_missing_file", lambda s: s.replace("exo7_fd.dbc", "nope.dbc"), "can.dbc"),
-    ("dbc_not_list", lambda s: s.replace('dbc = ["../dbc/exo7_fd.dbc"]', "dbc = 3"), "can.dbc"),
+    ("model", lambda s: s.replace('robot = "exo7"', 'robot = "bleex"'), "model.robot"),
+    ("map_missing_file", lambda s: s.replace("exo7_fd.map.toml", "nope.map.toml"), "can.map"),
+    ("dbc_not_list", lambda s: s.replace('[can]\n', '[can]\ndbc = 3\n'), "can.dbc"),
     ("no_bus", lambda s: s.split("[[bus]]")[0] + "[lifecycle]" + s.split("[lifecycle]")[1], "bus: expected one or more"),
     ("bus_interface_missing", lambda s: s.replace('interface = "udp_multicast"\nchannel = "239.74.163.2"', 'channel = "239.74.163.2"'), "missing key 'interface'"),
     ("bus_unknown_key", lambda s: s.replace('dbc_bus = "left"', 'dbc_bus = "left"\nspeed = 3'), "unknown key(s) ['speed']"),
@@ -55,7 +55,7 @@ def _write(tmp_path: Path, name: str, text: str) -> Path:
     p = tmp_path / "configs" / f"{name}.toml"
     p.parent.mkdir(exist_ok=True)
     (tmp_path / "dbc").mkdir(exist_ok=True)
-    for f in (ROOT / "exo_rt" / "data" / "dbc").glob("*.dbc"):
+    for f in (ROOT / "exo_rt" / "data" / "dbc").glob("*.*"):  # the DBCs and their signal maps
         dst = tmp_path / "dbc" / f.name
         if not dst.exists():
             dst.symlink_to(f)

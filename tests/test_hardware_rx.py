@@ -76,7 +76,7 @@ def test_a_29_bit_frame_with_a_feedback_number_is_not_feedback(hw_and_peer) -> N
 def test_e2e_errors_count_in_the_window_then_leave_it(hw_and_peer) -> None:
     hw, peer = hw_and_peer
     win = hw.cfg.lifecycle.e2e_window_cycles
-    mon = FaultMonitor(hw.cfg.lifecycle, len(hw.health.node_ids), hw.measurement_ranges(),
+    mon = FaultMonitor(hw.cfg.lifecycle, len(hw.health.node_ids), hw.cfg.bus.measurement_ranges(),
                        lambda q: False, 3)
     bad = _drive_fb(0.1, 0, extended=False)
     bad.data = bytes(bad.data[:-1]) + bytes([bad.data[-1] ^ 0xFF])  # CRC no longer matches

@@ -56,8 +56,11 @@ def daemon_doc(base: dict[str, Any], base_dir: Path, t: Transport, can_log: Path
                state_hz: int) -> dict[str, Any]:
     doc = copy.deepcopy(base)
     can = doc.setdefault("can", {})
-    dbc = can.get("dbc", [])
-    can["dbc"] = [str((base_dir / p).resolve()) for p in ([dbc] if isinstance(dbc, str) else dbc)]
+    if "dbc" in can:
+        dbc = can["dbc"]
+        can["dbc"] = [str((base_dir / p).resolve()) for p in ([dbc] if isinstance(dbc, str) else dbc)]
+    if "map" in can:  # the signal map (it names its DBC files, relative to itself)
+        can["map"] = str((base_dir / can["map"]).resolve())
     doc["bus"] = [copy.deepcopy(b) for b in t.buses]
     doc["telemetry"] = {
         "enabled": True,

@@ -336,8 +336,8 @@ def build(rec: Any, opts: Any, *, offline: bool = True, figures: bool = True) ->
         off = _guard(errors, "offline", offline_metrics, opts.scenario, rec.configs.law,
                      max(plant_seconds, 1.5), opts.seed)
     logs = {p.stem.split("-", 1)[1]: p for p in sorted((out / "can").glob("bus-*.blf"))}
-    from exo_rt.bench.configs import _load
-    dbcs = [Path(p) for p in _load(rec.configs.daemon).get("can", {}).get("dbc", [])]
+    from exo_rt.loop.cli_ctl import config_dbc_paths
+    dbcs = list(config_dbc_paths(rec.configs.daemon))
     loads = _guard(errors, "bus load", measured_loads, logs, True, 1_000_000, 5_000_000) or {}
     bus = _guard(errors, "bus", bus_from_logs, logs, dbcs, loads, rec.plant_done, stats)
     if bus is not None and stats:

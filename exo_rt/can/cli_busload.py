@@ -1,5 +1,7 @@
 """``exo-rt busload --config FILE [--json]``: each bus's worst-case utilisation and top frames.
 
+FILE is a daemon config (``[can] map``: the frames come from its bus description, at its loop
+rate) or a budget file of ``[[bus]]`` tables with their own frames (busload-example.toml).
 Exit status: 0 all buses within their limits, 1 some bus over its limit, 2 bad config.
 """
 
@@ -34,9 +36,33 @@ def _text(loads: list[BusLoad], top: int) -> str:
     return "\n".join(lines)
 
 
+def _daemon_loads(path: str) -> list[BusLoad] | None:
+    """The loads of a daemon config's buses (None: not a daemon config). Over-budget buses are
+    reported, not refused, so the tool can show why."""
+    import tomllib
+
+    from exo_rt.resources import ResourceError, resolve_config
+
+    try:
+        p = resolve_config(path)
+        doc = tomllib.loads(p.read_text())
+    except (ResourceError, OSError, tomllib.TOMLDecodeError):
+        return None  # the budget loader reports it
+    if not isinstance(doc.get("can"), dict):
+        return None
+    from exo_rt.loop.config import ConfigError, bus_budgets
+
+    try:
+        return [compute_load(b) for b in bus_budgets(p)]
+    except ConfigError as exc:
+        raise BusLoadError(str(exc)) from None
+
+
 def run(args: argparse.Namespace) -> int:
     try:
-        loads = [compute_load(b) for b in load_budget_config(args.config)]
+        loads = _daemon_loads(args.config)
+        if loads is None:
+            loads = [compute_load(b) for b in load_budget_config(args.config)]
     except BusLoadError as exc:
         print(f"exo-rt busload: {exc}", file=sys.stderr)
         return 2

@@ -222,7 +222,11 @@ class SignalMap:
                 dbc_paths = [(p.parent / x).resolve() for x in names]
             paths = list(dbc_paths)
             db, _ = load_databases(paths, f"{p}: dbc")
-        smap = cls.from_dict(cfg, db, where=str(p))
+        try:
+            smap = cls.from_dict(cfg, db, where=str(p))
+        except SignalMapError as e:  # "<file>: <key>: ..." as every config error reads
+            msg = str(e)
+            raise SignalMapError(f"{p}: {msg[len(str(p)) + 1:]}" if msg.startswith(f"{p}.") else msg) from None
         smap.dbc_paths, smap.path = tuple(paths), p
         return smap
 

@@ -118,11 +118,7 @@ def _load_daemon_config(path: Path) -> _CtlConfig:
     device_id = doc.get("device_id", "exo7")
     if not isinstance(device_id, str) or not device_id:
         raise CtlError(f"{path}: device_id: must be a non-empty string, got {device_id!r}")
-    dbc = (doc.get("can") or {}).get("dbc") if isinstance(doc.get("can"), dict) else None
-    dbc = [dbc] if isinstance(dbc, str) else dbc
-    if not isinstance(dbc, list) or not dbc or not all(isinstance(x, str) for x in dbc):
-        raise CtlError(f"{path}: can.dbc: must be a non-empty list of paths, got {dbc!r}")
-    dbc_paths = tuple((path.resolve().parent / x).resolve() for x in dbc)
+    dbc_paths = _dbc_paths(doc, path)
     tables = doc.get("bus")
     if not isinstance(tables, list) or not tables:
         raise CtlError(f"{path}: bus: expected one or more [[bus]] tables")
@@ -138,6 +134,27 @@ def _load_daemon_config(path: Path) -> _CtlConfig:
     except (TelemetryConfigError, ZenohConfigError) as exc:
         raise CtlError(f"{path}: {exc}") from None
     return _CtlConfig(device_id, dbc_paths, entries, tel)
+
+
+def _dbc_paths(doc: dict[str, Any], path: Path) -> tuple[Path, ...]:
+    """The DBC files of a daemon config: ``[can] dbc``, else the ones its signal map names."""
+    import tomllib
+
+    can_t = doc.get("can") if isinstance(doc.get("can"), dict) else {}
+    base = path.resolve().parent
+    dbc = can_t.get("dbc")
+    where = "can.dbc"
+    if dbc is None and isinstance(can_t.get("map"), str):
+        mp = (base / can_t["map"]).resolve()
+        try:
+            dbc = tomllib.loads(mp.read_text()).get("dbc")
+        except (OSError, tomllib.TOMLDecodeError) as exc:
+            raise CtlError(f"{path}: can.map: cannot read {mp}: {exc}") from None
+        base, where = mp.parent, f"can.map ({mp}): dbc"
+    dbc = [dbc] if isinstance(dbc, str) else dbc
+    if not isinstance(dbc, list) or not dbc or not all(isinstance(x, str) for x in dbc):
+        raise CtlError(f"{path}: {where}: must be a non-empty list of paths, got {dbc!r}")
+    return tuple((base / x).resolve() for x in dbc)
 
 
 def _panel_dbc(paths: tuple[Path, ...]) -> tuple[Path, Any]:
@@ -199,6 +216,18 @@ def _config_bus(cfg: Any, name: str | None, panel: Any) -> BusConfig:
         if e.dbc_bus is None or carried in (None, "both") or e.dbc_bus == carried:
             return e.bus
     raise CtlError(f"--config: no [[bus]] carries the Panel frame (DBC Bus = {carried!r}); use --bus")
+
+
+def config_dbc_paths(config: Path) -> tuple[Path, ...]:
+    """The DBC files a daemon config uses (``[can] dbc``, else those its signal map names),
+    read without loading the model; raises CtlError naming the problem."""
+    import tomllib
+
+    try:
+        doc = tomllib.loads(Path(config).read_text())
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise CtlError(f"{config}: cannot read config: {exc}") from None
+    return _dbc_paths(doc, Path(config))
 
 
 def panel_target(config: Path) -> tuple[BusConfig, Path]:

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Mapping
 
 from exo_rt.can.bus import BUS_KEYS, BusConfig, BusConfigError
-from exo_rt.can.busload import BusBudget, BusLoad, BusLoadError, check_budget, parse_budget
+from exo_rt.can.busload import BusBudget, BusLoad, BusLoadError, check_budget, compute_load
 
 if TYPE_CHECKING:  # the control package loads Pinocchio: not for `exo-rt ctl`, which reads this module
     from exo_rt.control.estimation import EstimatorSettings, UserMotionSettings
@@ -36,7 +36,12 @@ DAEMON_BUS_KEYS = frozenset({"dbc_bus", "limit"})
 
 
 class ConfigError(ValueError):
-    """A config entry is missing, of the wrong type, out of range or inconsistent (names the key)."""
+    """A config entry is missing, of the wrong type, out of range or inconsistent (names the key).
+    ``problems``: every problem found when there are several (the message names the first)."""
+
+    def __init__(self, message: str, problems: list[str] | None = None) -> None:
+        super().__init__(message)
+        self.problems = list(problems) if problems else [message]
 
 
 class _T:
@@ -115,6 +120,12 @@ class LifecycleSettings:
     e2e_max_errors: int = 10
     panel_required: bool = True
     joint_limit_margin_rad: float = 0.05  # beyond the URDF limit by this much: fault
+    # a frame without E2E older than this × its own period is stale: fault (0: the heartbeat's)
+    feedback_timeout_cycles: int = 0
+
+    @property
+    def stale_after(self) -> int:
+        return self.feedback_timeout_cycles or self.heartbeat_timeout_cycles
 
 
 @dataclass(frozen=True)
@@ -160,11 +171,15 @@ class DaemonConfig:
     recording: Path | None
     bus_loads: tuple[BusLoad, ...] = ()
     text: str = ""
+    bus: Any = None  # exo_rt.loop.busdesc.BusDescription: the DBC files + signal map, read
+    robot: Any = None  # the robot model the config names (exo_rt.model)
+    map_path: Path | None = None
 
 
-def load_config(path: str | Path) -> DaemonConfig:
+def load_config(path: str | Path, budget_check: bool = True) -> DaemonConfig:
     """Read and validate a config file or a shipped config's name (``exo7-bench-fd``); raises
-    ConfigError naming file and key. Opens no bus."""
+    ConfigError naming file and key. Opens no bus. ``budget_check`` False: a bus over its load
+    budget is not an error (``exo-rt busload`` shows it)."""
     from exo_rt.resources import ResourceError, resolve_config
 
     try:
@@ -180,29 +195,36 @@ def load_config(path: str | Path) -> DaemonConfig:
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: invalid TOML: {exc}") from None
     try:
-        cfg = parse_config(doc, p.resolve().parent, p)
+        cfg = parse_config(doc, p.resolve().parent, p, budget_check)
     except ConfigError as exc:
-        raise ConfigError(f"{p}: {exc}") from None
+        raise ConfigError(f"{p}: {exc}", [f"{p}: {x}" for x in exc.problems]) from None
     object.__setattr__(cfg, "text", text)
     return cfg
 
 
-def parse_config(doc: Mapping[str, Any], base: Path, path: Path = Path("<config>")) -> DaemonConfig:
+def parse_config(doc: Mapping[str, Any], base: Path, path: Path = Path("<config>"),
+                 budget_check: bool = True) -> DaemonConfig:
     top = _T(doc, "", TOP_KEYS)
     device_id = top.str("device_id", "exo7")
     loop = _loop(top.sub("loop", ("rate_hz", "collect_fraction", "gc_freeze", "watchdog_every",
                                   "stats_window")))
-    model = _model(top.sub("model", ("name",)))
-    can_t = top.sub("can", ("dbc",))
-    dbc_paths = _dbc_paths(can_t, base)
-    robot = _robot(model)
-    _check_dbc(dbc_paths, robot.joint_names, robot.link_names, loop.rate_hz)
-    buses = _buses(doc.get("bus"), dbc_paths, base, loop.rate_hz)
+    model = _model(top.sub("model", ("robot",)), base)
+    robot = load_model(model)
     lifecycle = _lifecycle(top.sub("lifecycle", tuple(LifecycleSettings.__dataclass_fields__)))
     controller = _controller(top.sub("controller", tuple(ControllerSettings.__dataclass_fields__)),
                              robot, loop.rate_hz)
     estimation, user_motion = _estimation(top.sub("estimation", ESTIMATION_KEYS), loop.rate_hz)
     limits = _limits(top.sub("limits", tuple(LIMIT_KEYS)), robot, loop.rate_hz)
+    smap = _signal_map(top.sub("can", ("map", "dbc")), base)
+    from exo_rt.loop.busdesc import BusDescription
+
+    desc = BusDescription(smap, robot, loop.rate_hz, controller.q0_source, lifecycle.panel_required)
+    buses = _buses(doc.get("bus"), desc, loop.rate_hz)
+    problems = desc.problems([b.dbc_bus for b in buses], limits.limit_scale)
+    problems += _rate_problems(desc, loop.rate_hz)
+    if problems:
+        more = f" (and {len(problems) - 1} more: exo-rt check lists them all)" if len(problems) > 1 else ""
+        raise ConfigError(problems[0] + more, problems)
     safe = _safe(top.sub("safe_state", tuple(SafeStateSettings.__dataclass_fields__)))
     telemetry = _telemetry(doc.get("telemetry"), loop.rate_hz)
     rt = top.sub("rt", ("sched_fifo", "priority", "mlockall", "cpu_affinity", "gc_freeze")).d
@@ -213,11 +235,19 @@ def parse_config(doc: Mapping[str, Any], base: Path, path: Path = Path("<config>
         if not recording.parent.is_dir():
             raise ConfigError(f"recording.can_log: directory {recording.parent} does not exist")
     try:
-        loads = tuple(check_budget([b.budget for b in buses]))
+        loads = tuple(check_budget([b.budget for b in buses]) if budget_check else
+                      [compute_load(b.budget) for b in buses])
     except BusLoadError as exc:
         raise ConfigError(f"bus: {exc}") from None
-    return DaemonConfig(path, device_id, loop, model, dbc_paths, tuple(buses), lifecycle, controller,
-                        estimation, user_motion, limits, safe, telemetry, dict(rt), recording, loads)
+    return DaemonConfig(path, device_id, loop, model, smap.dbc_paths, tuple(buses), lifecycle, controller,
+                        estimation, user_motion, limits, safe, telemetry, dict(rt), recording, loads,
+                        bus=desc, robot=robot, map_path=smap.path)
+
+
+def bus_budgets(path: str | Path) -> list[BusBudget]:
+    """Every bus of a daemon config with the frames its bus description puts on it, at the
+    config's loop rate (over-budget buses included)."""
+    return [b.budget for b in load_config(path, budget_check=False).buses]
 
 
 def _loop(t: _T) -> LoopSettings:
@@ -230,80 +260,91 @@ def _loop(t: _T) -> LoopSettings:
                         t.int("stats_window", 60000, lo=100))
 
 
-def _model(t: _T) -> str:
-    # Only the shipped exo7 robot has the bus layout the reference DBCs describe.
-    return t.str("name", "exo7", choices=("exo7",))
+def _model(t: _T, base: Path) -> str:
+    """``[model] robot``: a shipped robot's name or a robot description's path (relative to the
+    config)."""
+    name = t.str("robot", "exo7")
+    if "/" in name or name.endswith(".toml"):
+        p = (base / name).resolve()
+        if not p.exists():
+            raise ConfigError(f"model.robot: {p} does not exist")
+        return str(p)
+    return name
 
 
-def _robot(name: str) -> Any:
-    from exo_rt.model import load_exo7
+def load_model(name_or_path: str) -> Any:
+    """The robot a config names: ``exo_rt.model.load_robot`` where the robot descriptions exist,
+    else the shipped exo7 (the one place that knows)."""
+    try:
+        from exo_rt.model import load_robot  # type: ignore[attr-defined]
+    except ImportError:
+        if name_or_path != "exo7":
+            raise ConfigError(f"model.robot: unknown robot {name_or_path!r}; shipped: ['exo7']") from None
+        from exo_rt.model import load_exo7
 
-    return load_exo7()
-
-
-def _dbc_paths(t: _T, base: Path) -> tuple[Path, ...]:
-    paths = t.d.get("dbc")
-    if paths is None:
-        raise ConfigError("can.dbc: missing (required): list of DBC files, relative to the config")
-    if isinstance(paths, str):
-        paths = [paths]
-    if not isinstance(paths, list) or not paths or not all(isinstance(x, str) for x in paths):
-        raise ConfigError(f"can.dbc: must be a non-empty list of paths, got {paths!r}")
-    out = []
-    for x in paths:
-        p = (base / x).resolve()
-        if not p.is_file():
-            raise ConfigError(f"can.dbc: file not found: {p}")
-        out.append(p)
-    return tuple(out)
+        return load_exo7()
+    try:
+        return load_robot(name_or_path)
+    except (ValueError, OSError, KeyError) as exc:
+        raise ConfigError(f"model.robot: {exc}") from None
 
 
-def required_messages(joints: tuple[str, ...]) -> dict[str, tuple[str, ...]]:
-    """The DBC messages (and their signals) the daemon reads or writes, by the exo7 naming."""
-    need = {"SYNC": ("Cycle",), "CtrlState": ("State", "Fault", "JointsEnabled"),
-            "Panel": ("Enable", "Disable", "Reset", "EStop")}
-    for j in joints:
-        need[f"DriveCmd_{j}"] = ("Mode", "Enable", "Setpoint")
-        need[f"DriveFb_{j}"] = ("Status", "Fault", "Position", "Velocity")
-    return need
+def _signal_map(t: _T, base: Path) -> Any:
+    """``[can] map`` (the signal map, which names its DBC files) and optionally ``dbc`` (files
+    that replace the map's own, e.g. the vendor's DBC). ``dbc`` alone: the map beside the first
+    DBC (``<stem>.map.toml``)."""
+    from exo_rt.can.signalmap import SignalMap, SignalMapError
+
+    dbc = t.d.get("dbc")
+    paths = None
+    if dbc is not None:
+        if isinstance(dbc, str):
+            dbc = [dbc]
+        if not isinstance(dbc, list) or not dbc or not all(isinstance(x, str) for x in dbc):
+            raise ConfigError(f"can.dbc: must be a non-empty list of paths, got {dbc!r}")
+        paths = []
+        for x in dbc:
+            p = (base / x).resolve()
+            if not p.is_file():
+                raise ConfigError(f"can.dbc: file not found: {p}")
+            paths.append(p)
+    if "map" in t.d:
+        mp = (base / t.str("map", None)).resolve()
+        if not mp.is_file():
+            raise ConfigError(f"can.map: file not found: {mp}")
+    elif paths is not None:
+        mp = paths[0].with_suffix(".map.toml")
+        if not mp.is_file():
+            raise ConfigError(f"can.map: missing, and no signal map beside {paths[0]} ({mp.name})")
+    else:
+        raise ConfigError("can.map: missing (required): the signal map of the bus, relative to the config")
+    try:
+        return SignalMap.from_toml(mp, dbc_paths=paths)
+    except SignalMapError as exc:
+        raise ConfigError(f"can.map: {exc}") from None
 
 
-def _check_dbc(paths: tuple[Path, ...], joints: tuple[str, ...], links: tuple[str, ...],
-               rate_hz: float) -> None:
-    from exo_rt.can.dbcload import DbcError, load_dbc
-
-    messages: dict[str, Any] = {}
-    for p in paths:
-        try:
-            db = load_dbc(p)
-        except DbcError as exc:
-            raise ConfigError(f"can.dbc: {exc}") from None
-        for m in db.messages:
-            messages.setdefault(m.name, m)
-    for name, sigs in required_messages(joints).items():
-        m = messages.get(name)
-        if m is None:
-            raise ConfigError(f"can.dbc: message {name!r} not found in {[str(p) for p in paths]}")
-        have = {s.name for s in m.signals}
-        missing = [s for s in sigs if s not in have]
-        if missing:
-            raise ConfigError(f"can.dbc: message {name} lacks signal(s) {missing}")
-    sig_names = {s.name for m in messages.values() for s in m.signals}
-    for link in links:
-        if f"Moment_{link}" not in sig_names:
-            raise ConfigError(f"can.dbc: no cuff signal Moment_{link} for link {link!r}")
-    for j in joints:
-        if not ({f"Angle_{j}"} & sig_names or f"Motion_{j}" in messages):
-            raise ConfigError(f"can.dbc: no user-motion signal for joint {j!r} (Angle_{j} or Motion_{j})")
+def _rate_problems(desc: Any, rate_hz: float) -> list[str]:
+    """SYNC and the commands go out every cycle: their DBC cycle times must be the loop's."""
     period_ms = 1000.0 / rate_hz
-    for name in ("SYNC", f"DriveCmd_{joints[0]}"):
-        ms = messages[name].cycle_time
+    refs = [desc.sync] + [desc.ref("command", j) for j in desc.joints]
+    out = []
+    for r in refs:
+        if r is None:
+            continue
+        ms = desc.cycle_ms(r.message)
         if ms and abs(ms - period_ms) > 1e-6:
-            raise ConfigError(f"loop.rate_hz: {rate_hz:g} Hz (period {period_ms:g} ms) does not match "
-                              f"the DBC cycle time of {name} ({ms} ms)")
+            out.append(f"loop.rate_hz: {rate_hz:g} Hz (period {period_ms:g} ms) does not match the cycle "
+                       f"time of {r.message.name} ({ms:g} ms, {desc.where})")
+            break
+    return out
 
 
-def _buses(tables: Any, dbc_paths: tuple[Path, ...], base: Path, rate_hz: float) -> list[BusEntry]:
+def _buses(tables: Any, desc: Any, rate_hz: float) -> list[BusEntry]:
+    import can.interfaces
+
+    from exo_rt.can.busload import DEFAULT_LIMIT, BusBudget
+
     if not isinstance(tables, list) or not tables:
         raise ConfigError("bus: expected one or more [[bus]] tables")
     out: list[BusEntry] = []
@@ -315,28 +356,28 @@ def _buses(tables: Any, dbc_paths: tuple[Path, ...], base: Path, rate_hz: float)
             bus = BusConfig.from_dict(t, where, extra_keys=DAEMON_BUS_KEYS)
         except BusConfigError as exc:
             raise ConfigError(str(exc)) from None
+        if bus.interface not in can.interfaces.VALID_INTERFACES:
+            raise ConfigError(f"{where}.interface: python-can does not know {bus.interface!r}; known: "
+                              f"{sorted(can.interfaces.VALID_INTERFACES)}")
         dbc_bus = t.get("dbc_bus")
-        if dbc_bus is not None and dbc_bus not in ("left", "right"):
-            raise ConfigError(f"{where}.dbc_bus: must be 'left' or 'right' (or absent: all), got {dbc_bus!r}")
-        if bus.interface not in ("udp_multicast", "virtual", "socketcan") and not bus.options:
-            pass  # other python-can interfaces are allowed by name
-        budget_table = {k: v for k, v in t.items() if k in BUS_KEYS or k in ("dbc_bus", "limit")}
-        budget_table["dbc"] = [str(p) for p in dbc_paths]
-        budget_table["rate_hz"] = rate_hz
-        try:
-            budget = parse_budget(budget_table, where, base)
-        except BusLoadError as exc:
-            raise ConfigError(str(exc)) from None
-        out.append(BusEntry(bus, dbc_bus, budget))
+        if dbc_bus is not None and (not isinstance(dbc_bus, str) or not dbc_bus):
+            raise ConfigError(f"{where}.dbc_bus: must be the name of a bus of the signal map, got {dbc_bus!r}")
+        limit = t.get("limit", DEFAULT_LIMIT)
+        if isinstance(limit, bool) or not isinstance(limit, (int, float)) or not 0 < limit <= 1.0:
+            raise ConfigError(f"{where}.limit: the bus-load budget is a fraction in (0, 1] (0.70 = 70 %), "
+                              f"got {limit!r}")
+        frames = desc.frames_on(dbc_bus, only_bus=dbc_bus is not None)
+        for f in frames:
+            if f.fd and not bus.fd:
+                raise ConfigError(f"{where}: frame {f.name} (0x{f.id:X}) is CAN FD, the bus is not fd = true")
+        out.append(BusEntry(bus, dbc_bus, BusBudget(bus, rate_hz, float(limit), frames)))
     names = [b.bus.name for b in out]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise ConfigError(f"bus: name(s) {dup} used more than once")
     carried = [b.dbc_bus for b in out]
     if None in carried and len(out) > 1:
-        raise ConfigError("bus: with several buses each needs dbc_bus ('left' or 'right')")
-    if None not in carried and set(carried) != {"left", "right"}:
-        raise ConfigError(f"bus: the buses carry {sorted(set(carried))}; both 'left' and 'right' are needed")
+        raise ConfigError("bus: with several buses each needs dbc_bus (the map's bus it carries)")
     return out
 
 
@@ -348,6 +389,7 @@ def _lifecycle(t: _T) -> LifecycleSettings:
         t.int("e2e_max_errors", 10, lo=1),
         t.bool("panel_required", True),
         t.num("joint_limit_margin_rad", 0.05, lo=0.0, hi=1.0),
+        t.int("feedback_timeout_cycles", 0, lo=0, hi=10000),
     )
 
 

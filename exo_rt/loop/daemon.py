@@ -62,10 +62,10 @@ StopRequest = Callable[[int, Measurement, Fault], bool]
 
 
 def build_robot(cfg: DaemonConfig) -> Any:
-    """The robot the config names (one place: the robot description loader replaces it)."""
-    from exo_rt.model import load_exo7
+    """The robot the config names (loaded once, by the config)."""
+    from exo_rt.loop.config import load_model
 
-    return load_exo7()
+    return cfg.robot if cfg.robot is not None else load_model(cfg.model)
 
 
 class _ControlMeasurement:
@@ -110,11 +110,11 @@ class Daemon:
         law = make_law(c.law, self.robot, self.dt, impedance=dict(c.impedance) or None,
                        adaptation=dict(c.adaptation) or None, p=c.p, check_inputs=False)
         self.pipeline = ControlPipeline(self.robot, law, cfg.estimation, cfg.limits, cfg.user_motion)
-        self.gate = SetpointGate(self.robot, cfg.limits, self.hw.command_range(),
+        self.gate = SetpointGate(self.robot, cfg.limits, cfg.bus.command_range(),
                                  cfg.lifecycle.joint_limit_margin_rad)
         self.safe = SafeOutput(self.robot, cfg.safe_state)
         self.lifecycle = Lifecycle(self.safe.cycles)
-        self.monitor = FaultMonitor(cfg.lifecycle, 0, self.hw.measurement_ranges(),
+        self.monitor = FaultMonitor(cfg.lifecycle, 0, cfg.bus.measurement_ranges(),
                                     self.gate.joint_limit_violated,
                                     max(3, round(DRIVE_RESET_HOLD_S * cfg.loop.rate_hz)))
         self.clock = CycleClock(cfg.loop.period_ns)

@@ -10,6 +10,7 @@ monitor turns counts into the cycle's fault, first match wins:
     -- not checked while WAITING, CONFIGURING or STOPPED --
     panel silent (when ``panel_required``)               ESTOP (the panel's heartbeat is the e-stop loop)
     any node silent > heartbeat_timeout × its budget     BUS_TIMEOUT
+    a frame without E2E older than feedback_timeout × its period   BUS_TIMEOUT (stale feedback)
     a node's rejected frames in the last e2e_window_cycles > e2e_max_errors   E2E
     a drive reports a fault (not while a reset is held)  DRIVE_FAULT
     a measurement non-finite or outside its signal range SENSOR_FAULT
@@ -94,6 +95,8 @@ class FaultMonitor:
             silent = self.silent_nodes(health)
         if silent:
             return Fault.BUS_TIMEOUT
+        if health.unprotected_age.size and self._stale(health):
+            return Fault.BUS_TIMEOUT  # a frame without E2E stopped coming (its node may still talk)
         if self.e2e_errors_in_window() > s.e2e_max_errors:
             return Fault.E2E
         if self.resetting == 0 and meas.drive_faulted.any():
@@ -121,6 +124,9 @@ class FaultMonitor:
         if h.panel < 0:
             return True
         return bool(h.node_age[h.panel] > self.s.heartbeat_timeout_cycles * h.node_budget[h.panel])
+
+    def _stale(self, h: HardwareHealth) -> bool:
+        return bool(np.any(h.unprotected_age > self.s.stale_after * h.unprotected_budget))
 
     def _implausible(self, meas: Measurement) -> bool:
         b = self._buf

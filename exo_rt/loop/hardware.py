@@ -12,7 +12,6 @@ The daemon sees its hardware through the small ``Hardware`` protocol::
                                      cycle's E2E errors; bus-off, error frames): no decisions
     bus_counts(...)                  per bus: cumulative frames rx/tx, E2E errors, error frames,
                                      wire seconds (for the measured load)
-    command_range(), measurement_ranges()   what the bus can carry (for the gate and the monitor)
     report() -> dict                 receive accounting for --stats-json (off the loop)
 
 ``CanHardware`` is the CAN implementation: ``CanPort``s, compiled codecs, E2E protectors (send)
@@ -29,27 +28,23 @@ import enum
 import select
 import time
 from dataclasses import dataclass, field
-from typing import Any, Protocol, Sequence
+from typing import Any, Protocol
 
 import can
 import numpy as np
 
 from exo_rt.can.bus import CanPort, open_bus
 from exo_rt.can.codec import Codec, DecodeStatus, Policy
-from exo_rt.can.dbcload import load_dbc
-from exo_rt.can.e2e import E2EChecker, E2EProfile, E2EProtector, E2EStatus, budgets_from_cycle_times
+from exo_rt.can.e2e import E2EChecker, E2EProfile, E2EStatus
 from exo_rt.can.recording import CanRecorder
-from exo_rt.loop.config import BusEntry, DaemonConfig
+from exo_rt.loop.busdesc import BusDescription
+from exo_rt.loop.config import DaemonConfig
+from exo_rt.loop.drives import ExoRtDrives, OdriveDrives, TxFrame, wire_seconds
 
 __all__ = ["CanHardware", "Command", "DriveMode", "Hardware", "HardwareHealth", "Measurement",
            "PANEL_BUTTONS"]
 
-STATUS_FAULT = 4
-PANEL_NODE = 1
-PANEL_BUTTONS = ("Enable", "Disable", "Reset", "EStop")
-
-# target array codes for the rx map
-_Q, _V, _OUT, _STATUS, _DFAULT, _F, _Q0, _V0, _A0, _PANEL = range(10)
+PANEL_BUTTONS = ("Enable", "Disable", "Reset", "EStop")  # Measurement.panel, in this order
 
 
 class DriveMode(enum.IntEnum):
@@ -127,11 +122,15 @@ class HardwareHealth:
     jumps over skipped deadlines) asked nothing of the nodes meanwhile."""
 
     node_ids: tuple[int, ...]
-    node_budget: np.ndarray  # cycles between a node's frames (its fastest message, >= 1)
+    node_budget: np.ndarray  # cycles between a node's frames (its slowest message, >= 1)
     node_age: np.ndarray  # executed cycles since the node's last usable frame (huge: never heard)
     e2e_errors: np.ndarray  # this cycle's rejected frames per node (CRC, length, repeated, stale)
     e2e_total: np.ndarray  # the same, cumulative
     panel: int = -1  # index of the operator panel in node_ids, -1 if the bus has none
+    # frames without E2E (no counter to tell a repeat): judged by their own age
+    unprotected: tuple[str, ...] = ()
+    unprotected_age: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    unprotected_budget: np.ndarray = field(default_factory=lambda: np.ones(0, dtype=np.int64))
     bus_off: bool = False
     error_frames: int = 0
     send_failed: int = 0
@@ -142,6 +141,11 @@ class HardwareHealth:
 
     def silent_ids(self, timeout_cycles: int) -> list[int]:
         return [self.node_ids[i] for i in np.flatnonzero(self.silent(timeout_cycles))]
+
+    def stale(self, timeout_cycles: int) -> list[str]:
+        """Frames without E2E whose last one is older than ``timeout_cycles`` × their budget."""
+        late = self.unprotected_age > timeout_cycles * self.unprotected_budget
+        return [self.unprotected[i] for i in np.flatnonzero(late)]
 
 
 class Hardware(Protocol):
@@ -158,10 +162,6 @@ class Hardware(Protocol):
 
     def write(self, cmd: Command) -> int: ...
 
-    def command_range(self) -> Sequence[float]: ...
-
-    def measurement_ranges(self) -> tuple[np.ndarray, np.ndarray]: ...
-
     def bus_counts(self, rx: np.ndarray, tx: np.ndarray, e2e: np.ndarray, error_frames: np.ndarray,
                    wire_s: np.ndarray) -> None: ...
 
@@ -169,63 +169,32 @@ class Hardware(Protocol):
 
 
 class _Rx:
-    """One received message: codec, value buffer, (signal index, target code, target index)."""
+    """One received frame: codec, value buffer, targets (signal index, array code, index) and the
+    scaled ones (+ scale, offset), its node, its per-cycle slot (-1: slower than the cycle)."""
 
-    __slots__ = ("codec", "vals", "targets", "node_idx", "every_cycle", "slot", "is_panel", "wire")
+    __slots__ = ("codec", "vals", "targets", "scaled", "node_idx", "slot", "wire", "e2e", "age_idx")
 
-    def __init__(self, codec: Codec, targets: list[tuple[int, int, int]], node_idx: int,
-                 every_cycle: bool, slot: int, is_panel: bool) -> None:
+    def __init__(self, codec: Codec, targets: list[tuple[int, int, int]],
+                 scaled: list[tuple[int, int, int, float, float]], node_idx: int, slot: int,
+                 e2e: bool, age_idx: int) -> None:
         self.codec = codec
-        self.wire: tuple[float, ...] = ()  # worst-case seconds on the wire, per port
         self.vals: list[float] = [0.0] * len(codec.names)
         self.targets = tuple(targets)
+        self.scaled = tuple(scaled)
         self.node_idx = node_idx
-        self.every_cycle = every_cycle
         self.slot = slot
-        self.is_panel = is_panel
-
-
-class _Tx:
-    """One sent message: codec, protector, prebuilt python-can Message, value list."""
-
-    __slots__ = ("codec", "prot", "msg", "vals", "port", "pi", "wire", "acc")
-
-    def __init__(self, codec: Codec, port: CanPort, pi: int, acc: list[float]) -> None:
-        self.codec = codec
-        self.pi, self.acc = pi, acc  # the port's index, the per-port wire-time accumulator
-        self.wire = _wire_s(codec, port.config)
-        self.prot = E2EProtector(E2EProfile.from_codec(codec))
-        self.msg = can.Message(arbitration_id=codec.frame_id, is_extended_id=codec.is_extended,
-                               data=bytearray(codec.length), is_fd=codec.is_fd,
-                               bitrate_switch=codec.is_fd)
-        self.vals: list[float] = [0.0] * len(codec.names)
-        self.port = port
-
-    def send(self) -> bool:
-        payload = self.prot.protect(self.codec.encode_seq(self.vals))
-        self.msg.data = payload
-        self.msg.timestamp = time.time()
-        if self.port.send(self.msg):
-            self.acc[self.pi] += self.wire
-            return True
-        return False
-
-
-def _wire_s(codec: Codec, bus: Any) -> float:
-    """Worst-case seconds one frame of ``codec`` takes on ``bus`` (exo_rt.can.busload)."""
-    from exo_rt.can.busload import FrameSpec, frame_bits_and_time
-
-    fd = bool(codec.is_fd) and bus.fd
-    spec = FrameSpec(codec.name, codec.frame_id, codec.length, codec.is_extended, fd,
-                     fd and bus.data_bitrate is not None, 0.0)
-    return frame_bits_and_time(spec, bus.bitrate, bus.data_bitrate)[1]
+        self.e2e = e2e
+        self.age_idx = age_idx  # index into the unprotected-frame ages, -1 if E2E protected
+        self.wire: tuple[float, ...] = ()  # worst-case seconds on the wire, per port
 
 
 class CanHardware:
-    """``Hardware`` on CAN (module docstring). ``open()`` opens the buses; nothing is sent before."""
+    """``Hardware`` on CAN (module docstring), built from the config's bus description
+    (``exo_rt.loop.busdesc``). ``open()`` opens the buses; nothing is sent before it."""
 
     def __init__(self, cfg: DaemonConfig, robot: Any, allow_multicast_outside_netns: bool = False) -> None:
         self.cfg = cfg
+        self.desc: BusDescription = cfg.bus
         self.joints: tuple[str, ...] = tuple(robot.joint_names)
         self.links: tuple[str, ...] = tuple(robot.link_names)
         self.n, self.m = len(self.joints), len(self.links)
@@ -234,50 +203,16 @@ class CanHardware:
         self._allow = allow_multicast_outside_netns
         self.ports: list[CanPort] = []
         self.recorders: list[CanRecorder] = []
-        self._messages: dict[str, Any] = {}
-        for p in cfg.dbc_paths:
-            for msg in load_dbc(p).messages:
-                self._messages.setdefault(msg.name, msg)
         self.period_ms = 1000.0 / cfg.loop.rate_hz
         self._wire: list[float] = []
         self._port_e2e: list[int] = []
         self.health = HardwareHealth((), np.ones(0, dtype=np.int64), np.zeros(0, dtype=np.int64),
                                      np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
 
-    # ---- what the description says (no bus needed) ---------------------------------------
-    def command_range(self) -> list[float]:
-        """Per joint: the largest |setpoint| the command signal can carry."""
-        out = []
-        for j in self.joints:
-            sig = next(s for s in self._messages[f"DriveCmd_{j}"].signals if s.name == "Setpoint")
-            out.append(min(abs(sig.minimum), abs(sig.maximum)))
-        return out
-
-    def measurement_ranges(self) -> tuple[np.ndarray, np.ndarray]:
-        """Plausible range of [q, v, f, q0, v0, a0] from the signals' [min|max] (±inf: none)."""
-        lo = np.full(5 * self.n + self.m, -np.inf)
-        hi = np.full_like(lo, np.inf)
-        msgs = self._messages
-        n = self.n
-        for i, j in enumerate(self.joints):
-            for name, off in (("Position", 0), ("Velocity", n)):
-                s = next(s for s in msgs[f"DriveFb_{j}"].signals if s.name == name)
-                lo[off + i], hi[off + i] = s.minimum, s.maximum
-        for s in (s for msg in msgs.values() for s in msg.signals):
-            for k, link in enumerate(self.links):
-                if s.name == f"Moment_{link}" and s.minimum is not None:
-                    lo[2 * n + k], hi[2 * n + k] = s.minimum, s.maximum
-        return lo, hi
-
     # ---- set-up ---------------------------------------------------------------------------
-    def _bus_of(self, msg: Any) -> str:
-        attr = (msg.dbc.attributes if msg.dbc else {}).get("Bus")
-        return attr.value if attr is not None else "both"
-
-    def _port_index(self, bus_attr: str) -> list[int]:
-        entries: Sequence[BusEntry] = self.cfg.buses
-        return [i for i, e in enumerate(entries)
-                if e.dbc_bus is None or bus_attr in ("both", "", e.dbc_bus)]
+    def _ports_for(self, bus: str | None) -> list[int]:
+        """The ports that carry frames of ``bus`` (None: every port)."""
+        return [i for i, e in enumerate(self.cfg.buses) if bus is None or e.dbc_bus in (None, bus)]
 
     def open(self) -> None:
         """Open every bus (and recorder); builds the rx/tx tables."""
@@ -296,33 +231,41 @@ class CanHardware:
             raise
 
     def _build(self) -> None:
-        msgs = self._messages
-        jidx = {j: i for i, j in enumerate(self.joints)}
-        lidx = {l: i for i, l in enumerate(self.links)}
+        desc = self.desc
         self._rx: dict[int, _Rx] = {}
         node_ids: list[int] = []
-        profiles, cycle_ms = [], {}
+        profiles, budgets = [], {}
+        unprotected: list[str] = []
+        unprotected_budget: list[int] = []
         slots = 0
-        for name, msg in msgs.items():
-            if name.startswith(("DriveCmd_", "SYNC", "CtrlState", "DriveDiag_")):
-                continue
-            codec = Codec(msg)
-            targets: list[tuple[int, int, int]] = []
-            for si, sn in enumerate(codec.names):
-                t = self._target(name, sn, jidx, lidx)
-                if t is not None:
-                    targets.append((si, *t))
-            if not targets:
-                continue
-            node = msg.frame_id >> 5
-            if node not in node_ids:
-                node_ids.append(node)
-            every = bool(msg.cycle_time) and msg.cycle_time <= self.period_ms + 1e-9
-            self._rx[msg.frame_id] = _Rx(codec, targets, node_ids.index(node), every,
-                                         slots if every else -1, name == "Panel")
+        panel_node = -1
+        for fid, m in desc.rx_messages().items():
+            codec = Codec(m.layout)
+            targets, scaled = [], []
+            for t in m.targets:
+                si = codec.index[t.signal]
+                if t.identity:
+                    targets.append((si, t.code, t.index))
+                else:
+                    scaled.append((si, t.code, t.index, t.scale, t.offset))
+            if m.node not in node_ids:
+                node_ids.append(m.node)
+            if m.is_panel:
+                panel_node = m.node
+            cyc = m.cycle_ms or self.period_ms
+            budget = max(1, round(cyc / self.period_ms))
+            budgets[fid] = budget
+            every = m.cycle_ms is not None and m.cycle_ms <= self.period_ms + 1e-9
+            age_idx = -1
+            if m.e2e:
+                profiles.append(E2EProfile.from_codec(codec, frame_id=fid))
+            else:
+                age_idx = len(unprotected)
+                unprotected.append(m.name if fid == m.layout.frame_id else f"{m.name}@0x{fid:X}")
+                unprotected_budget.append(budget)
+            self._rx[fid] = _Rx(codec, targets, scaled, node_ids.index(m.node), slots if every else -1,
+                                m.e2e, age_idx)
             slots += 1 if every else 0
-            profiles.append(E2EProfile.from_codec(codec))
-            cycle_ms[msg.frame_id] = msg.cycle_time or self.period_ms
         self.node_ids = node_ids
         self.n_expected = slots
         self._seen = np.full(max(slots, 1), -1, dtype=np.int64)
@@ -338,66 +281,61 @@ class CanHardware:
             if rx.slot >= 0:
                 self.slot_names[rx.slot] = rx.codec.name
         self.late_frames = 0
-        budgets = budgets_from_cycle_times(cycle_ms, self.period_ms)
-        self.checker = E2EChecker(profiles, budgets)
+        self.checker = E2EChecker(profiles, budgets, node_of=desc.smap.node_of)
         nn = len(node_ids)
         node_budget = np.ones(nn, dtype=np.int64)
         for fid, rx in self._rx.items():
             node_budget[rx.node_idx] = max(node_budget[rx.node_idx], budgets[fid])
         self.n_reads = 0
         self._node_last = np.full(nn, -(10**9), dtype=np.int64)
+        self._msg_last = np.full(len(unprotected), -(10**9), dtype=np.int64)
         self.health = HardwareHealth(
             tuple(node_ids), node_budget, np.zeros(nn, dtype=np.int64), np.zeros(nn, dtype=np.int64),
-            np.zeros(nn, dtype=np.int64),
-            panel=node_ids.index(PANEL_NODE) if PANEL_NODE in node_ids else -1)
+            np.zeros(nn, dtype=np.int64), panel=node_ids.index(panel_node) if panel_node in node_ids else -1,
+            unprotected=tuple(unprotected), unprotected_age=np.zeros(len(unprotected), dtype=np.int64),
+            unprotected_budget=np.array(unprotected_budget, dtype=np.int64))
         self._panel_prev = np.zeros(4)
+        self._fault_code = np.array(desc.fault_codes(), dtype=np.int64)
+        self._fault_nonzero = self._fault_code < 0
+        self._any_fault_nonzero = bool(self._fault_nonzero.any())
         # tx
         self._wire = [0.0] * len(self.ports)
         self._port_e2e = [0] * len(self.ports)
         for rx in self._rx.values():
-            rx.wire = tuple(_wire_s(rx.codec, p.config) for p in self.ports)
+            rx.wire = tuple(wire_seconds(rx.codec, p.config) for p in self.ports)
         acc = self._wire
-        self._sync = [_Tx(Codec(msgs["SYNC"]), self.ports[i], i, acc) for i in self._port_index("both")]
-        self._state_tx = [_Tx(Codec(msgs["CtrlState"]), self.ports[i], i, acc)
-                          for i in self._port_index("both")]
-        self.state_every = max(1, round((msgs["CtrlState"].cycle_time or 10) / self.period_ms))
-        self._cmd: list[_Tx] = []
-        for j in self.joints:
-            m = msgs[f"DriveCmd_{j}"]
-            codec = Codec(m, default_policy=Policy.REFUSE)
-            pi = self._port_index(self._bus_of(m))[0]
-            self._cmd.append(_Tx(codec, self.ports[pi], pi, acc))
-        c0 = self._cmd[0].codec
-        self._i_mode, self._i_en, self._i_sp = (c0.index["Mode"], c0.index["Enable"], c0.index["Setpoint"])
-        sc = self._sync[0].codec if self._sync else None
-        self._i_cycle = sc.index["Cycle"] if sc else 0
-        s = self._state_tx[0].codec
-        self._i_state, self._i_sfault, self._i_jen = s.index["State"], s.index["Fault"], s.index["JointsEnabled"]
+        self._out: list[list[TxFrame]] = [[] for _ in self.ports]
+
+        def frames(ref: Any, policy: Policy | None = None) -> list[TxFrame]:
+            codec = Codec(ref.message, default_policy=policy) if policy is not None else Codec(ref.message)
+            return [TxFrame(codec, self.ports[i], i, acc, desc.e2e(ref), ref.frame_id)
+                    for i in self._ports_for(desc.smap.bus_of(ref))]
+
+        sync = desc.sync
+        self._sync = frames(sync) if sync is not None else []
+        self._i_cycle = self._sync[0].codec.index[sync.signal] if self._sync else 0
+        ctrl = desc.ctrl()
+        self._state_tx = frames(ctrl["ctrl_state"]) if ctrl else []
+        self.state_every = desc.state_every()
+        if self._state_tx:
+            c = self._state_tx[0].codec
+            self._i_state, self._i_sfault, self._i_jen = (c.index[ctrl[r].signal] for r in
+                                                          ("ctrl_state", "ctrl_fault", "ctrl_enabled"))
+        exo, odrive = [], []
+        for i, (j, prof) in enumerate(zip(self.joints, desc.profiles)):
+            (exo if prof == "exo_rt" else odrive).append((i, desc.drive_refs(j)))
+        self._exo = ExoRtDrives([i for i, _ in exo],
+                                [frames(r["command"], Policy.REFUSE)[0] for _, r in exo], [r for _, r in exo])
+        self._odrive = (OdriveDrives([i for i, _ in odrive],
+                                     [frames(r["command"], Policy.REFUSE)[0] for _, r in odrive],
+                                     [frames(r["drive_request"])[0] for _, r in odrive],
+                                     [frames(r["drive_reset"])[0] for _, r in odrive],
+                                     [r for _, r in odrive], self.cfg.loop.rate_hz) if odrive else None)
         self._all_enabled = (1 << self.n) - 1
         self._fds = self._filenos()
         # Like a CAN controller's acceptance filter: on udp_multicast every process would
         # otherwise receive (and pay Python time for) its own SYNC/commands too.
         self.filtered = [p.accept_only(self._rx) for p in self.ports]
-
-    def _target(self, msg: str, sig: str, jidx: dict[str, int], lidx: dict[str, int]) -> tuple[int, int] | None:
-        if msg.startswith("DriveFb_"):
-            j = jidx.get(msg[8:])
-            code = {"Position": _Q, "Velocity": _V, "Output": _OUT, "Status": _STATUS, "Fault": _DFAULT}.get(sig)
-            return None if j is None or code is None else (code, j)
-        if sig.startswith("Moment_"):
-            i = lidx.get(sig[7:])
-            return None if i is None else (_F, i)
-        if msg == "Panel":
-            k = PANEL_BUTTONS.index(sig) if sig in PANEL_BUTTONS else -1
-            return None if k < 0 else (_PANEL, k)
-        for prefix, code in (("Angle", _Q0), ("Rate", _V0), ("Accel", _A0)):
-            if sig == prefix and msg.startswith("Motion_"):
-                j = jidx.get(msg[7:])
-                return None if j is None else (code, j)
-            if sig.startswith(prefix + "_"):
-                j = jidx.get(sig[len(prefix) + 1:])
-                return None if j is None else (code, j)
-        return None
 
     def _filenos(self) -> list[int] | None:
         fds = []
@@ -434,7 +372,8 @@ class CanHardware:
         ok = True
         for tx in self._sync:
             tx.vals[self._i_cycle] = k & 0xFFFF
-            tx.prot.counter = k & tx.prot.profile.counter.mask  # the cycle is SYNC's counter
+            if tx.prot is not None:
+                tx.prot.counter = k & tx.prot.profile.counter.mask  # the cycle is SYNC's counter
             ok = tx.send() and ok
         self.n_reads += 1
         self.health.e2e_errors.fill(0)  # this cycle's count starts with the late frames
@@ -483,10 +422,15 @@ class CanHardware:
         self.frames_hist[min(got, len(self.frames_hist) - 1)] += 1
         if not ms.complete:
             self.slot_missing += self._seen != k
-        np.equal(ms.drive_status, STATUS_FAULT, out=ms.drive_faulted)
+        np.equal(ms.drive_status, self._fault_code, out=ms.drive_faulted)
+        if self._any_fault_nonzero:  # profiles whose fault is a non-zero error word (ODrive)
+            ms.drive_faulted |= self._fault_nonzero & (ms.drive_fault != 0)
         self._panel_edges()
         self._bus_events()
-        np.subtract(self.n_reads, self._node_last, out=self.health.node_age)
+        h = self.health
+        np.subtract(self.n_reads, self._node_last, out=h.node_age)
+        if self._msg_last.size:
+            np.subtract(self.n_reads, self._msg_last, out=h.unprotected_age)
         return ms
 
     def mark_nodes_alive(self) -> None:
@@ -503,16 +447,19 @@ class CanHardware:
             return -1
         self._wire[pi] += rx.wire[pi]
         data = msg.data
-        st = self.checker.check(fid, data, k)
-        if not st.usable:
-            if st is not E2EStatus.UNKNOWN_ID:
-                self._count_e2e_error(rx.node_idx, pi)
-            return -1
+        if rx.e2e:
+            st = self.checker.check(fid, data, k)
+            if not st.usable:
+                if st is not E2EStatus.UNKNOWN_ID:
+                    self._count_e2e_error(rx.node_idx, pi)
+                return -1
         if rx.codec.decode_into(data, rx.vals) != DecodeStatus.OK:  # may be a plain int
             self._count_e2e_error(rx.node_idx, pi)
             return -1
         self._store(rx)
         self._node_last[rx.node_idx] = self.n_reads
+        if rx.age_idx >= 0:
+            self._msg_last[rx.age_idx] = self.n_reads
         if late:
             if rx.slot >= 0:
                 self.slot_late[rx.slot] += 1
@@ -535,6 +482,8 @@ class CanHardware:
                   ms.panel)
         for si, code, idx in rx.targets:
             arrays[code][idx] = vals[si]
+        for si, code, idx, scale, offset in rx.scaled:
+            arrays[code][idx] = vals[si] * scale + offset
 
     def _panel_edges(self) -> None:
         ms = self.meas
@@ -556,29 +505,36 @@ class CanHardware:
 
     # ---- per cycle: write ------------------------------------------------------------------------
     def write(self, cmd: Command) -> int:
-        """One DriveCmd per joint, then CtrlState when due (every ``state_every`` cycles);
-        returns how many sends failed. ``cmd.u`` is already gated."""
-        failed = 0
-        reset = cmd.reset
-        en = 1.0 if (cmd.enable or reset) else 0.0
-        md = float(DriveMode.OFF if reset else cmd.mode)
-        u = cmd.u
-        for i, tx in enumerate(self._cmd):
-            v = tx.vals
-            v[self._i_mode] = md
-            v[self._i_en] = en
-            v[self._i_sp] = float(u[i]) if cmd.enable else 0.0
-            if not tx.send():
-                failed += 1
-        if cmd.cycle % self.state_every == 0:
+        """Every frame of the cycle: the drives' commands (their profiles), then the controller's
+        state frame when due (every ``state_every`` cycles), flushed one port at a time; returns
+        how many sends failed. ``cmd.u`` is already gated."""
+        out = self._out
+        for frames in out:
+            frames.clear()
+        self._exo.encode(cmd.u, int(cmd.mode), cmd.enable, cmd.reset, out)
+        if self._odrive is not None:
+            self._odrive.encode(cmd.u, cmd.enable, cmd.reset, self.meas.drive_status, out)
+        if self._state_tx and cmd.cycle % self.state_every == 0:
             mask = float(self._all_enabled if cmd.enable else 0)
             for tx in self._state_tx:
                 v = tx.vals
                 v[self._i_state] = float(min(cmd.state, 5))
                 v[self._i_sfault] = float(cmd.fault)
                 v[self._i_jen] = mask
-                if not tx.send():
-                    failed += 1
+                out[tx.pi].append(tx)
+        failed = 0
+        for pi, frames in enumerate(out):
+            if frames:
+                failed += self._flush(pi, frames)
+        return failed
+
+    def _flush(self, pi: int, frames: list[TxFrame]) -> int:
+        """Send one port's frames of the cycle, in order; the failed count. (The place for a
+        transport that sends a cycle's frames in one call.)"""
+        failed = 0
+        for tx in frames:
+            if not tx.send():
+                failed += 1
         return failed
 
     # ---- reporting (off the loop) -------------------------------------------------------------
