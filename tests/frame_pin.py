@@ -54,7 +54,8 @@ def _config(root: Path, layout: str) -> Any:
 class Nodes:
     """The scripted nodes: answer SYNC k with cycle k's feedback, press the panel's buttons."""
 
-    def __init__(self, cfg: Any, db_messages: dict[str, Any], joints: tuple[str, ...]) -> None:
+    def __init__(self, cfg: Any, db_messages: dict[str, Any], joints: tuple[str, ...],
+                 presses: dict[int, str] | None = None) -> None:
         from exo_rt.can.codec import Codec, Policy
         from exo_rt.can.e2e import E2EProfile, E2EProtector
 
@@ -75,6 +76,7 @@ class Nodes:
         self.enabled = {j: False for j in joints}
         self.lines: list[str] = []
         self.buttons = {"Enable": 0.0, "Disable": 0.0, "Reset": 0.0, "EStop": 0.0}
+        self.presses = PRESSES if presses is None else presses
         self._press_left = 0
 
     def _bus_for(self, m: Any) -> list[str]:
@@ -123,7 +125,7 @@ class Nodes:
 
     def answer(self, k: int) -> None:
         """Cycle k's feedback (panel included), after the daemon's SYNC k."""
-        press = PRESSES.get(k)
+        press = self.presses.get(k)
         if press == "EStop":
             self.buttons["EStop"] = 1.0
         elif press == "EStop-release":

@@ -30,7 +30,7 @@ PLANT_TOML = bench_plant_toml(watchdog_ms=1000.0, decimation=10)
 
 def daemon_config(tmp: Path, kd: float = 100.0) -> Path:
     text = (ROOT / "exo_rt" / "data" / "configs" / "exo7-bench-fd.toml").read_text()
-    text = text.replace('dbc = ["../dbc/exo7_fd.dbc"]', f'dbc = ["{ROOT / "exo_rt" / "data" / "dbc" / "exo7_fd.dbc"}"]')
+    text = text.replace('map = "../dbc/exo7_fd.map.toml"', f'map = "{ROOT / "exo_rt" / "data" / "dbc" / "exo7_fd.map.toml"}"')
     # `ctl heartbeat` is the panel here; `ctl enable` interleaves its frames (E2E repeats on the panel
     # node), so a lapse of the software heartbeat on the loaded 2 cores must not e-stop the run
     text = text.replace("panel_required = true", "panel_required = false")

@@ -19,8 +19,9 @@ DBC without code changes (format: docs/daemon.md, "Signal map")::
     cycle_ms = 100                            # when the DBC has no GenMsgCycleTime
     bus = "left"
 
-An entry names a ``message`` (``{joint}``/``{link}``/``{node_id}`` are substituted) or an ``id``
-template (an expression of ``node_id``, integer literals, ``<< >> | & + -``). ``scale`` and
+An entry names a ``message`` (``{joint}``/``{link}``/``{node_id}`` are substituted), an ``id``
+template (an expression of ``node_id``, integer literals, ``<< >> | & + -``), or both: the
+message's layout under the templated id (a vendor DBC whose ids collide with another file's). ``scale`` and
 ``offset`` convert the DBC's physical value to SI: ``si = dbc * scale + offset`` (ODrive turns to
 rad: scale = 2 pi). If the DBC has no message with the templated id but has one with the same
 command bits for node 0 (``id & 0x1F``, ODrive-style DBCs list only some axes), that layout is
@@ -135,12 +136,33 @@ class MessageFacts:
     bus: str | None = None
 
 
-def load_databases(paths: list[Path], where: str) -> tuple[Database, dict[str, Path]]:
-    """One Database holding the messages of every file (a name in two files is an error), and
-    each message's file."""
+class Databases:
+    """The messages of several DBC files, looked up like one cantools Database: by name (a name in
+    two files is an error) or by frame id (the first file that has it: a vendor DBC listing every
+    axis may reuse another file's ids, and a map entry then names its layout by ``message``)."""
+
+    def __init__(self, dbs: list[Database]) -> None:
+        self.dbs = dbs
+        self.messages: list[Message] = [m for db in dbs for m in db.messages]
+        self._by_name = {m.name: m for m in self.messages}
+
+    def get_message_by_name(self, name: str) -> Message:
+        return self._by_name[name]
+
+    def get_message_by_frame_id(self, frame_id: int) -> Message:
+        for db in self.dbs:
+            try:
+                return db.get_message_by_frame_id(frame_id)
+            except KeyError:
+                continue
+        raise KeyError(frame_id)
+
+
+def load_databases(paths: list[Path], where: str) -> tuple[Databases, dict[str, Path]]:
+    """The messages of every file (``Databases``) and each message's file."""
     from exo_rt.can.dbcload import DbcError
 
-    messages: list[Message] = []
+    dbs: list[Database] = []
     origin: dict[str, Path] = {}
     for p in paths:
         try:
@@ -151,10 +173,8 @@ def load_databases(paths: list[Path], where: str) -> tuple[Database, dict[str, P
             if m.name in origin:
                 raise SignalMapError(f"{where}: message {m.name!r} is in both {origin[m.name]} and {p}")
             origin[m.name] = p
-            messages.append(m)
-    merged = Database(messages=messages, strict=False)
-    merged.refresh()
-    return merged, origin
+        dbs.append(db)
+    return Databases(dbs), origin
 
 
 @dataclass
@@ -372,9 +392,11 @@ def _entry(db: Database, where: str, role: str, owner: str, entry: Any, node_id:
     unknown = set(entry) - _ENTRY_KEYS
     if unknown:
         raise SignalMapError(f"{where}: unknown key(s) {sorted(unknown)}")
-    if ("message" in entry) == ("id" in entry):
-        raise SignalMapError(f"{where}: give exactly one of 'message' or 'id'")
+    if "message" not in entry and "id" not in entry:
+        raise SignalMapError(f"{where}: give 'message' (the DBC layout), 'id' (the frame id), or both")
     subst = {"joint": owner, "link": owner, "node_id": node_id}
+    if "id" in entry and node_id is None:
+        raise SignalMapError(f"{where}: an id template needs node_id")
     if "message" in entry:
         name = str(entry["message"]).format(**subst)
         try:
@@ -382,9 +404,9 @@ def _entry(db: Database, where: str, role: str, owner: str, entry: Any, node_id:
         except KeyError:
             raise SignalMapError(f"{where}: message {name!r} not in the DBC files of the map") from None
         frame_id = msg.frame_id
+        if "id" in entry:  # the layout of that message under this node's id
+            frame_id = eval_id_template(str(entry["id"]), node_id, where)
     else:
-        if node_id is None:
-            raise SignalMapError(f"{where}: an id template needs node_id")
         frame_id = eval_id_template(str(entry["id"]), node_id, where)
         msg = _layout_for(db, frame_id, where)
     signal = entry.get("signal")

@@ -226,10 +226,12 @@ class BusDescription:
                 add(r.frame_id, r.message, 1000.0 / ms)
         # frames no role reads but the map lists under [messages] (the drives' diagnostics): on
         # the wire all the same
+        # (a message that roles use as the layout of other ids is not itself on the bus)
+        layouts = {r.message.name for r in self.smap.refs.values() if r.frame_id != r.message.frame_id}
         for name in self.smap.messages:
             msg = self.smap.db.get_message_by_name(name)
             ms = self.cycle_ms(msg)
-            if ms is not None and on_bus(self.smap.message_bus(msg)):
+            if ms is not None and name not in layouts and on_bus(self.smap.message_bus(msg)):
                 add(msg.frame_id, msg, 1000.0 / ms)
         return list(seen.values())
 

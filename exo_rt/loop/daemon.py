@@ -68,6 +68,16 @@ def build_robot(cfg: DaemonConfig) -> Any:
     return cfg.robot if cfg.robot is not None else load_model(cfg.model)
 
 
+def reset_hold_cycles(cfg: DaemonConfig) -> int:
+    """How long a drive reset is held at most: DRIVE_RESET_HOLD_S, and at least two periods of
+    the slowest drive status frame (an ODrive Heartbeat comes every 100 ms: the cleared error
+    shows only with the next one)."""
+    period_ms = 1000.0 / cfg.loop.rate_hz
+    status_ms = [cfg.bus.cycle_ms(r.message) or period_ms
+                 for j in cfg.bus.joints if (r := cfg.bus.ref("drive_status", j)) is not None]
+    return max(3, round(DRIVE_RESET_HOLD_S * cfg.loop.rate_hz), *(round(2 * ms / period_ms) for ms in status_ms))
+
+
 class _ControlMeasurement:
     """What the ControlPipeline reads (``MeasurementLike``), filled from the hardware's arrays."""
 
@@ -115,8 +125,7 @@ class Daemon:
         self.safe = SafeOutput(self.robot, cfg.safe_state)
         self.lifecycle = Lifecycle(self.safe.cycles)
         self.monitor = FaultMonitor(cfg.lifecycle, 0, cfg.bus.measurement_ranges(),
-                                    self.gate.joint_limit_violated,
-                                    max(3, round(DRIVE_RESET_HOLD_S * cfg.loop.rate_hz)))
+                                    self.gate.joint_limit_violated, reset_hold_cycles(cfg))
         self.clock = CycleClock(cfg.loop.period_ns)
         self.stats = DaemonStats(cfg.loop.stats_window, cfg.loop.period_ns,
                                  tuple(e.bus.name for e in cfg.buses), self.robot.n_load_params, self.n)

@@ -148,7 +148,7 @@ def _sync_cycles(frames: Iterator[can.Message], sync_id: int, sync_codec: Codec,
             cur.tx.append(msg)
         elif cur is None:
             if msg.is_rx is not False:
-                after_tx.append(msg)  # read before the first SYNC: taken in by write_sync(0)
+                after_tx.append(msg)  # read before the first SYNC: taken in by start_cycle(0)
         elif msg.is_rx is False:
             cur.rx.extend(after_tx)  # read between two sent frames of the same cycle
             after_tx = []
