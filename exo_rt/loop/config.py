@@ -25,6 +25,7 @@ if TYPE_CHECKING:  # the control package loads Pinocchio: not for `exo-rt ctl`, 
 __all__ = [
     "ConfigError", "DaemonConfig", "LoopSettings", "LifecycleSettings", "ControllerSettings",
     "SafeStateSettings", "BusEntry", "ESTIMATION_KEYS", "LIMIT_KEYS", "load_config", "parse_config",
+    "parse_control_sections", "bus_budgets", "load_model",
 ]
 
 TOP_KEYS = ("device_id", "loop", "model", "can", "bus", "lifecycle", "controller", "estimation",
@@ -244,6 +245,17 @@ def parse_config(doc: Mapping[str, Any], base: Path, path: Path = Path("<config>
                         bus=desc, robot=robot, map_path=smap.path)
 
 
+def parse_control_sections(doc: Mapping[str, Any], robot: Any, rate_hz: float
+                           ) -> tuple[ControllerSettings, EstimatorSettings, UserMotionSettings, LimiterSettings]:
+    """[controller], [estimation] (with its user_motion) and [limits] of a config document with the
+    same checks and messages as parse_config (the tuning sweep varies only these over one
+    validated config)."""
+    top = _T(doc, "", TOP_KEYS)
+    est, um = _estimation(top.sub("estimation", ESTIMATION_KEYS), rate_hz)
+    return (_controller(top.sub("controller", tuple(ControllerSettings.__dataclass_fields__)), robot, rate_hz),
+            est, um, _limits(top.sub("limits", tuple(LIMIT_KEYS)), robot, rate_hz))
+
+
 def bus_budgets(path: str | Path) -> list[BusBudget]:
     """Every bus of a daemon config with the frames its bus description puts on it, at the
     config's loop rate (over-budget buses included)."""
@@ -397,8 +409,16 @@ def _controller(t: _T, robot: Any, rate_hz: float) -> ControllerSettings:
     law = t.str("law", "ls_safeguarded", choices=LAWS)
     q0 = t.str("q0_source", "imu", choices=Q0_SOURCES)
     imp = t.sub("impedance", ("Md", "Cd", "Kd")).d
-    adapt = dict(t.sub("adaptation", ("H0", "p_hat0", "k_c", "forgetting", "project",
-                                      "filter_form", "p_bound", "eps_bound")).d)
+    adapt_t = t.sub("adaptation", ("H0", "p_hat0", "k_c", "forgetting", "project", "filter",
+                                   "filter_form", "p_bound", "eps_bound"))
+    adapt = dict(adapt_t.d)
+    if "filter" in adapt:  # eqs. 34-35 a / (D² + λ1 D + λ2)
+        from exo_rt.control.filters import FilterParams
+
+        ft = adapt_t.sub("filter", ("a", "lambda1", "lambda2"))
+        d = FilterParams()
+        adapt["filter"] = FilterParams(*(ft.num(k, getattr(d, k), lo=0.0, lo_open=True)
+                                         for k in ("a", "lambda1", "lambda2")))
     p = t.d.get("p")
     if p is not None:
         if (not isinstance(p, list) or len(p) != robot.n_load_params

@@ -109,6 +109,9 @@ class CycleResult:
 class Daemon:
     def __init__(self, cfg: DaemonConfig, allow_multicast_outside_netns: bool = False,
                  max_cycles: int | None = None, hardware: Hardware | None = None) -> None:
+        from exo_rt.control.compiled import warm_up
+
+        warm_up()  # compile or load the numba kernels before anything reports ready (issue 12)
         self.cfg = cfg
         self.robot = build_robot(cfg)
         self.n, self.m = self.robot.nv, len(self.robot.link_names)
@@ -363,11 +366,13 @@ class Daemon:
         return self.exit_code
 
     def _loop(self) -> None:
+        from exo_rt.loop import systemd
+
         cfg = self.cfg
         clock, stats = self.clock, self.stats
         collect_ns = int(cfg.loop.period_ns * cfg.loop.collect_fraction)
         notifier = self.notifier
-        wd_every = notifier.watchdog_every(cfg.loop.rate_hz) or cfg.loop.watchdog_every
+        pacer = systemd.WatchdogPacer(notifier.watchdog_every(cfg.loop.rate_hz) or cfg.loop.watchdog_every)
         stop_after = -1
         if cfg.loop.gc_freeze:
             gc.collect()
@@ -384,8 +389,8 @@ class Daemon:
             stats.record_cycle(start, clock.deadline, r.compute_ns, r.sent_ns - start, clock.overruns)
             self._publish(k, r)
             act = r.actions
-            if k % wd_every == 0:
-                notifier.watchdog()
+            if pacer.due(k):  # not k % every: an overrun skips cycle numbers, and the feed with them
+                notifier.watchdog(k)
             if act.state is State.WAITING and k % 1000 == 500:
                 log.info("waiting for nodes %s (frames this cycle %d)",
                          self.hw.health.silent_ids(cfg.lifecycle.heartbeat_timeout_cycles), r.meas.frames)
