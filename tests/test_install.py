@@ -94,10 +94,11 @@ def test_copied_daemon_config_is_self_contained(tmp_path: Path, name: str) -> No
     done = copy_config(name, tmp_path)
     cfg = tmp_path / f"{name}.toml"
     assert done[0].dst == cfg and all(c.dst.parent == tmp_path for c in done)
-    dbcs = tomllib.loads(cfg.read_text())["can"]["dbc"]
+    smap = tomllib.loads(cfg.read_text())["can"]["map"]  # the signal map, which names its DBCs
+    assert "/" not in smap and (tmp_path / smap).is_file()
+    dbcs = tomllib.loads((tmp_path / smap).read_text())["dbc"]
     assert dbcs and all("/" not in d and (tmp_path / d).is_file() for d in dbcs)
     for d in dbcs:
-        assert (tmp_path / d).with_suffix(".map.toml").is_file()  # the DBC's signal map came along
         assert (tmp_path / d).read_bytes() == (data_dir() / "dbc" / d).read_bytes()
     assert cfg.read_text().count("\n") == shipped_config(name).read_text().count("\n")
     assert load_config(cfg).buses
