@@ -80,12 +80,14 @@ class TxFrame:
         self.wire = wire_seconds(codec, port.config)
         self.empty = len(codec.names) == 0
 
-    def send(self) -> bool:
+    def queue(self) -> bool:
+        """Encode (counter and CRC included) and hand the frame to its port for this cycle's
+        flush (``CanPort.queue``: sent at once on a transport without batching)."""
         if not self.empty:
             payload = self.codec.encode_seq(self.vals)
             self.msg.data = self.prot.protect(payload) if self.prot is not None else payload
         self.msg.timestamp = time.time()
-        if self.port.send(self.msg):
+        if self.port.queue(self.msg):
             self.acc[self.pi] += self.wire
             return True
         return False

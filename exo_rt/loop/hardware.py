@@ -374,7 +374,9 @@ class CanHardware:
             tx.vals[self._i_cycle] = k & 0xFFFF
             if tx.prot is not None:
                 tx.prot.counter = k & tx.prot.profile.counter.mask  # the cycle is SYNC's counter
-            ok = tx.send() and ok
+            ok = tx.queue() and ok
+        for p in self.ports:  # SYNC goes out now: the nodes answer it
+            ok = p.flush() == 0 and ok
         self.n_reads += 1
         self.health.e2e_errors.fill(0)  # this cycle's count starts with the late frames
         n = 0
@@ -529,13 +531,13 @@ class CanHardware:
         return failed
 
     def _flush(self, pi: int, frames: list[TxFrame]) -> int:
-        """Send one port's frames of the cycle, in order; the failed count. (The place for a
-        transport that sends a cycle's frames in one call.)"""
+        """One port's frames of the cycle, in order, then the port's flush (one datagram on a
+        batching transport such as exo_mcast); the failed count."""
         failed = 0
         for tx in frames:
-            if not tx.send():
+            if not tx.queue():
                 failed += 1
-        return failed
+        return failed + self.ports[pi].flush()
 
     # ---- reporting (off the loop) -------------------------------------------------------------
     def bus_counts(self, rx: np.ndarray, tx: np.ndarray, e2e: np.ndarray, error_frames: np.ndarray,
