@@ -63,11 +63,11 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     cfg = daemon_config(tmp)
     with NetnsSession() as ns:
         plant = ns.spawn([sys.executable, "-m", "plant_emulator.cli", "--config", str(plant_cfg)], name="plant")
-        plant.wait_for_output("READY", timeout=60)
+        plant.wait_for_output("READY", timeout=180)  # first start compiles the numba kernels
         panel = ns.spawn([sys.executable, "-m", "exo_rt.cli", "ctl", "heartbeat", "--config", str(cfg),
                           "--seconds", "120"], name="panel")
         daemon = ns.spawn([sys.executable, "-m", "exo_rt.cli", "run", "--config", str(cfg)], name="daemon")
-        wait_log(daemon, "-> ready", 60)
+        wait_log(daemon, "-> ready", 180)
         # the drives may have latched their watchdog fault while the daemon started (or on a
         # scheduling gap of the shared cores): reset (ignored unless in FAULT), then enable, as an
         # operator would, until the daemon runs
@@ -77,7 +77,7 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
                 # niced: its start-up must not starve the 1 kHz loop on 2 shared cores (drive watchdogs)
                 ctl = ns.spawn(["nice", "-n", "19", sys.executable, "-m", "exo_rt.cli", "ctl", button,
                                 "--config", str(cfg)], name=button)
-                assert ctl.wait(timeout=60) == 0, ctl.errors()
+                assert ctl.wait(timeout=240) == 0, ctl.errors()  # niced under two SCHED_FIFO loops
             if wait_log(daemon, "-> running", 5, must=False):
                 break
         else:
