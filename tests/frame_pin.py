@@ -34,7 +34,7 @@ CONFIGS = {"fd": "exo7-bench-fd.toml", "classic": "exo7-classic.toml"}
 POSTURE = (0.1, -0.2, 0.4, 0.1, -0.2, 0.4, 0.1)  # rad, inside every exo7 joint's range
 
 
-def _config(root: Path, layout: str) -> Any:
+def _config(root: Path, layout: str, recording: Path | None = None) -> Any:
     from exo_rt.loop.config import parse_config
 
     cfg_dir = root / "exo_rt" / "data" / "configs"
@@ -48,6 +48,8 @@ def _config(root: Path, layout: str) -> Any:
     doc.setdefault("telemetry", {})["enabled"] = False
     doc.setdefault("lifecycle", {})["panel_required"] = True
     doc["lifecycle"]["heartbeat_timeout_cycles"] = 40
+    if recording is not None:
+        doc["recording"] = {"can_log": str(recording)}
     return parse_config(doc, cfg_dir)
 
 
@@ -153,10 +155,10 @@ class Nodes:
             b.shutdown()
 
 
-def run(root: Path, layout: str) -> list[str]:
+def run(root: Path, layout: str, recording: Path | None = None, cfg: Any = None) -> list[str]:
     from exo_rt.loop.daemon import Daemon
 
-    cfg = _config(root, layout)
+    cfg = cfg if cfg is not None else _config(root, layout, recording)
     d = Daemon(cfg)
     new = hasattr(d, "step")
     hw = d.hw

@@ -124,8 +124,8 @@ def resolve_logs(logs: Sequence[Path], bus_names: Sequence[str]) -> dict[str, Pa
     return out
 
 
-def _sync_cycles(frames: Iterator[can.Message], sync_id: int, sync_codec: Codec, where: str
-                 ) -> Iterator[tuple[int, CycleFrames]]:
+def _sync_cycles(frames: Iterator[can.Message], sync_id: int, sync_codec: Codec, where: str,
+                 cycle_signal: str = "Cycle") -> Iterator[tuple[int, CycleFrames]]:
     """Split one bus's log at the daemon's SYNC frames; the 16-bit cycle is unwrapped.
 
     Frames read after a cycle's last sent frame were read before the next SYNC was sent (the
@@ -137,7 +137,7 @@ def _sync_cycles(frames: Iterator[can.Message], sync_id: int, sync_codec: Codec,
     full = 0
     for msg in frames:
         if msg.is_rx is False and msg.arbitration_id == sync_id and not msg.is_error_frame:
-            raw = int(sync_codec.decode(bytes(msg.data))["Cycle"])
+            raw = int(sync_codec.decode(bytes(msg.data))[cycle_signal])
             full = raw if k < 0 else full + ((raw - full) & 0xFFFF)
             if cur is not None:
                 yield k, cur
@@ -160,14 +160,16 @@ def _sync_cycles(frames: Iterator[can.Message], sync_id: int, sync_codec: Codec,
         yield k, cur
 
 
-def load_cycles(files: Mapping[str, Path], sync_message: Any) -> dict[int, dict[str, CycleFrames]]:
+def load_cycles(files: Mapping[str, Path], sync_message: Any, cycle_signal: str = "Cycle"
+                ) -> dict[int, dict[str, CycleFrames]]:
     """cycle -> bus -> frames, for every cycle some bus has a SYNC for."""
     sync_codec = Codec(sync_message)
     out: dict[int, dict[str, CycleFrames]] = {}
     for bus, path in files.items():
         n = 0
         try:
-            for k, frames in _sync_cycles(read_log(path), sync_message.frame_id, sync_codec, str(path)):
+            for k, frames in _sync_cycles(read_log(path), sync_message.frame_id, sync_codec, str(path),
+                                          cycle_signal):
                 out.setdefault(k, {})[bus] = frames
                 n += 1
         except RecordingError as exc:
@@ -201,18 +203,27 @@ def _to_bus(msg: can.Message) -> can.Message:
 
 
 class _Cmd:
-    """Reads Mode from recorded DriveCmd frames (to find the stop request)."""
+    """Reads the drive mode from recorded command frames (to find the stop request): the
+    ``drive_mode`` signal of every joint whose profile has one (the bus description)."""
 
-    def __init__(self, messages: Mapping[str, Any]) -> None:
-        self.codecs = {m.frame_id: Codec(m) for n, m in messages.items() if n.startswith("DriveCmd_")}
+    def __init__(self, desc: Any) -> None:
+        self.codecs: dict[int, tuple[Codec, str]] = {}
+        self.safe_mode = 3
+        for j in desc.joints:
+            r = desc.ref("drive_mode", j)
+            if r is not None:
+                self.codecs[r.frame_id] = (Codec(r.message), r.signal)
+                sig = r.message.get_signal_by_name(r.signal)
+                self.safe_mode = next((int(v) for v, label in (sig.choices or {}).items()
+                                       if str(label) == "safe_stop"), self.safe_mode)
 
-    def starts_safe_ramp(self, frames: Mapping[str, CycleFrames], safe_mode: int) -> bool:
+    def starts_safe_ramp(self, frames: Mapping[str, CycleFrames]) -> bool:
         for cf in frames.values():
             for m in cf.tx:
                 c = self.codecs.get(m.arbitration_id)
                 if c is not None:
                     try:
-                        return int(c.decode(bytes(m.data))["Mode"]) == safe_mode
+                        return int(c[0].decode(bytes(m.data), decode_choices=False)[c[1]]) == self.safe_mode
                     except Exception:
                         return False
         return False
@@ -273,7 +284,7 @@ class _ReplayHardware:
 def replay(cfg: DaemonConfig, logs: Sequence[Path], max_report: int = 100) -> ReplayResult:
     """Replay the logs through ``Daemon.step`` built from ``cfg``; see the module docstring."""
     from exo_rt.loop.daemon import STOP_DISABLED_CYCLES, Daemon
-    from exo_rt.loop.hardware import CanHardware, DriveMode
+    from exo_rt.loop.hardware import CanHardware
     from exo_rt.loop.lifecycle import Fault, State
 
     names = [e.bus.name for e in cfg.buses]
@@ -282,13 +293,13 @@ def replay(cfg: DaemonConfig, logs: Sequence[Path], max_report: int = 100) -> Re
     from exo_rt.loop.daemon import build_robot
 
     can_hw = CanHardware(offline, build_robot(offline))
-    messages = can_hw._messages
-    if SYNC_MESSAGE not in messages:
-        raise ReplayError(f"config {cfg.path}: the DBC has no {SYNC_MESSAGE} message")
-    cycles = load_cycles(files, messages[SYNC_MESSAGE])
+    sync = cfg.bus.sync
+    if sync is None:
+        raise ReplayError(f"config {cfg.path}: the bus description has no sync frame to tell cycles by")
+    cycles = load_cycles(files, sync.message, sync.signal or "Cycle")
     if not cycles:
         raise ReplayError(f"{[str(p) for p in files.values()]}: no cycles")
-    cmd = _Cmd(messages)
+    cmd = _Cmd(cfg.bus)
     stop_k = _quiet_stop_cycle(list(cycles), STOP_DISABLED_CYCLES)
     result = ReplayResult()
     peers = {e.bus.name: can.Bus(interface="virtual", channel=e.bus.channel) for e in offline.buses}
@@ -301,7 +312,7 @@ def replay(cfg: DaemonConfig, logs: Sequence[Path], max_report: int = 100) -> Re
         state = daemon.lifecycle.state
         if state is State.RUNNING:
             return (not meas.disable_edge and fault is Fault.NONE
-                    and cmd.starts_safe_ramp(frames, int(DriveMode.SAFE_STOP)))
+                    and cmd.starts_safe_ramp(frames))
         return k == stop_k and state not in (State.SAFE_STOP, State.STOPPED)
 
     daemon.open()
