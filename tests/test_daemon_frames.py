@@ -42,10 +42,10 @@ def test_the_daemon_sends_the_pinned_frames(layout: str) -> None:
 def test_a_changed_gain_changes_the_frames(monkeypatch: pytest.MonkeyPatch) -> None:
     real = frame_pin._config
 
-    def stiffer(root: Path, layout: str):  # the same session with Kd 100 -> 101
+    def stiffer(root: Path, layout: str, recording=None):  # the same session with Kd 100 -> 101
         import dataclasses
 
-        cfg = real(root, layout)
+        cfg = real(root, layout, recording)
         imp = dict(cfg.controller.impedance, Kd=101.0)
         return dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller, impedance=imp))
 
