@@ -111,7 +111,11 @@ class Daemon:
                  max_cycles: int | None = None, hardware: Hardware | None = None) -> None:
         from exo_rt.control.compiled import warm_up
 
-        warm_up()  # compile or load the numba kernels before anything reports ready (issue 12)
+        # compile or load the numba kernels before anything reports ready (issue 12); a first
+        # start with an empty cache compiles for about a minute of CPU: ask systemd for the time
+        from exo_rt.loop.systemd import Notifier
+        Notifier.from_env().extend_timeout(180.0)
+        warm_up()
         self.cfg = cfg
         self.robot = build_robot(cfg)
         self.n, self.m = self.robot.nv, len(self.robot.link_names)
