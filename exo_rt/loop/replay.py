@@ -2,16 +2,16 @@
 
 A daemon run with ``[recording] can_log = "run.blf"`` writes one python-can log per bus
 (``run-left.blf``, ``run-right.blf``; Tx and Rx frames in the order the loop sent and read them).
-Replay builds the same ``Daemon`` from the same config, but with every bus replaced by a
-python-can ``virtual`` bus private to the replay, and runs the loop's cycle body offline:
+Replay builds the same ``Daemon`` from the same config, with its own ``CanHardware`` on python-can
+``virtual`` buses private to the replay, and calls the loop's own ``Daemon.step`` offline:
 
     for each recorded cycle k (delimited by the daemon's SYNC k on every bus):
-        feed the frames the daemon read before sending SYNC k (late answers), per bus
-        write_sync(k)                     the daemon's SYNC encode path
-        feed the frames the daemon read after it in cycle k, in order, per bus
-        collect(k, now)                   the daemon's decode path, E2E checks, freshness
-        _cycle(k, meas)                   fault detection, lifecycle, ControlPipeline, gate, DriveCmd
-        write_state(...) every state_every cycles
+        Daemon.step(k, now) with the hardware's read fed from the log (``_ReplayHardware``):
+            the frames the daemon read before sending SYNC k (late answers), per bus
+            SYNC k                        the daemon's SYNC encode path
+            the frames the daemon read after it in cycle k, in order, per bus
+            collect                       the daemon's decode path, E2E checks, freshness
+        then fault monitor, lifecycle, ControlPipeline, gate, commands and CtrlState, as live
         compare every frame it sent in cycle k with the recorded Tx frames of cycle k
 
 The daemon's control math takes its time from the cycle number (t = k dt), not from a clock, so
@@ -19,9 +19,10 @@ given the same frames per cycle it must produce the same bytes. Frames the daemo
 collect deadline are recorded in the next cycle, which is where they were used.
 
 The only input that is not on the bus is the stop request (SIGTERM, ``--max-cycles``). It is
-inferred: (1) in RUNNING, the first cycle whose recorded DriveCmd frames start the safe ramp while
-no fault and no operator disable explains it; (2) outside RUNNING/SAFE_STOP, STOP_DISABLED_CYCLES
-before the end of the log (the loop exits that many cycles after reaching STOPPED; with cycles
+inferred (``Daemon.step``'s ``stop_request`` hook, after the cycle's fault is known): (1) in
+RUNNING, the first cycle whose recorded DriveCmd frames start the safe ramp while no fault and no
+operator disable explains it; (2) outside RUNNING/SAFE_STOP, STOP_DISABLED_CYCLES before the end
+of the log (the loop exits that many cycles after reaching STOPPED; with cycles
 skipped by overruns the earliest cycle that fits is taken, ``_quiet_stop_cycle``).
 """
 
@@ -123,8 +124,8 @@ def resolve_logs(logs: Sequence[Path], bus_names: Sequence[str]) -> dict[str, Pa
     return out
 
 
-def _sync_cycles(frames: Iterator[can.Message], sync_id: int, sync_codec: Codec, where: str
-                 ) -> Iterator[tuple[int, CycleFrames]]:
+def _sync_cycles(frames: Iterator[can.Message], sync_id: int, sync_codec: Codec, where: str,
+                 cycle_signal: str = "Cycle") -> Iterator[tuple[int, CycleFrames]]:
     """Split one bus's log at the daemon's SYNC frames; the 16-bit cycle is unwrapped.
 
     Frames read after a cycle's last sent frame were read before the next SYNC was sent (the
@@ -136,7 +137,7 @@ def _sync_cycles(frames: Iterator[can.Message], sync_id: int, sync_codec: Codec,
     full = 0
     for msg in frames:
         if msg.is_rx is False and msg.arbitration_id == sync_id and not msg.is_error_frame:
-            raw = int(sync_codec.decode(bytes(msg.data))["Cycle"])
+            raw = int(sync_codec.decode(bytes(msg.data))[cycle_signal])
             full = raw if k < 0 else full + ((raw - full) & 0xFFFF)
             if cur is not None:
                 yield k, cur
@@ -147,7 +148,7 @@ def _sync_cycles(frames: Iterator[can.Message], sync_id: int, sync_codec: Codec,
             cur.tx.append(msg)
         elif cur is None:
             if msg.is_rx is not False:
-                after_tx.append(msg)  # read before the first SYNC: taken in by write_sync(0)
+                after_tx.append(msg)  # read before the first SYNC: taken in by start_cycle(0)
         elif msg.is_rx is False:
             cur.rx.extend(after_tx)  # read between two sent frames of the same cycle
             after_tx = []
@@ -159,14 +160,16 @@ def _sync_cycles(frames: Iterator[can.Message], sync_id: int, sync_codec: Codec,
         yield k, cur
 
 
-def load_cycles(files: Mapping[str, Path], sync_message: Any) -> dict[int, dict[str, CycleFrames]]:
+def load_cycles(files: Mapping[str, Path], sync_message: Any, cycle_signal: str = "Cycle"
+                ) -> dict[int, dict[str, CycleFrames]]:
     """cycle -> bus -> frames, for every cycle some bus has a SYNC for."""
     sync_codec = Codec(sync_message)
     out: dict[int, dict[str, CycleFrames]] = {}
     for bus, path in files.items():
         n = 0
         try:
-            for k, frames in _sync_cycles(read_log(path), sync_message.frame_id, sync_codec, str(path)):
+            for k, frames in _sync_cycles(read_log(path), sync_message.frame_id, sync_codec, str(path),
+                                          cycle_signal):
                 out.setdefault(k, {})[bus] = frames
                 n += 1
         except RecordingError as exc:
@@ -200,18 +203,27 @@ def _to_bus(msg: can.Message) -> can.Message:
 
 
 class _Cmd:
-    """Reads Mode from recorded DriveCmd frames (to find the stop request)."""
+    """Reads the drive mode from recorded command frames (to find the stop request): the
+    ``drive_mode`` signal of every joint whose profile has one (the bus description)."""
 
-    def __init__(self, messages: Mapping[str, Any]) -> None:
-        self.codecs = {m.frame_id: Codec(m) for n, m in messages.items() if n.startswith("DriveCmd_")}
+    def __init__(self, desc: Any) -> None:
+        self.codecs: dict[int, tuple[Codec, str]] = {}
+        self.safe_mode = 3
+        for j in desc.joints:
+            r = desc.ref("drive_mode", j)
+            if r is not None:
+                self.codecs[r.frame_id] = (Codec(r.message), r.signal)
+                sig = r.message.get_signal_by_name(r.signal)
+                self.safe_mode = next((int(v) for v, label in (sig.choices or {}).items()
+                                       if str(label) == "safe_stop"), self.safe_mode)
 
-    def starts_safe_ramp(self, frames: Mapping[str, CycleFrames], safe_mode: int) -> bool:
+    def starts_safe_ramp(self, frames: Mapping[str, CycleFrames]) -> bool:
         for cf in frames.values():
             for m in cf.tx:
                 c = self.codecs.get(m.arbitration_id)
                 if c is not None:
                     try:
-                        return int(c.decode(bytes(m.data))["Mode"]) == safe_mode
+                        return int(c[0].decode(bytes(m.data), decode_choices=False)[c[1]]) == self.safe_mode
                     except Exception:
                         return False
         return False
@@ -245,56 +257,72 @@ def _quiet_stop_cycle(keys: Sequence[int], after: int) -> int | None:
     return next((k for k in keys if lo <= k <= hi), None)
 
 
+class _ReplayHardware:
+    """The daemon's own ``CanHardware`` on private virtual buses, fed the recorded frames at the
+    points the daemon read them: before SYNC k (late answers) and after it (cycle k's feedback).
+    Everything else (write, health, counts) is the CAN hardware's, unchanged."""
+
+    def __init__(self, hw: Any, peers: Mapping[str, Any]) -> None:
+        self.hw = hw
+        self.peers = peers
+        self.frames: Mapping[str, CycleFrames] = {}
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.hw, name)
+
+    def read(self, k: int, deadline_ns: int) -> Any:
+        for bus, cf in self.frames.items():
+            for m in cf.early:
+                self.peers[bus].send(_to_bus(m))
+        self.hw.start_cycle(k)  # the daemon takes in what is queued before it sends SYNC k
+        for bus, cf in self.frames.items():
+            for m in cf.rx:
+                self.peers[bus].send(_to_bus(m))
+        return self.hw.collect(k, time.monotonic_ns())  # everything is queued already: no waiting
+
+
 def replay(cfg: DaemonConfig, logs: Sequence[Path], max_report: int = 100) -> ReplayResult:
-    """Replay the logs through a Daemon built from ``cfg``; see the module docstring."""
+    """Replay the logs through ``Daemon.step`` built from ``cfg``; see the module docstring."""
     from exo_rt.loop.daemon import STOP_DISABLED_CYCLES, Daemon
-    from exo_rt.loop.hardware import MODE_SAFE_STOP
+    from exo_rt.loop.hardware import CanHardware
     from exo_rt.loop.lifecycle import Fault, State
-    from exo_rt.loop.systemd import Notifier
 
     names = [e.bus.name for e in cfg.buses]
     files = resolve_logs(list(logs), names)
     offline = offline_config(cfg, uuid.uuid4().hex[:12])
-    daemon = Daemon(offline)
-    hw = daemon.hw
-    messages = hw._messages
-    if SYNC_MESSAGE not in messages:
-        raise ReplayError(f"config {cfg.path}: the DBC has no {SYNC_MESSAGE} message")
-    cycles = load_cycles(files, messages[SYNC_MESSAGE])
+    from exo_rt.loop.daemon import build_robot
+
+    can_hw = CanHardware(offline, build_robot(offline))
+    sync = cfg.bus.sync
+    if sync is None:
+        raise ReplayError(f"config {cfg.path}: the bus description has no sync frame to tell cycles by")
+    cycles = load_cycles(files, sync.message, sync.signal or "Cycle")
     if not cycles:
         raise ReplayError(f"{[str(p) for p in files.values()]}: no cycles")
-    cmd = _Cmd(messages)
+    cmd = _Cmd(cfg.bus)
     stop_k = _quiet_stop_cycle(list(cycles), STOP_DISABLED_CYCLES)
-    notifier = Notifier()  # no socket: the replay reports to nobody
     result = ReplayResult()
-    daemon._open_telemetry()  # disabled: a no-op publisher the transition hook can call
     peers = {e.bus.name: can.Bus(interface="virtual", channel=e.bus.channel) for e in offline.buses}
-    hw.open()
+    hw = _ReplayHardware(can_hw, peers)
+    daemon = Daemon(offline, hardware=hw)
+    frames: Mapping[str, CycleFrames] = {}
+
+    def stop_request(k: int, meas: Any, fault: Fault) -> bool:
+        # the one input not on the bus: SIGTERM / --max-cycles (module docstring)
+        state = daemon.lifecycle.state
+        if state is State.RUNNING:
+            return (not meas.disable_edge and fault is Fault.NONE
+                    and cmd.starts_safe_ramp(frames))
+        return k == stop_k and state not in (State.SAFE_STOP, State.STOPPED)
+
+    daemon.open()
     try:
         for k, frames in cycles.items():
-            for bus, cf in frames.items():
-                for m in cf.early:
-                    peers[bus].send(_to_bus(m))
-            hw.write_sync(k)  # the daemon takes in what is queued before it sends SYNC k
-            for bus, cf in frames.items():
-                for m in cf.rx:
-                    peers[bus].send(_to_bus(m))
-            meas = hw.collect(k, time.monotonic_ns())  # everything is queued already: no waiting
-            if daemon.lifecycle.state is State.RUNNING and not daemon._stop and not meas.disable_edge \
-                    and cmd.starts_safe_ramp(frames, MODE_SAFE_STOP):
-                pending = daemon._pending_fault
-                fault = daemon._detect(k, meas)  # pure but for the pending fault, restored below
-                daemon._pending_fault = pending
-                if fault is Fault.NONE:
-                    daemon._stop, result.shutdown_cycle = True, k
-            elif (k == stop_k and not daemon._stop
-                  and daemon.lifecycle.state not in (State.RUNNING, State.SAFE_STOP, State.STOPPED)):
-                daemon._stop, result.shutdown_cycle = True, k
-            act = daemon._cycle(k, meas)
-            if act.transition is not None:
-                daemon._on_transition(k, act, notifier, daemon.telemetry)
-            if k % hw.state_every == 0:
-                hw.write_state(int(act.state), daemon.lifecycle.fault.bus_code, 0x7F if act.drive_enable else 0)
+            hw.frames = frames
+            stopped = daemon.stop_requested
+            daemon.step(k, time.monotonic_ns(), stop_request)
+            if daemon.stop_requested and not stopped:
+                result.shutdown_cycle = k
             bad = False
             for bus in names:
                 got = [m for m in iter(lambda b=bus: peers[b].recv(0.0), None)]
@@ -303,10 +331,8 @@ def replay(cfg: DaemonConfig, logs: Sequence[Path], max_report: int = 100) -> Re
             result.mismatch_cycles += bad
             result.cycles += 1
     finally:
-        hw.close()
+        daemon.close()
         for p in peers.values():
             p.shutdown()
-        if daemon.telemetry is not None:
-            daemon.telemetry.close()
-    result.transitions = list(daemon.transitions)
+    result.transitions = list(daemon.stats.transitions)
     return result

@@ -155,8 +155,7 @@ def pipeline_from_config(cfg: Any, robot: Any, law_name: str | None = None) -> A
     law = make_law(law_name or c.law, robot, 1.0 / cfg.loop.rate_hz,
                    impedance=dict(c.impedance) or None, adaptation=dict(c.adaptation) or None,
                    p=c.p, check_inputs=False)
-    return ControlPipeline(robot, law, cfg.estimation.build(), cfg.limits.build(),
-                           cfg.estimation.build_user_motion())
+    return ControlPipeline(robot, law, cfg.estimation, cfg.limits, cfg.user_motion)
 
 
 _ROBOTS: dict[str, Any] = {}
@@ -189,8 +188,8 @@ class _ConfiguredScenario(_Scenario):
 
     def make_pipeline(self, robot: Any, law: Any) -> Any:
         from exo_rt.control.pipeline import ControlPipeline
-        e = self.daemon.estimation
-        return ControlPipeline(robot, law, e.build(), self.daemon.limits.build(), e.build_user_motion())
+        d = self.daemon
+        return ControlPipeline(robot, law, d.estimation, d.limits, d.user_motion)
 
 
 def parse_daemon_config(doc: Mapping[str, Any], base: str | Path | None) -> Any:
@@ -212,8 +211,8 @@ def parse_daemon_config(doc: Mapping[str, Any], base: str | Path | None) -> Any:
     if robot is None:
         from exo_rt.model import load_exo7
         robot = _ROBOTS[cfg.model] = load_exo7()
-    c, e, lim = parse_control_sections(doc, robot, cfg.loop.rate_hz)
-    return replace(cfg, controller=c, estimation=e, limits=lim)
+    c, e, um, lim = parse_control_sections(doc, robot, cfg.loop.rate_hz)
+    return replace(cfg, controller=c, estimation=e, user_motion=um, limits=lim)
 
 
 def _gait(profile: Any, user: User | None, speed: float, where: str) -> Any:
