@@ -249,10 +249,13 @@ _register(ScenarioData(
 #: hk4's impedance: eq. 36's C_d, K_d, M_d per joint (hips, knees; docs/robots.md "hk4 tuning")
 HK4_IMPEDANCE: dict[str, Any] = {"Md": (0.3, 0.1, 0.3, 0.1), "Cd": 10.0, "Kd": 100.0}
 #: hk4's adaptation: p̂(0) off the truth [2.5, 0.004, 0.625, 0.15625] by +40 % in m_l, −36 % in
-#: h_g m_l, −36 % in j_l + h_g² m_l (physical: m (h² m) ≥ (h m)²)
-HK4_ADAPTATION: dict[str, Any] = {"p_hat0": (3.5, 0.002, 0.40, 0.10), "H0": 200.0, "k_c": 50.0}
+#: h_g m_l, −36 % in j_l + h_g² m_l (physical: m (h² m) ≥ (h m)²). H(0) = 20 I, not exo7's 200:
+#: the safeguarded law's covariance reset restarts from H0, and with 200 (for loads 20 times
+#: heavier) the second after the reset drove ĥ_g m_l and ĥ_g² m̂_l the wrong way until the
+#: overestimated knee inertia's cuff mode went unstable (docs/robots.md, "hk4 tuning")
+HK4_ADAPTATION: dict[str, Any] = {"p_hat0": (3.5, 0.002, 0.40, 0.10), "H0": 20.0, "k_c": 50.0}
 HK4_P_TRUE: tuple[float, ...] = (2.5, 0.004, 0.625, 0.15625)
-HK4_LOAD_OFF: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
+HK4_1KG: tuple[float, ...] = (1.0, 0.0016, 0.25, 0.0625)  # same h_g = 0.25 m, j_l scaled with mass
 _HK4_LAWS = ("ls_safeguarded", "ls_paper", "proposed", "no_control")
 _HK4_PLANT = PlantData(sensor_changes={"cuff_bias_sigma": 0.0})
 _HK4_PLOT = ("hip_l", "knee_l", "knee_r")
@@ -278,10 +281,11 @@ _register(ScenarioData(
 
 _register(ScenarioData(
     name="hk4-load-change",
-    description=("hk4: the 2.5 kg shank load is taken off at t = 6 s while walking continues; the "
-                 "safeguarded LS re-converges (reconverge_seconds), the paper's LS is shown too."),
+    description=("hk4: the 2.5 kg shank load is swapped for a 1 kg one (same h_g) at t = 6 s while "
+                 "walking continues; the safeguarded LS re-converges (reconverge_seconds), the "
+                 "paper's LS (H shrinks forever) is shown too."),
     seconds=12.0, laws=("ls_safeguarded", "ls_paper"),
-    figures=("p_hat", "interface"), load_changes=((6.0, HK4_LOAD_OFF),),
+    figures=("p_hat", "interface"), load_changes=((6.0, HK4_1KG),),
     aliases=("load_change",), **_hk4()))
 
 _register(ScenarioData(

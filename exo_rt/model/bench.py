@@ -1,8 +1,8 @@
 """Developer tool, not imported by the package: per-call cost of the per-cycle model terms.
 
-    .venv/bin/python -m exo_rt.model.bench [--number N]
+    .venv/bin/python -m exo_rt.model.bench [--number N] [--robot NAME_OR_PATH]
 
-Prints microseconds per call (best of 5 repeats) for exo7, beside a bare Pinocchio crba call as an
+Prints microseconds per call (best of 5 repeats) for a robot (default exo7), beside a bare Pinocchio crba call as an
 in-run baseline, so numbers from a loaded 2-core machine can still be compared as ratios.
 """
 
@@ -14,18 +14,19 @@ import timeit
 import numpy as np
 import pinocchio as pin
 
-from .exo7 import load_exo7
+from .description import load_robot
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m exo_rt.model.bench")
     parser.add_argument("--number", type=int, default=5000, help="calls per repeat")
+    parser.add_argument("--robot", default="exo7", help="shipped robot name or description path")
     args = parser.parse_args(argv)
-    robot = load_exo7()
+    robot = load_robot(args.robot)
     data = robot.create_data()
     rng = np.random.default_rng(0)
     q = rng.uniform(robot.joint_limits[:, 0], robot.joint_limits[:, 1])
-    v, a = rng.normal(size=7), rng.normal(size=7)
+    v, a = rng.normal(size=robot.nv), rng.normal(size=robot.nv)
     p = robot.p_true.copy()
     p_moving = [p, p + 1e-3]  # alternating p forces the load-inertia update every call
     k = [0]

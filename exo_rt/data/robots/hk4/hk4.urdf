@@ -46,7 +46,7 @@
     <child link="thigh_l"/>
     <origin xyz="0 0.1 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-1.919862" upper="0.436332" effort="60" velocity="15"/>
+    <limit lower="-1.919862" upper="0.436332" effort="100" velocity="15"/>
   </joint>
   <link name="shank_l">
     <inertial>
@@ -74,7 +74,7 @@
     <child link="thigh_r"/>
     <origin xyz="0 -0.1 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-1.919862" upper="0.436332" effort="60" velocity="15"/>
+    <limit lower="-1.919862" upper="0.436332" effort="100" velocity="15"/>
   </joint>
   <link name="shank_r">
     <inertial>
