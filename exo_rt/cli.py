@@ -16,13 +16,15 @@ import sys
 COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("exo_rt.sim.cli_sim", "run one offline scenario and write metrics.json and figures"),
     "paper": ("exo_rt.sim.cli_paper", "run every paper scenario and write summary.md"),
+    "robots": ("exo_rt.model.cli_robots", "list the shipped robot descriptions (or check one)"),
     "busload": ("exo_rt.can.cli_busload", "compute each bus's load from the DBC and rates"),
     "check": ("exo_rt.loop.cli_check", "validate a daemon config without touching a bus"),
     "run": ("exo_rt.loop.cli_run", "run the control daemon"),
     "ctl": ("exo_rt.loop.cli_ctl", "operator commands over the CAN panel frames"),
     "replay": ("exo_rt.loop.cli_replay", "replay a recorded CAN log through the controller"),
-    "bench": ("exo_rt.loop.cli_bench", "emulator + daemon + telemetry on the bench bus"),
+    "bench": ("exo_rt.bench.cli", "emulator + daemon + telemetry on the bench bus"),
     "config": ("exo_rt.cli_config", "list the shipped configs, or copy one (with its DBCs) to edit"),
+    "sweep": ("exo_rt.sweep.cli", "tune controller settings over users and loads on Ray"),
 }
 
 

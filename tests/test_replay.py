@@ -30,7 +30,7 @@ PLANT_TOML = bench_plant_toml(watchdog_ms=1000.0, decimation=10)
 
 def daemon_config(tmp: Path, kd: float = 100.0) -> Path:
     text = (ROOT / "exo_rt" / "data" / "configs" / "exo7-bench-fd.toml").read_text()
-    text = text.replace('dbc = ["../dbc/exo7_fd.dbc"]', f'dbc = ["{ROOT / "exo_rt" / "data" / "dbc" / "exo7_fd.dbc"}"]')
+    text = text.replace('map = "../dbc/exo7_fd.map.toml"', f'map = "{ROOT / "exo_rt" / "data" / "dbc" / "exo7_fd.map.toml"}"')
     # `ctl heartbeat` is the panel here; `ctl enable` interleaves its frames (E2E repeats on the panel
     # node), so a lapse of the software heartbeat on the loaded 2 cores must not e-stop the run
     text = text.replace("panel_required = true", "panel_required = false")
@@ -63,11 +63,11 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     cfg = daemon_config(tmp)
     with NetnsSession() as ns:
         plant = ns.spawn([sys.executable, "-m", "plant_emulator.cli", "--config", str(plant_cfg)], name="plant")
-        plant.wait_for_output("READY", timeout=60)
+        plant.wait_for_output("READY", timeout=180)  # first start compiles the numba kernels
         panel = ns.spawn([sys.executable, "-m", "exo_rt.cli", "ctl", "heartbeat", "--config", str(cfg),
                           "--seconds", "120"], name="panel")
         daemon = ns.spawn([sys.executable, "-m", "exo_rt.cli", "run", "--config", str(cfg)], name="daemon")
-        wait_log(daemon, "-> ready", 60)
+        wait_log(daemon, "-> ready", 180)
         # the drives may have latched their watchdog fault while the daemon started (or on a
         # scheduling gap of the shared cores): reset (ignored unless in FAULT), then enable, as an
         # operator would, until the daemon runs
@@ -77,7 +77,7 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
                 # niced: its start-up must not starve the 1 kHz loop on 2 shared cores (drive watchdogs)
                 ctl = ns.spawn(["nice", "-n", "19", sys.executable, "-m", "exo_rt.cli", "ctl", button,
                                 "--config", str(cfg)], name=button)
-                assert ctl.wait(timeout=60) == 0, ctl.errors()
+                assert ctl.wait(timeout=240) == 0, ctl.errors()  # niced under two SCHED_FIFO loops
             if wait_log(daemon, "-> running", 5, must=False):
                 break
         else:

@@ -23,6 +23,12 @@ from pathlib import Path
 from typing import Any
 
 DEFAULT_SCENARIO = "exo7-adaptive"
+MODES = ("free", "lockstep")
+# lockstep until the free-running bench meets the real-time criteria here (issue 11; the
+# emulator's note in exo_rt.bench.configs: a free plant beside a loop that runs at a fraction of
+# its rate walks off the offline run); the report says which mode ran, and lockstep is never
+# reported as real time
+DEFAULT_MODE = "lockstep"
 MIN_SECONDS = 2.0  # the metrics skip the first second after the enable
 
 
@@ -79,10 +85,12 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help="telemetry rate of the state key recorded for the metrics (default 250)")
     p.add_argument("--no-can-log", action="store_true",
                    help="do not record the CAN logs (frames_lost is then unknown: the log counts the commands)")
-    p.add_argument("--lockstep", action="store_true",
-                   help="step the emulator's physics once per SYNC (it waits for the controller: a "
-                        "deterministic co-simulation for debugging, not real time); default: free "
-                        "running on the wall clock")
+    p.add_argument("--mode", choices=MODES, default=DEFAULT_MODE,
+                   help=f"free: the emulator's physics runs on the wall clock (real time); lockstep: one "
+                        f"physics step per SYNC, the plant waits for the controller (a deterministic "
+                        f"co-simulation for debugging, NOT real time) (default {DEFAULT_MODE})")
+    p.add_argument("--lockstep", dest="mode", action="store_const", const="lockstep",
+                   help="the same as --mode lockstep")
     p.add_argument("--rate-hz", type=_loop_rate, default=None, metavar="HZ",
                    help="control loop and physics rate (default: the shipped config's)")
     p.add_argument("--dashboard", type=_port, default=None, metavar="PORT",
@@ -182,7 +190,7 @@ def run(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     opts = BenchOptions(seconds=args.seconds, out=args.out.resolve(), scenario=args.scenario,
                         seed=args.seed, transport=args.transport, state_hz=args.state_hz,
-                        can_log=not args.no_can_log, lockstep=args.lockstep,
+                        can_log=not args.no_can_log, lockstep=args.mode == "lockstep",
                         dashboard_port=args.dashboard, rate_hz=args.rate_hz)
     bench = Bench(opts, stop)
     try:
