@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any, Mapping
 
 from exo_rt.can.bus import BUS_KEYS, BusConfig, BusConfigError
 from exo_rt.can.busload import BusBudget, BusLoad, BusLoadError, check_budget, compute_load
+from exo_rt.loop.feedback import FeedbackSettings, FeedbackSettingsError
 
 if TYPE_CHECKING:  # the control package loads Pinocchio: not for `exo-rt ctl`, which reads this module
     from exo_rt.control.estimation import EstimatorSettings, UserMotionSettings
@@ -107,6 +108,8 @@ class LoopSettings:
     gc_freeze: bool = True
     watchdog_every: int = 100  # cycles between systemd watchdog pings from the loop itself
     stats_window: int = 60000  # cycles of timing samples kept for percentiles
+    # late/incomplete feedback: hold or predict, bound (exo_rt.loop.feedback, [loop.feedback])
+    feedback: FeedbackSettings = field(default_factory=FeedbackSettings)
 
     @property
     def period_ns(self) -> int:
@@ -208,7 +211,7 @@ def parse_config(doc: Mapping[str, Any], base: Path, path: Path = Path("<config>
     top = _T(doc, "", TOP_KEYS)
     device_id = top.str("device_id", "exo7")
     loop = _loop(top.sub("loop", ("rate_hz", "collect_fraction", "gc_freeze", "watchdog_every",
-                                  "stats_window")))
+                                  "stats_window", "feedback")))
     model = _model(top.sub("model", ("robot",)), base)
     robot = load_model(model)
     lifecycle = _lifecycle(top.sub("lifecycle", tuple(LifecycleSettings.__dataclass_fields__)))
@@ -268,8 +271,15 @@ def _loop(t: _T) -> LoopSettings:
     # waits up to that many periods for the complete feedback and skips deadlines instead of
     # computing on one-cycle-old data; on a real robot the plant does not wait
     frac = t.num("collect_fraction", 0.6, lo=0.05, hi=100.0)
+    fb = t.d.get("feedback", {})
+    if not isinstance(fb, Mapping):
+        raise ConfigError(f"{t.key('feedback')}: must be a table, got {fb!r}")
+    try:
+        feedback = FeedbackSettings.from_dict(fb, t.key("feedback"))
+    except FeedbackSettingsError as exc:
+        raise ConfigError(str(exc)) from None
     return LoopSettings(rate, frac, t.bool("gc_freeze", True), t.int("watchdog_every", 100, lo=1),
-                        t.int("stats_window", 60000, lo=100))
+                        t.int("stats_window", 60000, lo=100), feedback)
 
 
 def _model(t: _T, base: Path) -> str:

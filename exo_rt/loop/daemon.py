@@ -39,6 +39,8 @@ from exo_rt.control import make_law
 from exo_rt.control.pipeline import ControlPipeline
 from exo_rt.loop.config import DaemonConfig
 from exo_rt.loop.faults import FaultMonitor
+from exo_rt.loop.feedback import FeedbackPolicy
+from exo_rt.loop.phases import DAEMON_PHASES, CyclePhases
 from exo_rt.loop.hardware import CanHardware, Command, DriveMode, Hardware, Measurement
 from exo_rt.loop.lifecycle import Actions, CycleFlags, Fault, Lifecycle, Output, State
 from exo_rt.loop.safety import SafeOutput, SetpointGate
@@ -56,6 +58,9 @@ STOP_DISABLED_CYCLES = 3  # disabled commands after the ramp, so every drive see
 # back through the bus one or more cycles later (many under load on the bench).
 DRIVE_RESET_HOLD_S = 0.05
 BUS_STATS_EVERY = 16  # cycles between bus-count updates when no telemetry reads them each cycle
+# the cycle's phases (exo_rt.loop.phases): recorded for the cycles run in state RUNNING
+_RX, _PIPE, _TX, _TEL, _OTHER, _WAIT = (DAEMON_PHASES.index(n) for n in
+                                        ("rx", "pipeline", "tx", "telemetry", "other", "wait"))
 
 # stop_request(k, meas, fault) -> True to request a stop in cycle k (replay infers SIGTERM so)
 StopRequest = Callable[[int, Measurement, Fault], bool]
@@ -153,6 +158,14 @@ class Daemon:
         self._k_prev = -1
         self._adaptation = getattr(law, "adaptation", None)
         self._wire = np.zeros(len(cfg.buses))
+        # late/incomplete feedback (exo_rt.loop.feedback): built with the hardware's slots at open
+        self.feedback = FeedbackPolicy(cfg.loop.feedback, self.dt, [])
+        self._slot_cycle = np.zeros(0, dtype=np.int64)
+        self.phases = CyclePhases(DAEMON_PHASES, cfg.loop.stats_window)
+        self._t_rx = self._t_wait = self._t_pipe = self._t_tx = 0  # the last step's, ns
+        # the cycles run in state RUNNING: executed, deadlines passed meanwhile, overruns
+        self.running = {"executed": 0, "deadlines": 0, "overruns": 0}
+        self._k_run = -1
 
     # ---- stop ---------------------------------------------------------------------------------
     def _install_signals(self) -> None:
@@ -188,6 +201,9 @@ class Daemon:
         self._open_telemetry()
         self.hw.open()
         self.monitor.resize(len(self.hw.health.node_ids))
+        slots = getattr(self.hw, "slot_values", None) or []
+        self.feedback = FeedbackPolicy(self.cfg.loop.feedback, self.dt, slots)
+        self._slot_cycle = getattr(self.hw, "slot_cycle", np.zeros(0, dtype=np.int64))
 
     def close(self) -> None:
         try:
@@ -200,8 +216,11 @@ class Daemon:
     def step(self, k: int, deadline_ns: int, stop_request: StopRequest | None = None) -> CycleResult:
         """Cycle ``k``: read until ``deadline_ns``, decide, write (module docstring)."""
         hw, mon, lc, fl = self.hw, self.monitor, self.lifecycle, self.flags
+        t_r = time.monotonic_ns()
         meas = hw.read(k, deadline_ns)
         t_c = time.monotonic_ns()
+        self._t_wait = getattr(hw, "wait_ns", 0)
+        self._t_rx = t_c - t_r - self._t_wait
         health = hw.health
         mon.observe(health)
         silent = mon.silent_nodes(health)
@@ -231,9 +250,12 @@ class Daemon:
         act = lc.step(fl)
         if act.drive_reset:
             mon.start_reset()
+        t_o = time.monotonic_ns()
         cmd = self._output(k, meas, act)
+        t_w = time.monotonic_ns()
         failed = hw.write(cmd)
         t_s = time.monotonic_ns()
+        self._t_pipe, self._t_tx = t_w - t_o, t_s - t_w
         np.copyto(self.u_last, cmd.u)
         if failed:
             self.stats.send_failed += failed
@@ -255,7 +277,13 @@ class Daemon:
         if act.output is Output.CONTROL:
             if act.rearm:
                 self._arm()
-            out = self.pipeline.step(self.meas)
+                self.feedback.reset()
+            # late or incomplete feedback: positions predicted, the adaptation held, the model
+            # integrated over the periods since the previous step (exo_rt.loop.feedback)
+            v = self.feedback.apply(k, self._slot_cycle, self.meas)
+            if v.persisted:
+                self.monitor.defer(Fault.BUS_TIMEOUT)
+            out = self.pipeline.step(self.meas, v.elapsed_periods, v.fresh)
             np.copyto(self.u_desired, out.u_desired)
             np.copyto(u, out.u_applied)
             diag = out.control.diagnostics
@@ -384,15 +412,32 @@ class Daemon:
             gc.disable()  # a collection pause of several ms would be an overrun
         clock.start()
         ready_sent = False
+        ph, run = self.phases, self.running
         while True:
             k = clock.k
+            t_w = time.monotonic_ns()
             start = clock.wait()
             # the window is the schedule's, not the wake-up's: a late wake-up must not push the
             # commands past the next deadline
             r = self.step(k, clock.deadline + collect_ns)
             stats.record_cycle(start, clock.deadline, r.compute_ns, r.sent_ns - start, clock.overruns)
+            t_p = time.monotonic_ns()
             self._publish(k, r)
+            t_e = time.monotonic_ns()
             act = r.actions
+            running = act.state is State.RUNNING
+            if running:
+                tel = t_e - t_p
+                ph.add(_WAIT, start - t_w + self._t_wait)
+                ph.add(_RX, self._t_rx)
+                ph.add(_PIPE, self._t_pipe)
+                ph.add(_TX, self._t_tx)
+                ph.add(_TEL, tel)
+                ph.add(_OTHER, t_e - start - self._t_wait - self._t_rx - self._t_pipe - self._t_tx - tel)
+                ph.end()
+                run["executed"] += 1
+                run["deadlines"] += k - self._k_run if self._k_run >= 0 else 1
+                self._k_run = k
             if pacer.due(k):  # not k % every: an overrun skips cycle numbers, and the feed with them
                 notifier.watchdog(k)
             if act.state is State.WAITING and k % 1000 == 500:
@@ -407,7 +452,10 @@ class Daemon:
                 break
             if self.max_cycles is not None and k >= self.max_cycles:
                 self._stop = True
+            over = clock.overruns
             clock.advance()
+            if running and clock.overruns > over:
+                run["overruns"] += 1
         self.update_bus_stats()
 
     # ---- stats and telemetry (non-blocking) -------------------------------------------------------
@@ -453,5 +501,10 @@ class Daemon:
         """The ``--stats-json`` document (off the loop)."""
         self.update_bus_stats()
         self._update_adapt()
-        return self.stats.to_json(self.gate.counters, self.hw.report(),
-                                  self.hw.health.e2e_total.tolist(), self.clock.overruns)
+        doc = self.stats.to_json(self.gate.counters, self.hw.report(),
+                                 self.hw.health.e2e_total.tolist(), self.clock.overruns)
+        # the real-time figures of the cycles run in state RUNNING (exo_rt.bench.report)
+        doc["realtime"] = {"running": dict(self.running), "phases": self.phases.summary(),
+                           "feedback": self.feedback.stats.as_dict(),
+                           "feedback_settings": vars(self.cfg.loop.feedback)}
+        return doc

@@ -40,6 +40,7 @@ from exo_rt.can.recording import CanRecorder
 from exo_rt.loop.busdesc import BusDescription
 from exo_rt.loop.config import DaemonConfig
 from exo_rt.loop.drives import ExoRtDrives, OdriveDrives, TxFrame, wire_seconds
+from exo_rt.loop.feedback import NEVER
 
 __all__ = ["CanHardware", "Command", "DriveMode", "Hardware", "HardwareHealth", "Measurement",
            "PANEL_BUTTONS"]
@@ -54,6 +55,10 @@ class DriveMode(enum.IntEnum):
     FORCE = 1
     HOLD = 2
     SAFE_STOP = 3
+
+
+# measurement array code -> the feedback policy's value kind (exo_rt.loop.feedback.SLOT_KINDS)
+_KIND = {0: "q", 1: "v", 5: "f", 6: "q0", 7: "v0", 8: "a0"}
 
 
 @dataclass
@@ -204,6 +209,9 @@ class CanHardware:
         self.ports: list[CanPort] = []
         self.recorders: list[CanRecorder] = []
         self.period_ms = 1000.0 / cfg.loop.rate_hz
+        self.wait_ns = 0  # this cycle's time waiting for feedback in select (read)
+        self.slot_cycle = np.full(1, NEVER, dtype=np.int64)
+        self.slot_values: list[list[tuple[str, int]]] = []
         self._wire: list[float] = []
         self._port_e2e: list[int] = []
         self.health = HardwareHealth((), np.ones(0, dtype=np.int64), np.zeros(0, dtype=np.int64),
@@ -277,6 +285,14 @@ class CanHardware:
         self.slot_missing_at_alive = np.zeros(max(slots, 1), dtype=np.int64)
         self.slot_late = np.zeros(max(slots, 1), dtype=np.int64)
         self.slot_names = [""] * max(slots, 1)
+        # the late/incomplete-feedback policy (exo_rt.loop.feedback): per slot the cycle of the
+        # sample it holds (late frames: the cycle before) and the values its frame carries
+        self.slot_cycle = np.full(max(slots, 1), NEVER, dtype=np.int64)
+        self.slot_values: list[list[tuple[str, int]]] = [[] for _ in range(slots)]
+        for rx in self._rx.values():
+            if rx.slot >= 0:
+                self.slot_values[rx.slot] = [(_KIND[code], idx) for _si, code, idx, *_ in
+                                             (*rx.targets, *rx.scaled) if code in _KIND]
         for fid, rx in self._rx.items():
             if rx.slot >= 0:
                 self.slot_names[rx.slot] = rx.codec.name
@@ -361,7 +377,9 @@ class CanHardware:
 
     # ---- per cycle: read ----------------------------------------------------------------------
     def read(self, k: int, deadline_ns: int) -> Measurement:
-        """SYNC k, then the cycle's feedback until complete or ``deadline_ns``."""
+        """SYNC k, then the cycle's feedback until complete or ``deadline_ns`` (the time spent
+        waiting for it in ``select`` is ``wait_ns``)."""
+        self.wait_ns = 0
         self.start_cycle(k)
         return self.collect(k, deadline_ns)
 
@@ -414,6 +432,7 @@ class CanHardware:
                 break
             if self._fds is not None:
                 select.select(self._fds, (), (), left * 1e-9)
+                self.wait_ns += time.monotonic_ns() - now
             elif np_ == 1:
                 msg = ports[0].recv(left * 1e-9)
                 if msg is not None:
@@ -459,6 +478,8 @@ class CanHardware:
             self._count_e2e_error(rx.node_idx, pi)
             return -1
         self._store(rx)
+        if rx.slot >= 0:
+            self.slot_cycle[rx.slot] = k
         self._node_last[rx.node_idx] = self.n_reads
         if rx.age_idx >= 0:
             self._msg_last[rx.age_idx] = self.n_reads
