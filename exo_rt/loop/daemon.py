@@ -162,6 +162,9 @@ class Daemon:
         self.feedback = FeedbackPolicy(cfg.loop.feedback, self.dt, [])
         self._slot_cycle = np.zeros(0, dtype=np.int64)
         self.phases = CyclePhases(DAEMON_PHASES, cfg.loop.stats_window)
+        # the loop thread's CPU time per running cycle (the phases above are wall time: they
+        # include waiting for a core or the GIL); one clock_gettime a cycle
+        self.cpu = CyclePhases(("cpu",), cfg.loop.stats_window, wait_phases=())
         self._t_rx = self._t_wait = self._t_pipe = self._t_tx = 0  # the last step's, ns
         # the cycles run in state RUNNING: executed, deadlines passed meanwhile, overruns
         self.running = {"executed": 0, "deadlines": 0, "overruns": 0}
@@ -412,7 +415,9 @@ class Daemon:
             gc.disable()  # a collection pause of several ms would be an overrun
         clock.start()
         ready_sent = False
-        ph, run = self.phases, self.running
+        ph, run, cpu = self.phases, self.running, self.cpu
+        thread_ns = time.thread_time_ns
+        c_prev = thread_ns()
         while True:
             k = clock.k
             t_w = time.monotonic_ns()
@@ -424,6 +429,7 @@ class Daemon:
             t_p = time.monotonic_ns()
             self._publish(k, r)
             t_e = time.monotonic_ns()
+            c_now = thread_ns()
             act = r.actions
             running = act.state is State.RUNNING
             if running:
@@ -435,6 +441,8 @@ class Daemon:
                 ph.add(_TEL, tel)
                 ph.add(_OTHER, t_e - start - self._t_wait - self._t_rx - self._t_pipe - self._t_tx - tel)
                 ph.end()
+                cpu.add(0, c_now - c_prev)  # from the previous cycle's end: sleeping costs none
+                cpu.end()
                 run["executed"] += 1
                 run["deadlines"] += k - self._k_run if self._k_run >= 0 else 1
                 self._k_run = k
@@ -452,6 +460,7 @@ class Daemon:
                 break
             if self.max_cycles is not None and k >= self.max_cycles:
                 self._stop = True
+            c_prev = c_now
             over = clock.overruns
             clock.advance()
             if running and clock.overruns > over:
@@ -505,6 +514,7 @@ class Daemon:
                                  self.hw.health.e2e_total.tolist(), self.clock.overruns)
         # the real-time figures of the cycles run in state RUNNING (exo_rt.bench.report)
         doc["realtime"] = {"running": dict(self.running), "phases": self.phases.summary(),
+                           "cpu": self.cpu.summary().get("cpu"),
                            "feedback": self.feedback.stats.as_dict(),
                            "feedback_settings": vars(self.cfg.loop.feedback)}
         return doc
