@@ -65,21 +65,29 @@ def test_forced_vcan_without_vcan_is_refused(tmp_path: Path) -> None:
 
 # ---- helpers ----------------------------------------------------------------------------------
 
-def test_derived_configs_keep_every_shipped_setting(tmp_path: Path) -> None:
+@pytest.mark.parametrize("mode", ["free", "lockstep"])
+def test_derived_configs_keep_every_shipped_setting(tmp_path: Path, mode: str) -> None:
     """The bench's daemon.toml and plant.toml (written with tomli-w) read back as the shipped
-    configs with only the keys the bench decides replaced, and `exo-rt check` accepts the daemon's."""
-    from exo_rt.bench.configs import DAEMON_BASE, PLANT_BASE, write_run_configs
+    configs with only the keys the bench decides replaced (the mode sets the emulator's clock and,
+    in lockstep, the daemon's collection window), and `exo-rt check` accepts the daemon's."""
+    from exo_rt.bench.configs import COLLECT_FRACTION, DAEMON_BASE, PLANT_BASE, write_run_configs
     from exo_rt.bench.transport import netns_transport
 
-    rc = write_run_configs(tmp_path, netns_transport(), seed=7, state_hz=100)
+    rc = write_run_configs(tmp_path, netns_transport(), seed=7, state_hz=100, mode=mode)
     shipped_d, shipped_p = (tomllib.loads(p.read_text()) for p in (DAEMON_BASE, PLANT_BASE))
     d, p = (tomllib.loads(f.read_text()) for f in (rc.daemon, rc.plant))
     for key in ("controller", "estimation", "limits", "safe_state", "lifecycle", "model", "rt"):
         assert d[key] == shipped_d[key], key
-    assert d["loop"] == {**shipped_d["loop"], "collect_fraction": 50.0}
-    assert all(Path(f).is_absolute() and Path(f).is_file() for f in d["can"]["dbc"])
+    window = {"collect_fraction": COLLECT_FRACTION} if mode == "lockstep" else {}
+    assert d["loop"] == {**shipped_d["loop"], **window}
+    assert (d["loop"].get("collect_fraction") == COLLECT_FRACTION) == (mode == "lockstep")
+    can_files = [d["can"]["map"]] if "map" in d["can"] else d["can"]["dbc"]  # the map names its DBCs
+    assert can_files and all(Path(f).is_absolute() and Path(f).is_file() for f in can_files)
     assert d["telemetry"]["enabled"] is True and [b["name"] for b in d["bus"]] == ["left", "right"]
-    assert p["emulator"]["seed"] == 7 and p["scenario"] == shipped_p["scenario"]
+    assert p["emulator"]["seed"] == 7 and p["emulator"]["clock"] == mode and rc.mode == mode
+    shipped_emu = {k: v for k, v in shipped_p["emulator"].items() if k not in ("seed", "clock", "free_run_after_periods")}
+    assert {k: p["emulator"][k] for k in shipped_emu} == shipped_emu
+    assert p["scenario"] == shipped_p["scenario"]
     res = subprocess.run([*EXO_RT, "check", "--config", str(rc.daemon)], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
 
