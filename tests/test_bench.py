@@ -78,7 +78,10 @@ def test_derived_configs_keep_every_shipped_setting(tmp_path: Path, mode: str) -
     d, p = (tomllib.loads(f.read_text()) for f in (rc.daemon, rc.plant))
     for key in ("controller", "estimation", "limits", "safe_state", "lifecycle", "model", "rt"):
         assert d[key] == shipped_d[key], key
-    window = {"collect_fraction": COLLECT_FRACTION} if mode == "lockstep" else {}
+    window = {}
+    if mode == "lockstep":  # the co-simulation's window, one physics period per control step
+        window = {"collect_fraction": COLLECT_FRACTION,
+                  "feedback": {**shipped_d["loop"].get("feedback", {}), "elapsed": "steps"}}
     assert d["loop"] == {**shipped_d["loop"], **window}
     assert (d["loop"].get("collect_fraction") == COLLECT_FRACTION) == (mode == "lockstep")
     can_files = [d["can"]["map"]] if "map" in d["can"] else d["can"]["dbc"]  # the map names its DBCs

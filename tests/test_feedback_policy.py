@@ -1,7 +1,7 @@
 """The daemon's late/incomplete feedback policy (exo_rt.loop.feedback), one test per branch: fresh
 cycles untouched, positions predicted from their own velocity over the slot's age (bounded),
 everything else held, ``hold`` policy, persistence bound (both sides), never-heard slots, elapsed
-periods over skipped deadlines, config errors."""
+periods over skipped deadlines (or one per step for a lockstep plant), config errors."""
 
 from __future__ import annotations
 
@@ -112,12 +112,20 @@ def test_elapsed_periods_count_skipped_deadlines() -> None:
     assert pol.apply(40, _cycles(40), Meas()).elapsed_periods == 1
 
 
+def test_elapsed_steps_integrates_one_period_per_control_step() -> None:
+    """A co-simulated plant (lockstep) steps once per SYNC: skipped deadlines are no physics time."""
+    pol = _policy(elapsed="steps")
+    got = [pol.apply(k, _cycles(k), Meas()).elapsed_periods for k in (10, 11, 14, 15)]
+    assert got == [1, 1, 1, 1] and pol.stats.elapsed_over_one == 0
+
+
 @pytest.mark.parametrize("table, words", [
     ({"policy": "guess"}, ["policy", "predict"]),
     ({"max_predict_periods": -1}, ["max_predict_periods", ">= 0"]),
     ({"max_missing_cycles": 0}, ["max_missing_cycles", ">= 1"]),
     ({"max_missing_cycles": True}, ["max_missing_cycles"]),
     ({"maxmissing": 3}, ["unknown key", "maxmissing"]),
+    ({"elapsed": "wall"}, ["elapsed", "deadlines", "steps"]),
 ])
 def test_settings_errors_name_the_key(table: dict, words: list[str]) -> None:
     with pytest.raises(FeedbackSettingsError) as err:

@@ -80,7 +80,10 @@ def daemon_doc(base: dict[str, Any], base_dir: Path, t: Transport, can_log: Path
     }
     doc.pop("recording", None)  # CAN logs come from the bench's tap process (exo_rt.bench.canlog)
     if mode == "lockstep":
-        doc.setdefault("loop", {})["collect_fraction"] = COLLECT_FRACTION
+        loop = doc.setdefault("loop", {})
+        loop["collect_fraction"] = COLLECT_FRACTION
+        # the plant steps once per SYNC: a skipped deadline is no physics time (exo_rt.loop.feedback)
+        loop.setdefault("feedback", {})["elapsed"] = "steps"
     if rate_hz is not None:
         doc.setdefault("loop", {})["rate_hz"] = float(rate_hz)
     return doc

@@ -16,6 +16,8 @@ deadlines. The stated policy, per cycle ``k``:
 3. **Elapsed time.** The control step integrates over the periods since the previous control step
    (``elapsed_periods`` of ``ControlPipeline.step``: deadlines skipped by an overrun count), so
    the impedance model and the estimators advance with the wall clock, not with the cycle count.
+   ``elapsed = "steps"`` integrates one period per control step instead: for a co-simulated plant
+   that steps once per SYNC (the bench's ``--lockstep``), whose physics time is the step count.
 4. **No adaptation on stale data.** ``fresh`` is False whenever any slot is older than 0; the
    pipeline then computes the command with the held parameter estimate and does not step the
    adaptation (``ControlPipeline.step(..., fresh=False)``).
@@ -42,6 +44,7 @@ __all__ = ["FeedbackPolicy", "FeedbackSettings", "FeedbackStats", "FeedbackVerdi
 SLOT_KINDS = ("q", "v", "f", "q0", "v0", "a0")
 _PAIRS = (("q", "v"), ("q0", "v0"))  # position predicted from the rate measured with it
 POLICIES = ("predict", "hold")
+ELAPSED = ("deadlines", "steps")  # wall-clock periods since the previous step | one per step
 NEVER = -(1 << 62)
 
 
@@ -54,18 +57,22 @@ class FeedbackSettings:
     policy: str = "predict"
     max_predict_periods: int = 5
     max_missing_cycles: int = 50
+    elapsed: str = "deadlines"
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any] | None, where: str = "loop.feedback") -> "FeedbackSettings":
         d = dict(d or {})
-        known = ("policy", "max_predict_periods", "max_missing_cycles")
+        known = ("policy", "max_predict_periods", "max_missing_cycles", "elapsed")
         unknown = sorted(set(d) - set(known))
         if unknown:
             raise FeedbackSettingsError(f"[{where}]: unknown key(s) {unknown}; known: {list(known)}")
         policy = d.get("policy", cls.policy)
         if policy not in POLICIES:
             raise FeedbackSettingsError(f"[{where}] policy: must be one of {list(POLICIES)}, got {policy!r}")
-        out = {"policy": policy}
+        elapsed = d.get("elapsed", cls.elapsed)
+        if elapsed not in ELAPSED:
+            raise FeedbackSettingsError(f"[{where}] elapsed: must be one of {list(ELAPSED)}, got {elapsed!r}")
+        out = {"policy": policy, "elapsed": elapsed}
         for key, lo in (("max_predict_periods", 0), ("max_missing_cycles", 1)):
             v = d.get(key, getattr(cls, key))
             if not isinstance(v, int) or isinstance(v, bool) or v < lo:
@@ -116,6 +123,7 @@ class FeedbackPolicy:
         self.stats = FeedbackStats(missing_per_slot=[0] * self.n_slots)
         self.verdict = FeedbackVerdict()
         self._k_prev: int | None = None
+        self._per_step = settings.elapsed == "steps"
         where: dict[tuple[str, int], int] = {}
         for s, values in enumerate(slots):
             for kind, idx in values:
@@ -146,7 +154,7 @@ class FeedbackPolicy:
 
     def elapsed(self, k: int) -> int:
         """Periods since the previous control step (1 on the first), and remember ``k``."""
-        e = 1 if self._k_prev is None or k <= self._k_prev else k - self._k_prev
+        e = 1 if self._per_step or self._k_prev is None or k <= self._k_prev else k - self._k_prev
         self._k_prev = k
         return e
 
