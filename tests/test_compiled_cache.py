@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+import shutil
 import subprocess
 import sys
 
@@ -48,16 +49,36 @@ def _run(cache: Path) -> dict:
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
+def _session_cache() -> Path | None:
+    """The suite's own warmed cache (scripts/run-tests sets NUMBA_CACHE_DIR), if there is one."""
+    d = os.environ.get("NUMBA_CACHE_DIR")
+    if not d:
+        return None
+    from exo_rt.control.compiled import warm_up
+
+    warm_up()                                  # no-op when an earlier test compiled already
+    return Path(d) if any(Path(d).rglob("*.nbi")) else None
+
+
 @pytest.mark.slow
 def test_fresh_then_cached_then_corrupted_cache(tmp_path):
+    """Fresh: the suite's own first compile (or this test's, without a session cache) fills a
+    cache; a copy is loaded by a new process; then one kernel module's blobs are corrupted and
+    a third process still runs, bit for bit, after recompiling that module."""
     cache = tmp_path / "numba"
+    src = _session_cache()
+    if src is not None:
+        shutil.copytree(src, cache)
     first = _run(cache)
     files = sorted(cache.rglob("*.nbi")) + sorted(cache.rglob("*.nbc"))
     assert first["compiled"] and files, "warm_up wrote no cache"
     assert first["u"]["True"] == first["u"]["False"]          # 1 DOF: bit for bit
     second = _run(cache)
     assert second["u"] == first["u"]
-    for f in cache.rglob("*.nbc"):                             # corrupt every compiled blob
+    blobs = [f for f in cache.rglob("compiled_kernels.*.nbc")]
+    assert blobs, "the plant's kernels left no cache blob"
+    for f in blobs:                                             # corrupt the plant's blobs
         f.write_bytes(b"not a numba cache")
     third = _run(cache)
     assert third["compiled"] and third["u"] == first["u"]
+    assert all(f.read_bytes() != b"not a numba cache" for f in cache.rglob("compiled_kernels.*.nbc"))

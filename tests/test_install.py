@@ -51,14 +51,13 @@ def test_telemetry_never_imports_dashboards_and_still_serves() -> None:
 
 def test_no_module_reads_data_through_the_checkout() -> None:
     """Shipped data is found through exo_rt.resources / importlib.resources, never through a path
-    built from a module's own location (``__file__``, ``.parents``), which in a wheel is not the
-    checkout."""
+    built from a module's own location (``__file__``), which in a wheel is not the checkout.
+    (``.parents`` alone is no sign: Pinocchio's ``model.parents`` is the kinematic tree.)"""
     bad = []
     for pkg in ("exo_rt", "plant_emulator", "dashboards"):
         for p in (ROOT / pkg).rglob("*.py"):
             for node in ast.walk(ast.parse(p.read_text(), str(p))):
-                if (isinstance(node, ast.Name) and node.id == "__file__") or (
-                        isinstance(node, ast.Attribute) and node.attr == "parents"):
+                if isinstance(node, ast.Name) and node.id == "__file__":
                     bad.append(f"{p.relative_to(ROOT)}:{node.lineno}")
     assert bad == []
 

@@ -156,9 +156,9 @@ class StuckDetector:
             compiled = enabled()
         self._kernel = None
         if compiled and self.enabled:
-            from exo_rt.loop.stuck_kernel import update
+            from exo_rt.control.compiled import load_kernels
 
-            self._kernel = update
+            self._kernel = load_kernels("exo_rt.loop.stuck_kernel").update
             self._state = np.zeros(2, dtype=np.int64)
 
     def reset(self) -> None:

@@ -74,20 +74,21 @@ def choose(records: Sequence[Mapping[str, Any]], goal: str) -> Mapping[str, Any]
     return min(_ordered(records), key=lambda r: (not r["feasible"], sign * r["score"]))
 
 
-_PATH_KEYS = (("can", "dbc"), ("recording", "can_log"))
-
-
-def _absolute_paths(doc: dict[str, Any], base: Path) -> None:
-    """Relative file keys of a daemon config resolved against its original folder."""
-    for table, key in _PATH_KEYS:
-        t = doc.get(table)
-        if not isinstance(t, dict) or key not in t:
-            continue
-        v = t[key]
-        if isinstance(v, list):
-            t[key] = [str((base / x).resolve()) for x in v]
-        elif isinstance(v, str):
-            t[key] = str((base / v).resolve())
+def _absolute_paths(doc: Any, base: Path) -> Any:
+    """Every relative string of a daemon config that names an existing file or folder beside its
+    original (DBCs, the signal map, a robot folder) made absolute, so
+    DIR/best.toml works from DIR; bare names (``"exo7"``, ``"fd"``) are left alone."""
+    if isinstance(doc, dict):
+        for k, v in doc.items():
+            doc[k] = _absolute_paths(v, base)
+        return doc
+    if isinstance(doc, list):
+        return [_absolute_paths(v, base) for v in doc]
+    if isinstance(doc, str) and doc and not Path(doc).is_absolute() and ("/" in doc or "." in doc):
+        p = base / doc
+        if p.exists():
+            return str(p.resolve())
+    return doc
 
 
 def write_best(spec: SweepSpec, best: Mapping[str, Any], out: Path) -> Path:

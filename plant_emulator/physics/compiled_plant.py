@@ -15,8 +15,11 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from . import compiled_kernels as K
+from exo_rt.control.compiled import load_kernels
+
 from .sensors import Measurement
+
+K = load_kernels("plant_emulator.physics.compiled_kernels")
 
 
 class PlantEngine:

@@ -12,8 +12,12 @@ is the same warm-up. Nothing here is imported by the CLI for unrelated commands.
 
 from __future__ import annotations
 
+import importlib
+import importlib.util
 import os
+from pathlib import Path
 import time
+from types import ModuleType
 
 
 def enabled() -> bool:
@@ -28,21 +32,62 @@ def enabled() -> bool:
 
 
 # every module whose import compiles kernels
-_KERNEL_MODULES = ("exo_rt.control.compiled.kernels", "plant_emulator.physics.compiled_kernels")
+_KERNEL_MODULES = ("exo_rt.control.compiled.kernels", "plant_emulator.physics.compiled_kernels",
+                   "exo_rt.loop.stuck_kernel")
+
+
+def load_kernels(module: str) -> ModuleType:
+    """Import a kernel module (its import compiles or loads the kernels).
+
+    numba treats a missing or stale cache as a miss, but raises on a cache file it cannot
+    unpickle (a truncated write, a disk error). That must cost only start-up time, so such a
+    module's cache files are deleted and the import compiles afresh."""
+    try:
+        return importlib.import_module(module)
+    except Exception as exc:
+        if not _raised_by_numba_cache(exc):
+            raise
+        _drop_cache(module)
+        return importlib.import_module(module)
+
+
+def _raised_by_numba_cache(exc: BaseException) -> bool:
+    tb = exc.__traceback__
+    while tb is not None:
+        if tb.tb_frame.f_code.co_filename.replace(os.sep, "/").endswith("numba/core/caching.py"):
+            return True
+        tb = tb.tb_next
+    return False
+
+
+def _drop_cache(module: str) -> None:
+    """Delete `module`'s index and data files where numba's locator puts them."""
+    from numba.core import caching
+
+    spec = importlib.util.find_spec(module)
+    if spec is None or spec.origin is None:
+        return
+    src = Path(spec.origin)
+    # the first locator that accepts the file is the one numba uses (caching.CacheImpl)
+    for cls in caching.CacheImpl._locator_classes:
+        loc = cls.from_function(_drop_cache, str(src))  # a function only for its line number
+        if loc is not None:
+            for f in Path(loc.get_cache_path()).glob(f"{src.stem}.*"):
+                if f.suffix in (".nbi", ".nbc"):
+                    f.unlink(missing_ok=True)
+            return
 
 
 def warm_up() -> float:
     """Compile (first start) or load (cached start) every kernel; returns the seconds it took.
-    A missing or stale cache only costs this time; a corrupted one is recompiled by numba."""
+    A missing or stale cache only costs this time; an unreadable one is deleted and recompiled
+    (`load_kernels`)."""
     t0 = time.perf_counter()
     if enabled():
-        import importlib
-        import importlib.util
-
         for mod in _KERNEL_MODULES:
             if importlib.util.find_spec(mod) is not None:
-                importlib.import_module(mod)
+                load_kernels(mod)
     return time.perf_counter() - t0
 
 
-__all__ = ["enabled", "warm_up"]
+__all__ = ["enabled", "load_kernels", "warm_up"]

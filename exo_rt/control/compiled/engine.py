@@ -17,10 +17,12 @@ import pinocchio as pin
 
 from exo_rt.control.adaptation import LSAdaptation
 from exo_rt.control.baselines import LuMengAdaptation, LuMengLaw, _cond_and_solve
-from exo_rt.control.compiled import kernels as K
+from exo_rt.control.compiled import load_kernels
 from exo_rt.control.laws import AdaptiveLaw, CommonLaw, FixedLoadLaw, NoControl, ProposedLaw
 from exo_rt.control.limits import LimitFlags
 from exo_rt.control.types import ControlInput, check_input
+
+K = load_kernels("exo_rt.control.compiled.kernels")
 
 _KINDS = {NoControl: K.KIND_NONE, ProposedLaw: K.KIND_PROPOSED, FixedLoadLaw: K.KIND_PROPOSED,
           CommonLaw: K.KIND_COMMON, AdaptiveLaw: K.KIND_ADAPTIVE, LuMengLaw: K.KIND_LUMENG}
