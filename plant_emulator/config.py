@@ -2,8 +2,14 @@
 
 Format (see configs/plant-*.toml)::
 
+    [model]
+    robot = "exo7"              # a shipped robot's name (exo-rt robots) or a robot folder / robot.toml
+
     [emulator]
-    dbc = "fd"                  # "fd" | "classic" (shipped reference bus) or a path (relative to the file)
+    signal_map = "exo7_fd"      # the bus description: a shipped map's name (exo_rt/data/dbc/<name>.map.toml)
+                                # or a path (relative to this file); the map's dbc key names the DBC files
+    dbc = "fd"                  # instead of signal_map: "fd" | "classic" (the shipped exo7 maps) or a
+                                # DBC path whose map lies beside it (<stem>.map.toml)
     dt_ms = 1.0                 # physics period; default: the DBC's SYNC cycle time
     seed = 0
     clock = "free"              # "free": the physics steps on the wall clock (one step per period of
@@ -23,10 +29,12 @@ Format (see configs/plant-*.toml)::
     limits = { knee_l = 2000.0 }   # drive's own limit (N or Nm) per joint; default the actuator's
 
     [scenario]
-    name = "walking"            # walking | load_change | standing | singular_inertia
+    name = "walking"            # one of the robot's scenarios (exo_rt.scenario_data: full name such as
+                                # exo7-adaptive, short name, or alias walking | load_change |
+                                # singular_inertia), or standing (a constant posture)
     gait_speed = 1.0            # stride frequency scale
-    cuff_k = [..7 values..]     # Nm/rad per link (default physics.cuffs.EXO7_CUFFS)
-    cuff_c = [..7 values..]
+    cuff_k = [..one per link..] # Nm/rad per link (default: the robot description's cuffs)
+    cuff_c = [..one per link..]
     load = [50, 1, 16, 5.12]    # true p
     load_change_s = 5.0         # load_change: when the load changes to load_after
     load_after = [0, 0, 0, 0]
@@ -70,12 +78,10 @@ from exo_rt.can.dbcload import REFERENCE_DBC
 from .faults.model import Fault, FaultError, parse_fault
 
 __all__ = ["ConfigError", "EmulatorConfig", "ScenarioConfig", "TruthConfig", "load_config", "parse_config",
-           "SCENARIOS", "START_MODES", "CLOCK_MODES"]
+           "START_MODES", "CLOCK_MODES"]
 
-SCENARIOS = ("walking", "load_change", "standing", "singular_inertia", "exo7-known", "exo7-adaptive",
-             "exo7-singular", "exo7-load-change", "exo7-no-control")
-_TOP = ("emulator", "drives", "scenario", "truth", "bus", "fault")
-_EMU = ("dbc", "dt_ms", "seed", "clock", "free_run_after_periods", "sensor_mode", "stream_hz", "control", "max_steps")
+_TOP = ("model", "emulator", "drives", "scenario", "truth", "bus", "fault")
+_EMU = ("signal_map", "dbc", "dt_ms", "seed", "clock", "free_run_after_periods", "sensor_mode", "stream_hz", "control", "max_steps")
 _SCN = ("name", "gait_speed", "cuff_k", "cuff_c", "load", "load_change_s", "load_after", "sensors", "start")
 START_MODES = ("power_on", "on_enable")
 CLOCK_MODES = ("free", "lockstep")
@@ -109,7 +115,8 @@ class TruthConfig:
 class EmulatorConfig:
     buses: tuple[BusConfig, ...]
     dbc_bus: tuple[str | None, ...]  # per bus: DBC Bus attribute it carries (None: everything)
-    dbc: Path
+    signal_map: Path  # the bus description (its dbc key names the DBC files)
+    robot: str = "exo7"  # exo_rt.model.load_robot: a shipped name or a path
     dt_ms: float | None = None
     seed: int = 0
     clock: str = "free"  # CLOCK_MODES (module docstring)
@@ -158,14 +165,17 @@ def _int(t: Mapping[str, Any], key: str, where: str, default: int, lo: int) -> i
     return v
 
 
-def _vec(t: Mapping[str, Any], key: str, where: str, n: int, default: Any) -> Any:
+def _vec(t: Mapping[str, Any], key: str, where: str, n: int | None, default: Any) -> Any:
+    """A list of finite numbers (``n`` of them; None: any non-empty length, checked later
+    against the robot)."""
     if key not in t:
         return default
     v = t[key]
-    ok = isinstance(v, list) and len(v) == n and all(
+    ok = isinstance(v, list) and (len(v) == n if n is not None else len(v) > 0) and all(
         isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)
     if not ok:
-        raise ConfigError(f"{where}: key {key!r} must be a list of {n} finite numbers, got {v!r}")
+        count = n if n is not None else "one per link,"
+        raise ConfigError(f"{where}: key {key!r} must be a list of {count} finite numbers, got {v!r}")
     return tuple(float(x) for x in v)
 
 
@@ -179,8 +189,8 @@ def _path(v: Any, key: str, where: str, base: Path) -> Path:
 def _scenario(t: Mapping[str, Any], where: str) -> ScenarioConfig:
     _unknown(t, _SCN, where)
     name = t.get("name", "walking")
-    if name not in SCENARIOS:
-        raise ConfigError(f"{where}: key 'name' must be one of {list(SCENARIOS)}, got {name!r}")
+    if not isinstance(name, str) or not name:  # the robot's scenarios are checked when it is built
+        raise ConfigError(f"{where}: key 'name' must be a scenario name, got {name!r}")
     sensors = t.get("sensors", "realistic")
     if sensors not in ("realistic", "ideal"):
         raise ConfigError(f"{where}: key 'sensors' must be 'realistic' or 'ideal', got {sensors!r}")
@@ -189,10 +199,33 @@ def _scenario(t: Mapping[str, Any], where: str) -> ScenarioConfig:
         raise ConfigError(f"{where}: key 'start' must be one of {list(START_MODES)}, got {start!r}")
     return ScenarioConfig(
         name=name, gait_speed=_num(t, "gait_speed", where, 1.0, 0.0, lo_open=True),
-        cuff_k=_vec(t, "cuff_k", where, 7, None), cuff_c=_vec(t, "cuff_c", where, 7, None),
+        cuff_k=_vec(t, "cuff_k", where, None, None), cuff_c=_vec(t, "cuff_c", where, None, None),
         load=_vec(t, "load", where, 4, None), load_change_s=_num(t, "load_change_s", where, 5.0, 0.0),
         load_after=_vec(t, "load_after", where, 4, (0.0, 0.0, 0.0, 0.0)), sensors=sensors,
         start=start)
+
+
+def _signal_map(emu: Mapping[str, Any], where: str, base: Path) -> Path:
+    """The bus description's map file: ``signal_map`` (a shipped name or a path), or ``dbc`` (the
+    shipped exo7 layouts "fd"/"classic", or a DBC whose map lies beside it)."""
+    from exo_rt.resources import dbc_dir
+
+    if "signal_map" in emu and "dbc" in emu:
+        raise ConfigError(f"{where}: give 'signal_map' or 'dbc', not both")
+    if "signal_map" in emu:
+        v = emu["signal_map"]
+        shipped = dbc_dir() / f"{v}.map.toml" if isinstance(v, str) and "/" not in v else None
+        path = shipped if shipped is not None and shipped.is_file() else _path(v, "signal_map", where, base)
+        key = "signal_map"
+    else:
+        v = emu.get("dbc", "fd")
+        dbc = REFERENCE_DBC[v] if v in REFERENCE_DBC else _path(v, "dbc", where, base)
+        if not dbc.is_file():
+            raise ConfigError(f"{where}: key 'dbc': file {dbc} not found")
+        path, key = dbc.with_name(dbc.stem + ".map.toml"), "dbc"
+    if not path.is_file():
+        raise ConfigError(f"{where}: key {key!r}: signal map {path} not found")
+    return path
 
 
 def parse_config(d: Mapping[str, Any], source: str = "<dict>", base: Path | None = None) -> EmulatorConfig:
@@ -202,10 +235,15 @@ def parse_config(d: Mapping[str, Any], source: str = "<dict>", base: Path | None
     emu = _table(d, "emulator", source)
     w = f"{source} [emulator]"
     _unknown(emu, _EMU, w)
-    dbc_v = emu.get("dbc", "fd")
-    dbc = REFERENCE_DBC[dbc_v] if dbc_v in REFERENCE_DBC else _path(dbc_v, "dbc", w, base)
-    if not dbc.is_file():
-        raise ConfigError(f"{w}: key 'dbc': file {dbc} not found")
+    smap = _signal_map(emu, w, base)
+    model = _table(d, "model", source)
+    wm = f"{source} [model]"
+    _unknown(model, ("robot",), wm)
+    robot = model.get("robot", "exo7")
+    if not isinstance(robot, str) or not robot:
+        raise ConfigError(f"{wm}: key 'robot' must be a robot's name or path, got {robot!r}")
+    if "/" in robot or robot.endswith(".toml"):
+        robot = str(_path(robot, "robot", wm, base))
     clock = emu.get("clock", "free")
     if clock not in CLOCK_MODES:
         raise ConfigError(f"{w}: key 'clock' must be one of {list(CLOCK_MODES)}, got {clock!r}")
@@ -248,7 +286,7 @@ def parse_config(d: Mapping[str, Any], source: str = "<dict>", base: Path | None
             raise ConfigError(str(e)) from None
     dt = emu.get("dt_ms")
     return EmulatorConfig(
-        buses=tuple(buses), dbc_bus=tuple(dbc_bus), dbc=dbc,
+        buses=tuple(buses), dbc_bus=tuple(dbc_bus), signal_map=smap, robot=robot,
         dt_ms=None if dt is None else _num(emu, "dt_ms", w, 1.0, 0.0, lo_open=True),
         seed=_int(emu, "seed", w, 0, 0), clock=clock,
         free_run_after_periods=_num(emu, "free_run_after_periods", w, 3.0, 1.0),

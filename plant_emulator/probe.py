@@ -4,7 +4,8 @@
 
 Prints ``READY`` once subscribed, then at the end one JSON summary: per DBC message the frame
 count and E2E classification counts, per drive the Status/Fault sequence (run-length encoded) and
-how many of its feedback frames came before the first fault, error frames, frames with unknown
+how many of its status frames came before the first fault (the map's drive_status and
+drive_fault entries: Status = its "fault" entry, or ODrive's Axis_Error != 0), error frames, frames with unknown
 ids or wrong lengths, and frames whose data signals carry the invalid raw pattern.
 """
 
@@ -20,16 +21,36 @@ from typing import Any
 
 from exo_rt.can.bus import open_bus
 from exo_rt.can.codec import Codec, DecodeStatus
-from exo_rt.can.dbcload import load_dbc
 from exo_rt.can.e2e import E2EChecker, E2EProfile, find_e2e_signals
+from exo_rt.can.signalmap import SignalMap
 
 from .config import load_config
 
 
+def _drive_status(smap: SignalMap) -> dict[int, tuple[str, int, int, int | None]]:
+    """Per frame id carrying a drive's state: (drive node, Status index, Fault index, the Status
+    value meaning fault; None: Fault != 0 means fault, as on ODrive)."""
+    out = {}
+    for jn in smap.joints:
+        st, fa = smap.get("drive_status", jn), smap.get("drive_fault", jn)
+        if st.frame_id != fa.frame_id:
+            continue
+        c = smap.codec(st)
+        table = {str(v): int(k) for k, v in (st.message.get_signal_by_name(st.signal).choices or {}).items()}
+        fault = table.get("fault") if smap.profiles.get(jn, "exo_rt") == "exo_rt" else None
+        out[st.frame_id] = (f"drive_{jn}", c.index[st.signal], c.index[fa.signal], fault)
+    return out
+
+
 def listen(config: str, seconds: float) -> dict[str, Any]:
     cfg = load_config(config)
-    db = load_dbc(cfg.dbc)
+    smap = SignalMap.from_toml(cfg.signal_map)
+    db = smap.db
     codecs = {m.frame_id: Codec(m) for m in db.messages}
+    # templated ids (ODrive) travel under their own id with the layout's codec
+    for ref in smap.refs.values():
+        codecs.setdefault(ref.frame_id, smap.codec(ref))
+    status_of = _drive_status(smap)
     profiles = {}
     for fid, c in codecs.items():
         try:
@@ -73,15 +94,16 @@ def listen(config: str, seconds: float) -> dict[str, Any]:
                     if s.signed and v is not None and abs(v - raw_min * s.scale) < 1e-9 and v < s.lo:
                         invalid[c.name] += 1
                         break
-                if c.name.startswith("DriveFb_"):
-                    name = "drive_" + c.name.removeprefix("DriveFb_")
-                    sv = (int(vals[c.index["Status"]]), int(vals[c.index["Fault"]]))
+                if fid in status_of:
+                    name, i_st, i_fa, fault_status = status_of[fid]
+                    sv = (int(vals[i_st]), int(vals[i_fa]))
                     runs = drives[name]
                     if runs and runs[-1][0] == list(sv):
                         runs[-1][1] += 1
                     else:
                         runs.append([list(sv), 1])
-                    if sv[0] == 4 and name not in fb_before_fault:
+                    faulted = sv[0] == fault_status if fault_status is not None else sv[1] != 0
+                    if faulted and name not in fb_before_fault:
                         fb_before_fault[name] = seen[fid] - 1
         for p in ports:
             errors += p.stats.error_frames

@@ -12,7 +12,8 @@ Clock (``[emulator] clock``):
   and its output acts from the next step on (zero-order hold; disabled or faulted drives output
   zero). The project's nodes answer each SYNC on its bus at once with their newest sample (the
   state after the last step), as a CANopen-style synchronous node answers SYNC; they never wait
-  for a step, and a step never waits for a SYNC. Commands are counted per step: fresh (latched
+  for a step, and a step never waits for a SYNC. Nodes on their own rate (ODrive axes) send from
+  the steps, SYNC or not. Commands are counted per step: fresh (latched
   since the previous step), missed (none since the previous step) and late (replaced by a newer
   one before any step used it). A step that ends after the next deadline is an overrun; the
   deadlines passed meanwhile are skipped, never caught up in a burst, so a stalled emulator's
@@ -56,17 +57,19 @@ import can
 import numpy as np
 
 from exo_rt.can.bus import CanPort, open_bus
-from exo_rt.can.dbcload import load_dbc
+from exo_rt.can.codec import DecodeStatus
 from exo_rt.can.e2e import E2EChecker, E2EStatus
-from exo_rt.model import RobotModel, load_exo7
+from exo_rt.can.signalmap import SignalMap
+from exo_rt.model import RobotModel, load_robot
 from plant_emulator.physics import Plant
 
 from .clock import serve, serve_free
-from .config import EmulatorConfig
+from .config import ConfigError, EmulatorConfig
 from .faults.inject import FaultInjector
 from .faults.model import FaultError
 from .nodes.drive import Drive
-from .nodes.layout import Layout, build_layout
+from .nodes.layout import SOURCES, CmdSpec, Layout, build_layout
+from .nodes.odrive import OdriveAxis
 from .nodes.tx import NodeTx, Transmitter, carries
 from .scenario import load_changes, plant_config
 from .stats import LATE_EDGES_US, EmulatorStats
@@ -83,14 +86,16 @@ class Emulator:
                  truth_path: Path | None = None) -> None:
         self.cfg = cfg
         self.ports = list(ports)
-        self.robot = robot or load_exo7()
+        self.robot = robot or load_robot(cfg.robot)
         r = self.robot
         self.n, self.m = r.nv, len(r.link_names)
-        self.layout: Layout = build_layout(load_dbc(cfg.dbc), r.joint_names, r.link_names)
+        self.signal_map = SignalMap.from_toml(cfg.signal_map)
+        self.layout: Layout = build_layout(self.signal_map, r.joint_names, r.link_names,
+                                           [a.gear_ratio for a in r.actuators])
         self.dt = (cfg.dt_ms if cfg.dt_ms is not None else self.layout.sync_ms) * 1e-3
-        self.plant = Plant(r, plant_config(r, cfg.scenario), seed=cfg.seed)
+        self.plant = Plant(r, _plant_config(cfg, r), seed=cfg.seed)
         self.plant.reset(0.0)
-        self._load_changes = list(load_changes(cfg.scenario))
+        self._load_changes = list(load_changes(cfg.scenario, r))
         # start = "on_enable": held at the user's initial posture until every drive is enabled
         self.held = cfg.scenario.start == "on_enable"
         self.gait_start: dict[str, int] | None = None if self.held else {"step": 0, "cycle": -1}
@@ -105,21 +110,22 @@ class Emulator:
         self._late = 0  # commands replaced before a step used them, since the previous step
         self._wall_first = self._wall_release = self._wall_last = math.nan
         self.drives = self._build_drives(cfg, r)
-        self._cmd: dict[int, tuple[Drive, Any, list[float], E2EChecker, int]] = {}
+        # every frame a drive takes: (its spec, the drive, decode buffer, E2E checker or None, joint)
+        self._cmd: dict[int, tuple[CmdSpec, Drive | OdriveAxis, list[float], E2EChecker | None, int]] = {}
         for ds, d in zip(self.layout.drives, self.drives):
-            self._cmd[ds.cmd.frame_id] = (d, ds, [0.0] * len(ds.cmd.names), E2EChecker([ds.cmd_profile]),
-                                          len(self._cmd))
+            for c in ds.commands:
+                self._cmd[c.frame_id] = (c, d, [0.0] * len(c.codec.names),
+                                         None if c.e2e is None else E2EChecker([c.e2e]), ds.joint)
         # Copies of one SYNC on several buses arrive microseconds apart; a lost copy must not
         # stall the step for longer than a small part of the period.
-        sync_ports = [i for i, b in enumerate(cfg.dbc_bus) if carries("both", b)]
+        sync_ports = [i for i, b in enumerate(cfg.dbc_bus) if carries(self.layout.sync_bus, b)]
         self.sync = SyncMerge(self.layout.sync, self.layout.sync_profile, len(self.ports), sync_ports,
                               0.2 * self.dt, self.stats, self._step_sync)
         self._fresh = [False] * len(self.drives)
         self.stats.fresh_cmds_hist = [0] * (len(self.drives) + 1)
         # preallocated sources of the frames' values (lists: the codec wants Python floats)
         n, m = self.n, self.m
-        self.src: dict[str, list[float]] = {k: [0.0] * (m if k == "f" else n) for k in
-                                            ("q", "v", "y", "f", "q0", "v0", "a0", "status", "fault")}
+        self.src: dict[str, list[float]] = {k: [0.0] * (m if k == "f" else n) for k in SOURCES}
         self._u = np.zeros(n)
         self._status = np.zeros(n)
         self._fault = np.zeros(n)
@@ -137,7 +143,7 @@ class Emulator:
         for port in self.ports:
             port.accept_only([self.sync.frame_id, *self._cmd])
 
-    def _build_drives(self, cfg: EmulatorConfig, r: RobotModel) -> list[Drive]:
+    def _build_drives(self, cfg: EmulatorConfig, r: RobotModel) -> list[Drive | OdriveAxis]:
         wd_steps = max(1, round(cfg.watchdog_ms * 1e-3 / self.dt))
         unknown = sorted(set(cfg.drive_limits) - set(r.joint_names))
         if unknown:
@@ -146,7 +152,8 @@ class Emulator:
         for ds in self.layout.drives:
             jn = r.joint_names[ds.joint]
             limit = cfg.drive_limits.get(jn, r.actuators[ds.joint].limit)
-            drives.append(Drive(ds.node.name, limit, wd_steps, ds.codes))
+            kind = OdriveAxis if ds.profile == "odrive_cansimple" else Drive
+            drives.append(kind(ds.node.name, limit, wd_steps, ds.codes))  # type: ignore[arg-type]
         return drives
 
     @property
@@ -211,28 +218,42 @@ class Emulator:
         if entry is None or msg.is_extended_id:
             self.stats.unknown_frames += 1
             return False
-        drive, ds, buf, chk, j = entry
-        st = chk.check(fid, data, self.k)
-        if not st.usable:
-            self.stats.cmds_bad_e2e += 1
-            if st == E2EStatus.CORRUPTED:
-                drive.rx_crc_errors += 1
-            else:
-                drive.rx_counter_errors += 1
-            return False
-        ds.cmd.decode_into(data, buf)
-        if drive.command(buf[ds.i_mode], buf[ds.i_enable], buf[ds.i_setpoint], self.k):
+        spec, drive, buf, chk, j = entry
+        if chk is not None:
+            st = chk.check(fid, data, self.k)
+            if not st.usable:
+                self.stats.cmds_bad_e2e += 1
+                if st == E2EStatus.CORRUPTED:
+                    drive.rx_crc_errors += 1
+                else:
+                    drive.rx_counter_errors += 1
+                return False
+        kind = spec.kind
+        if kind == "reset":  # Clear_Errors: the frame is the command, whatever it carries
+            drive.clear_errors(self.k)  # type: ignore[union-attr]
             self.stats.cmds_ok += 1
+            return False
+        if spec.codec.decode_into(data, buf) != DecodeStatus.OK:
+            self.stats.cmds_invalid += 1
+            if isinstance(drive, OdriveAxis):
+                drive.feed(self.k)  # ODrive feeds its watchdog on any frame of its node
+            return False
+        if kind == "exo_cmd":
+            im, ie, isp = spec.idx
+            ok = drive.command(buf[im], buf[ie], buf[isp] * spec.scale + spec.offset, self.k)  # type: ignore[union-attr]
+        elif kind == "torque":
+            ok = drive.set_input_torque(buf[spec.idx[0]] * spec.scale + spec.offset, self.k)  # type: ignore[union-attr]
+        else:  # "request": Set_Axis_State
+            ok = drive.request_state(buf[spec.idx[0]], self.k)  # type: ignore[union-attr]
+        if not ok:
+            self.stats.cmds_invalid += 1
+            return False
+        self.stats.cmds_ok += 1
+        if kind != "request":  # the frames that carry the output
             if self._fresh[j]:
                 self._late += 1
             self._fresh[j] = True
-        else:
-            self.stats.cmds_invalid += 1
         return False
-
-    def sync_overdue(self, now: float) -> bool:
-        """A pending cycle waited ``sync_wait`` for its other copies: step it (counted partial)."""
-        return self.sync.overdue(now)
 
     def _step_sync(self, cycle: int) -> None:
         """Lockstep: the SYNC merge completed ``cycle``."""
@@ -276,11 +297,13 @@ class Emulator:
         while b < len(LATE_EDGES_US) and late_us >= LATE_EDGES_US[b]:
             b += 1
         st.step_late_hist[b] += 1
-        self.step(self.sync.last_cycle if present else None, by_sync=False, send=not present, now=now)
+        self.step(self.sync.last_cycle if present else None, by_sync=False, sync_nodes=not present, now=now)
 
-    def step(self, cycle: int | None, by_sync: bool | None = None, send: bool = True,
+    def step(self, cycle: int | None, by_sync: bool | None = None, sync_nodes: bool = True,
              now: float | None = None) -> None:
-        """One physics period with the held drive outputs, then (``send``) this step's frames.
+        """One physics period with the held drive outputs, then this step's frames: the nodes on
+        their own rate always, the SYNC-answering nodes too when ``sync_nodes`` (lockstep, or no
+        controller on the bus).
 
         ``cycle``: the SYNC cycle this step belongs to (None: no controller); ``by_sync``: a SYNC
         triggered it (default: ``cycle is not None``); ``now``: its wall-clock start (monotonic)."""
@@ -318,8 +341,7 @@ class Emulator:
             fresh[j] = False
         self._late = 0
         self._refresh_sources()
-        if send:
-            self.tx.send_due(self.k)
+        self.tx.send_due(self.k, periodic_only=not sync_nodes)
         if self._wall_first != self._wall_first:  # NaN: the first step
             self._wall_first = now
             if not self.held and self._wall_release != self._wall_release:
@@ -377,6 +399,21 @@ class Emulator:
 
     def save_truth(self) -> Path | None:
         return None if self.truth is None else self.truth.save()
+
+
+def _plant_config(cfg: EmulatorConfig, robot: RobotModel) -> Any:
+    """The [scenario] on this robot; a name or vector the robot has not: ConfigError naming the key."""
+    where = f"{cfg.source} [scenario]"
+    sc = cfg.scenario
+    for key in ("cuff_k", "cuff_c"):
+        v = getattr(sc, key)
+        if v is not None and len(v) != len(robot.link_names):
+            raise ConfigError(f"{where}: key {key!r} must be a list of {len(robot.link_names)} finite numbers "
+                              f"(one per link of {robot.name}: {list(robot.link_names)}), got {len(v)}")
+    try:
+        return plant_config(robot, sc)
+    except ValueError as e:
+        raise ConfigError(f"{where}: key 'name': {e}") from None
 
 
 def build_emulator(cfg: EmulatorConfig, truth_path: Path | None = None,

@@ -29,7 +29,7 @@ FEEDBACK = 11  # FD layout: 7 DriveFb + CuffL/CuffR + MotionL/MotionR per cycle
 
 
 def _cfg(tmp: Path, **emu: object) -> dict:
-    return {"emulator": {"dbc": "fd", "clock": "lockstep", "free_run_after_periods": 1e6, **emu},
+    return {"emulator": {"signal_map": "exo7_fd", "clock": "lockstep", "free_run_after_periods": 1e6, **emu},
             "bus": [{"name": "bench", "interface": "virtual", "channel": f"emu-{uuid.uuid4().hex}", "fd": True}],
             "truth": {"path": str(tmp / "truth.npz")}}
 
@@ -281,12 +281,15 @@ def test_on_enable_is_refused_with_a_bad_value(tmp_path: Path) -> None:
 @pytest.mark.parametrize("patch, message", [
     ({"emulator": {"sensor_mode": "sometimes"}}, "sensor_mode"),
     ({"emulator": {"bogus": 1}}, "unknown key(s) ['bogus']"),
-    ({"scenario": {"name": "moonwalk"}}, "key 'name' must be one of"),
-    ({"scenario": {"cuff_k": [1, 2]}}, "'cuff_k' must be a list of 7"),
+    ({"scenario": {"name": ""}}, "key 'name' must be a scenario name"),
+    ({"scenario": {"cuff_k": []}}, "'cuff_k' must be a list of one per link,"),
+    ({"model": {"robot": ""}}, "[model]: key 'robot' must be a robot's name or path"),
+    ({"emulator": {"signal_map": "no_such_map"}}, "key 'signal_map': signal map"),
     ({"drives": {"watchdog_ms": -1}}, "'watchdog_ms' must be > 0"),
     ({"fault": [{"kind": "silent"}]}, "[[fault]] #1: fault 'silent' needs 'node'"),
     ({"fault": [{"kind": "delay", "node": "imu_l"}]}, "needs 'delay_ms'"),
-    ({"emulator": {"dbc": "nope.dbc"}}, "file"),
+    ({"emulator": {"signal_map": None, "dbc": "nope.dbc"}}, "key 'dbc': file"),
+    ({"emulator": {"dbc": "fd"}}, "give 'signal_map' or 'dbc', not both"),
 ])
 def test_config_errors_name_the_key(tmp_path: Path, patch: dict, message: str) -> None:
     d = _cfg(tmp_path)
@@ -295,8 +298,24 @@ def test_config_errors_name_the_key(tmp_path: Path, patch: dict, message: str) -
             d[k] = v
         else:
             d.setdefault(k, {}).update(v)
+            for key in [key for key, x in v.items() if x is None]:
+                del d[k][key]
     with pytest.raises(ConfigError, match=None) as ei:
         parse_config(d, "bad.toml", tmp_path)
+    assert message in str(ei.value) and "bad.toml" in str(ei.value)
+
+
+@pytest.mark.parametrize("scenario, message", [
+    ({"name": "moonwalk"}, "[scenario]: key 'name': unknown scenario 'moonwalk' for robot 'exo7'"),
+    ({"name": "hk4-adaptive"}, "[scenario]: key 'name': scenario 'hk4-adaptive' is for robot 'hk4'"),
+    ({"cuff_k": [1.0, 2.0]}, "[scenario]: key 'cuff_k' must be a list of 7 finite numbers (one per link of exo7"),
+])
+def test_scenario_keys_the_robot_has_not_are_refused_at_build(tmp_path: Path, scenario: dict, message: str) -> None:
+    d = _cfg(tmp_path)
+    d["scenario"] = scenario
+    cfg = parse_config(d, "bad.toml", tmp_path)
+    with pytest.raises(ConfigError) as ei:
+        build_emulator(cfg)
     assert message in str(ei.value) and "bad.toml" in str(ei.value)
 
 

@@ -42,7 +42,7 @@ def test_the_watchdog_counts_from_power_on_and_every_frame_feeds_it() -> None:
     assert a.fault == 0
     a.tick(5)
     assert a.fault == WATCHDOG and a.status == IDLE and a.fault_name() == "WATCHDOG_TIMER_EXPIRED"
-    assert not a.request_state(CLOSED, 6) and a.status == IDLE and a.refused == 1  # refused with an error
+    assert a.request_state(CLOSED, 6) and a.status == IDLE and a.refused == 1  # refused with an error
     a.clear_errors(6)
     assert a.fault == 0 and a.status == IDLE  # cleared, still idle
     assert a.request_state(CLOSED, 6) and a.set_input_torque(-3.0, 6)

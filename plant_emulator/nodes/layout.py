@@ -1,59 +1,87 @@
-"""The emulated nodes, derived from the DBC: which frames each node sends, with which values.
+"""The emulated nodes, derived from the bus description (DBC files + signal map,
+``exo_rt.can.signalmap``): which frames each node sends, with which values, and which commands
+each drive takes. Nothing here knows a robot or a message name.
 
-Nothing here is hard-wired to exo7 beyond the reference bus's naming rules (scripts/gen_exo7_dbc.py):
+- SYNC: the map's ``system.sync`` (its cycle time is the physics period unless ``dt_ms`` says).
+- A drive per joint, named ``drive_<joint>``, speaking the joint's ``profile``:
+  ``exo_rt`` (the project's drives): its feedback frames are the messages of its ``position``,
+  ``velocity``, ``drive_status``, ``drive_fault`` and ``output`` entries; its command the message
+  of ``command`` with ``drive_mode`` and ``drive_enable``; any other message its DBC sender sends
+  (DriveDiag) goes out with constant plausible values. The drive answers SYNC.
+  ``odrive_cansimple``: feedback Heartbeat (``drive_status`` = Axis_State, ``drive_fault`` =
+  Axis_Error) and Get_Encoder_Estimates (``position``, ``velocity``) at the drive's own rate, no
+  SYNC; commands ``command`` (Set_Input_Torque), ``drive_request`` (Set_Axis_State) and
+  ``drive_reset`` (Clear_Errors); every frame of its node id feeds its watchdog.
+- Sensor nodes, named after their DBC sender (lower case): the messages of the ``cuff`` entries
+  (cuff sensors, f of those links) and of the ``user_angle``/``user_rate``/``user_accel``
+  entries (motion sensors, q0 / dq0 / ddq0 of those joints). They answer SYNC.
 
-  SYNC                    controller cycle start (``Cycle`` = its E2E counter)
-  DriveCmd_<joint>        command to a drive: Mode, Enable, Setpoint
-  DriveFb_<joint>         drive feedback (its heartbeat): Status, Fault, Position, Velocity[, Output]
-  DriveDiag_<joint>       multiplexed diagnostics (no E2E)
-  any frame with Moment_<link> signals            cuff sensor (f of that link)
-  any frame with Angle[_<joint>] / Rate / Accel   user-motion sensor (q0, dq0, ddq0)
-
-A node is the DBC sender of its frames (lower case). Every frame is sent every
-``round(cycle_time / SYNC cycle time)`` steps, so the classic layout's 4 ms sensor frames go out
-on every second 2 ms SYNC. Values are filled by index into preallocated source arrays, so a
-step builds no dicts.
+A frame's period is the map's ``cycle_ms`` (else the DBC's GenMsgCycleTime) in physics steps,
+its bus the map's ``bus_of`` (DBC Bus attribute, else the joint's ``bus``), its E2E protection the
+map's ``e2e`` (default: detected from CRC + counter signals). Values are filled by index from
+preallocated source lists, converted SI -> DBC by the entry's scale and offset (``si = dbc *
+scale + offset``), so a step builds no dicts. A profile whose drive works at the motor
+(``odrive_cansimple``: Set_Input_Torque in motor Nm, estimates in motor turns) gets its joint's
+``gear_ratio`` N folded in (exo_rt.model.actuators: motor torque u / N, motor angle q N). A signal of a sent frame that no entry fills is sent
+as 0 (ODrive's error flags), or as its DBC minimum when 0 is outside its range.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Any, Sequence
 
-from cantools.database.can import Database, Message
+from cantools.database.can import Message
 
 from exo_rt.can.codec import Codec, Policy
-from exo_rt.can.dbcload import cycle_time_ms, message_bus
 from exo_rt.can.e2e import E2EProfile, E2EProtector, find_e2e_signals
+from exo_rt.can.signalmap import SignalMap, SignalMapError, SignalRef
 
 from .drive import DriveCodes
+from .odrive import OdriveCodes
 
-__all__ = ["LayoutError", "TxFrame", "NodeSpec", "DriveSpec", "Layout", "build_layout", "SOURCES"]
+__all__ = ["LayoutError", "TxFrame", "NodeSpec", "CmdSpec", "DriveSpec", "Layout", "build_layout", "SOURCES"]
 
-# Source arrays a frame's data signals read from (runner.Sources holds them).
+# Source lists a frame's data signals read from (the emulator's ``src``).
 SOURCES = ("q", "v", "y", "f", "q0", "v0", "a0", "status", "fault")
+# role -> (source, per-joint or per-link); drive_status/drive_fault carry the drive's own state
+_FEEDBACK = {"position": "q", "velocity": "v", "output": "y", "drive_status": "status", "drive_fault": "fault"}
+_MOTION = {"user_angle": "q0", "user_rate": "v0", "user_accel": "a0"}
+_DATA_SOURCES = frozenset({"q", "v", "y", "f", "q0", "v0", "a0"})  # measured: frozen/invalid under faults
+MOTOR_SIDE_PROFILES = frozenset({"odrive_cansimple"})  # the drive's bus values are the motor's
+_ANGLE_SOURCES = frozenset({"q", "v"})  # motor = joint x N; torques ("y", commands): joint = motor x N
 
 
 class LayoutError(ValueError):
-    """The DBC does not describe a bus the emulator can play (names message and signal)."""
+    """The bus description does not describe a bus the emulator can play (names the entry)."""
 
 
 @dataclass
 class TxFrame:
-    """One periodic frame of a node: codec, E2E protector, fill plan, preallocated values."""
+    """One frame a node sends: codec, its id on the bus, E2E protector, fill plan, values."""
 
     codec: Codec
+    frame_id: int
     bus_attr: str | None
-    every: int  # steps
-    fill: list[tuple[int, str, int]]  # (signal index, source name, element)
+    every: int  # steps (or SYNCs answered)
+    fill: list[tuple[int, str, int, float, float]]  # (signal index, source, element, scale, offset)
     protector: E2EProtector | None
     data_idx: tuple[int, ...]  # signals carrying measured data (frozen/invalid under sensor faults)
+    diag: bool = False  # no entry fills it: constant plausible values (DriveDiag)
     values: list[float] = field(default_factory=list)
-    bound: list[tuple[int, list[float], int, bool]] = field(default_factory=list)  # fill, bound to sources
+    bound: list[tuple[int, list[float], int, bool, float, float]] = field(default_factory=list)
+    identity: bool = True  # every fill is scale 1, offset 0: values copied as they are
     mux_pages: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
-        self.values = [0.0] * len(self.codec.names)
+        c = self.codec
+        self.values = [0.0] * len(c.names)
+        filled = {i for i, *_ in self.fill}
+        e2e = set(find_e2e_signals(c)) if self.protector is not None else set()
+        for s in c.signals:  # unfilled signals: 0, or the DBC minimum when 0 is outside the range
+            if s.index not in filled and s.name not in e2e and not self.diag:
+                self.values[s.index] = s.lo if s.lo > 0.0 else (s.hi if s.hi < 0.0 else 0.0)
+        self.identity = all(sc == 1.0 and off == 0.0 for _, _, _, sc, off in self.fill)
 
 
 @dataclass
@@ -62,18 +90,29 @@ class NodeSpec:
     node_id: int
     kind: str  # "drive" | "cuff" | "imu"
     frames: list[TxFrame]
+    trigger: str = "sync"  # "sync": answers SYNC (free mode); "periodic": the node's own rate, no SYNC
+
+
+@dataclass
+class CmdSpec:
+    """A frame a drive receives: what it is for and where its values sit."""
+
+    kind: str  # "exo_cmd" (Mode, Enable, Setpoint) | "torque" | "request" | "reset"
+    frame_id: int
+    codec: Codec
+    e2e: E2EProfile | None
+    idx: tuple[int, ...]  # signal indices, in the order of ``kind``
+    scale: float = 1.0  # of the setpoint / torque: si = dbc * scale + offset
+    offset: float = 0.0
 
 
 @dataclass
 class DriveSpec:
     node: NodeSpec
     joint: int
-    cmd: Codec
-    cmd_profile: E2EProfile
-    i_mode: int
-    i_enable: int
-    i_setpoint: int
-    codes: DriveCodes
+    profile: str
+    codes: DriveCodes | OdriveCodes
+    commands: list[CmdSpec]
 
 
 @dataclass
@@ -81,6 +120,7 @@ class Layout:
     sync: Codec
     sync_profile: E2EProfile
     sync_ms: float
+    sync_bus: str | None  # the bus(es) SYNC travels on (None: every bus)
     nodes: list[NodeSpec]
     drives: list[DriveSpec]  # in joint order
     by_name: dict[str, NodeSpec]
@@ -97,122 +137,165 @@ def _codec(msg: Message) -> Codec:
     return Codec(msg, default_policy=Policy.CLAMP)
 
 
-def _every(msg: Message, sync_ms: float) -> int:
-    ms = cycle_time_ms(msg)
-    return max(1, round(ms / sync_ms)) if ms else 1
+class _Builder:
+    def __init__(self, smap: SignalMap, joints: Sequence[str], links: Sequence[str],
+                 gear: Sequence[float] | None) -> None:
+        self.smap = smap
+        self.gear = tuple(gear) if gear is not None else (1.0,) * len(joints)
+        self.where = smap.where
+        self.joints, self.links = tuple(joints), tuple(links)
+        for kind, have, want in (("joints", smap.joints, self.joints), ("links", smap.links, self.links)):
+            missing, extra = sorted(set(want) - set(have)), sorted(set(have) - set(want))
+            if missing or extra:
+                raise LayoutError(f"{self.where}: {kind} of the map {sorted(have)} are not the robot's "
+                                  f"{list(want)} (missing {missing}, not in the robot {extra})")
+        sync = self._get("sync", "system")
+        self.sync_ms = float(smap.cycle_ms(sync.message) or 1.0)
+        self.sync = Codec(sync.message)
+        self.nodes: dict[str, NodeSpec] = {}
+        self.used: set[int] = {sync.frame_id}  # frame ids some entry (or command) owns
 
+    def _get(self, role: str, owner: str) -> SignalRef:
+        try:
+            return self.smap.get(role, owner)
+        except SignalMapError:
+            section = "system" if owner == "system" else ("links" if owner in self.links else "joints")
+            raise LayoutError(f"{self.where}: [{section}.{owner}] has no {role!r} entry; the emulator needs it") \
+                from None
 
-def _e2e(codec: Codec) -> E2EProtector:
-    return E2EProtector(E2EProfile.from_codec(codec))
+    def _every(self, msg: Message) -> int:
+        ms = self.smap.cycle_ms(msg)
+        return max(1, round(ms / self.sync_ms)) if ms else 1
 
+    def _protector(self, codec: Codec, msg: Message, frame_id: int) -> E2EProtector | None:
+        if self.smap.e2e(msg) != "crc8_counter":
+            return None
+        try:
+            return E2EProtector(E2EProfile.from_codec(codec, frame_id=frame_id))
+        except ValueError as e:
+            raise LayoutError(f"{self.where}: message {msg.name}: e2e = crc8_counter but {e}") from None
 
-def _index(names: Sequence[str], name: str, where: str) -> int:
-    try:
-        return list(names).index(name)
-    except ValueError:
-        raise LayoutError(f"{where}: unknown {name!r}; known: {list(names)}") from None
+    def frame(self, refs: Sequence[tuple[SignalRef, str, int]], gear: float = 1.0) -> TxFrame:
+        """A frame filled from ``refs`` (entry, source, element), all of one frame id; ``gear``:
+        the joint's reduction when the drive reports motor-side values."""
+        ref0 = refs[0][0]
+        codec = _codec(ref0.message)
+        fill = []
+        for r, src, e in refs:
+            k = 1.0 if src not in _ANGLE_SOURCES | {"y"} else (1.0 / gear if src in _ANGLE_SOURCES else gear)
+            fill.append((codec.index[r.signal], src, e, r.scale * k, r.offset * k))
+        data = tuple(i for i, src, *_ in fill if src in _DATA_SOURCES)
+        self.used.add(ref0.frame_id)
+        return TxFrame(codec, ref0.frame_id, self.smap.bus_of(ref0), self._every(ref0.message), fill,
+                       self._protector(codec, ref0.message, ref0.frame_id), data)
 
+    def diag(self, msg: Message) -> TxFrame:
+        codec = _codec(msg)
+        pages = tuple(sorted({i for s in codec.signals for i in s.mux_ids}))
+        self.used.add(msg.frame_id)
+        return TxFrame(codec, msg.frame_id, self.smap.message_bus(msg), self._every(msg), [],
+                       self._protector(codec, msg, msg.frame_id), (), diag=True, mux_pages=pages)
 
-def _drive_fb(msg: Message, j: int, sync_ms: float) -> TxFrame:
-    c = _codec(msg)
-    src = {"Status": ("status", j), "Fault": ("fault", j), "Position": ("q", j), "Velocity": ("v", j),
-           "Output": ("y", j)}
-    crc, ctr = find_e2e_signals(c)
-    fill = []
-    for i, n in enumerate(c.names):
-        if n in src:
-            fill.append((i, *src[n]))
-        elif n not in (crc, ctr):
-            raise LayoutError(f"message {msg.name}: signal {n} has no source in the emulator")
-    missing = {"Status", "Fault", "Position", "Velocity"} - set(c.names)
-    if missing:
-        raise LayoutError(f"message {msg.name}: missing signal(s) {sorted(missing)}")
-    data = tuple(i for i, s, _ in fill if s in ("q", "v", "y"))
-    return TxFrame(c, message_bus(msg), _every(msg, sync_ms), fill, _e2e(c), data)
-
-
-def _sensor_frame(msg: Message, joints: Sequence[str], links: Sequence[str], sync_ms: float) -> tuple[str, TxFrame]:
-    c = _codec(msg)
-    crc, ctr = find_e2e_signals(c)
-    fill: list[tuple[int, str, int]] = []
-    kinds = set()
-    motion = {"Angle": "q0", "Rate": "v0", "Accel": "a0"}
-    for i, n in enumerate(c.names):
-        if n in (crc, ctr):
-            continue
-        head, _, tail = n.partition("_")
-        where = f"message {msg.name} signal {n}"
-        if head == "Moment":
-            fill.append((i, "f", _index(links, tail, f"{where}: link")))
-            kinds.add("cuff")
-        elif head in motion:
-            joint = tail or msg.name.partition("_")[2]
-            fill.append((i, motion[head], _index(joints, joint, f"{where}: joint")))
-            kinds.add("imu")
-        else:
-            raise LayoutError(f"{where}: not a Moment_/Angle/Rate/Accel signal; the emulator has no source")
-    if len(kinds) != 1:
-        raise LayoutError(f"message {msg.name}: mixes cuff and motion signals ({sorted(kinds)})")
-    return kinds.pop(), TxFrame(c, message_bus(msg), _every(msg, sync_ms), fill, _e2e(c),
-                                tuple(i for i, _, _ in fill))
-
-
-def _diag(msg: Message, sync_ms: float) -> TxFrame:
-    c = _codec(msg)
-    pages = tuple(sorted({i for s in c.signals for i in s.mux_ids}))
-    # No source for temperature etc.: constant plausible values; page 1 carries rx error counts.
-    return TxFrame(c, message_bus(msg), _every(msg, sync_ms), [], None, (), mux_pages=pages)
-
-
-def build_layout(db: Database, joints: Sequence[str], links: Sequence[str]) -> Layout:
-    """Nodes and frames of the emulated bus from ``db`` (the robot's joint and link names)."""
-    try:
-        sync_msg = db.get_message_by_name("SYNC")
-    except KeyError:
-        raise LayoutError("DBC has no SYNC message") from None
-    sync_ms = float(cycle_time_ms(sync_msg) or 1)
-    sync = Codec(sync_msg)
-    nodes: dict[str, NodeSpec] = {}
-    drives: dict[int, DriveSpec] = {}
-
-    def node_of(msg: Message, kind: str) -> NodeSpec:
-        sender = (msg.senders or [msg.name])[0].lower()
-        spec = nodes.get(sender)
+    def node(self, name: str, node_id: int, kind: str, trigger: str) -> NodeSpec:
+        spec = self.nodes.get(name)
         if spec is None:
-            spec = nodes[sender] = NodeSpec(sender, msg.frame_id >> 5, kind, [])
+            spec = self.nodes[name] = NodeSpec(name, node_id, kind, [], trigger)
         elif spec.kind != kind:
-            raise LayoutError(f"message {msg.name}: node {sender} sends both {spec.kind} and {kind} frames")
+            raise LayoutError(f"{self.where}: node {name} sends both {spec.kind} and {kind} frames")
         return spec
 
-    for msg in db.messages:
-        name = msg.name
-        if name.startswith("DriveFb_"):
-            jn = name.removeprefix("DriveFb_")
-            j = _index(joints, jn, f"message {name}: joint")
-            node = node_of(msg, "drive")
-            node.frames.insert(0, _drive_fb(msg, j, sync_ms))
-            try:
-                cmd_msg = db.get_message_by_name(f"DriveCmd_{jn}")
-            except KeyError:
-                raise LayoutError(f"message {name}: no DriveCmd_{jn} for the drive") from None
-            cmd = Codec(cmd_msg, default_policy=Policy.CLAMP)
-            where = f"message {cmd_msg.name}"
-            fb = db.get_message_by_name(name)
-            codes = DriveCodes.from_tables(fb.get_signal_by_name("Status").choices,
-                                           fb.get_signal_by_name("Fault").choices,
-                                           cmd_msg.get_signal_by_name("Mode").choices, f"message {name}")
-            drives[j] = DriveSpec(node, j, cmd, E2EProfile.from_codec(cmd), _index(cmd.names, "Mode", where),
-                                  _index(cmd.names, "Enable", where), _index(cmd.names, "Setpoint", where), codes)
-        elif name.startswith("DriveDiag_"):
-            node_of(msg, "drive").frames.append(_diag(msg, sync_ms))
-        elif name in ("SYNC",) or name.startswith("DriveCmd_") or (msg.senders or [""])[0] in ("Controller", "Panel"):
-            continue
+    def grouped(self, entries: list[tuple[SignalRef, str, int]]) -> list[list[tuple[SignalRef, str, int]]]:
+        by_id: dict[int, list[tuple[SignalRef, str, int]]] = {}
+        for ent in entries:
+            by_id.setdefault(ent[0].frame_id, []).append(ent)
+        return list(by_id.values())
+
+    # ---- drives ---------------------------------------------------------------------------
+    def drive(self, j: int) -> DriveSpec:
+        jn = self.joints[j]
+        profile = self.smap.profiles.get(jn, "exo_rt")
+        fb = [(self._get(role, jn), src, j) for role, src in _FEEDBACK.items()
+              if role != "output" or self.smap.has("output", jn)]
+        node_id = fb[0][0].node_id if fb[0][0].node_id is not None else self.smap.node_of(fb[0][0].frame_id)
+        trigger = "periodic" if profile == "odrive_cansimple" else "sync"
+        node = self.node(f"drive_{jn}", node_id, "drive", trigger)
+        gear = self.gear[j] if profile in MOTOR_SIDE_PROFILES else 1.0
+        for group in self.grouped(fb):
+            node.frames.append(self.frame(group, gear))
+        status, fault = self._get("drive_status", jn), self._get("drive_fault", jn)
+        if profile == "odrive_cansimple":
+            codes: DriveCodes | OdriveCodes = OdriveCodes.from_tables(_choices(status), _choices(fault))
+            commands = self._odrive_commands(jn, gear)
         else:
-            kind, frame = _sensor_frame(msg, joints, links, sync_ms)
-            node_of(msg, kind).frames.append(frame)
-    missing = [joints[j] for j in range(len(joints)) if j not in drives]
-    if missing:
-        raise LayoutError(f"DBC has no drive (DriveFb_/DriveCmd_) for joint(s) {missing}")
-    ordered = sorted(nodes.values(), key=lambda n: n.node_id)
-    return Layout(sync, E2EProfile.from_codec(sync), sync_ms, ordered,
-                  [drives[j] for j in range(len(joints))], {n.name: n for n in ordered})
+            commands = [self._exo_command(jn)]
+            codes = DriveCodes.from_tables(_choices(status), _choices(fault),
+                                           _choices(self._get("drive_mode", jn)), f"{self.where} [joints.{jn}]")
+            senders = {s for r, _, _ in fb for s in (r.message.senders or [])}
+            node.frames += [self.diag(m) for m in self.smap.db.messages
+                            if m.frame_id not in self.used and set(m.senders or []) & senders]
+        for c in commands:
+            self.used.add(c.frame_id)
+        return DriveSpec(node, j, profile, codes, commands)
+
+    def _exo_command(self, jn: str) -> CmdSpec:
+        cmd, mode, en = (self._get(r, jn) for r in ("command", "drive_mode", "drive_enable"))
+        for r in (mode, en):
+            if r.frame_id != cmd.frame_id:
+                raise LayoutError(f"{r.key}: must be in the command's frame {cmd.message.name} "
+                                  f"(profile exo_rt: Mode, Enable and Setpoint travel together)")
+        codec = Codec(cmd.message, default_policy=Policy.CLAMP)
+        e2e = E2EProfile.from_codec(codec, frame_id=cmd.frame_id) if self.smap.e2e(cmd.message) == "crc8_counter" \
+            else None
+        return CmdSpec("exo_cmd", cmd.frame_id, codec, e2e,
+                       (codec.index[mode.signal], codec.index[en.signal], codec.index[cmd.signal]),
+                       cmd.scale, cmd.offset)
+
+    def _odrive_commands(self, jn: str, gear: float) -> list[CmdSpec]:
+        out = []
+        for role, kind in (("command", "torque"), ("drive_request", "request"), ("drive_reset", "reset")):
+            r = self._get(role, jn)
+            codec = Codec(r.message, default_policy=Policy.CLAMP)
+            idx = () if r.signal is None else (codec.index[r.signal],)
+            k = gear if kind == "torque" else 1.0  # motor Nm -> joint Nm
+            out.append(CmdSpec(kind, r.frame_id, codec, None, idx, r.scale * k, r.offset * k))
+        return out
+
+    # ---- sensors --------------------------------------------------------------------------
+    def sensors(self) -> None:
+        entries: list[tuple[SignalRef, str, int]] = []
+        for i, link in enumerate(self.links):
+            if self.smap.has("cuff", link):
+                entries.append((self.smap.get("cuff", link), "f", i))
+        for j, jn in enumerate(self.joints):
+            for role, src in _MOTION.items():
+                if self.smap.has(role, jn):
+                    entries.append((self.smap.get(role, jn), src, j))
+        for group in self.grouped(entries):
+            msg = group[0][0].message
+            kinds = {"cuff" if src == "f" else "imu" for _, src, _ in group}
+            if len(kinds) != 1:
+                raise LayoutError(f"{self.where}: message {msg.name} mixes cuff and motion signals")
+            sender = (msg.senders or [msg.name])[0].lower()
+            self.node(sender, self.smap.node_of(group[0][0].frame_id), kinds.pop(), "sync").frames.append(
+                self.frame(group))
+
+
+def _choices(ref: SignalRef) -> Any:
+    sig = ref.message.get_signal_by_name(ref.signal) if ref.signal else None
+    return sig.choices if sig is not None else None
+
+
+def build_layout(smap: SignalMap, joints: Sequence[str], links: Sequence[str],
+                 gear: Sequence[float] | None = None) -> Layout:
+    """Nodes and frames of the emulated bus from the bus description, for a robot's joints and
+    links (``gear``: each joint's actuator gear_ratio, default 1)."""
+    b = _Builder(smap, joints, links, gear)
+    drives = [b.drive(j) for j in range(len(b.joints))]
+    b.sensors()
+    ordered = sorted(b.nodes.values(), key=lambda n: (n.node_id, n.name))
+    sync_ref = smap.get("sync", "system")
+    try:
+        profile = E2EProfile.from_codec(b.sync, frame_id=sync_ref.frame_id)
+    except ValueError as e:
+        raise LayoutError(f"{sync_ref.key}: SYNC needs an E2E CRC and its Cycle counter: {e}") from None
+    return Layout(b.sync, profile, b.sync_ms, smap.bus_of(sync_ref), ordered, drives, {n.name: n for n in ordered})

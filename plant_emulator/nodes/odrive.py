@@ -123,6 +123,8 @@ class OdriveAxis:
         return True
 
     def request_state(self, state: float, step: int) -> bool:
+        """A Set_Axis_State frame; False only if the number is no axis state (a refused closed
+        loop is a valid frame: counted in ``refused``)."""
         self.feed(step)
         s = int(state) if math.isfinite(state) else -1
         if s != state or s not in self._states:
@@ -131,7 +133,7 @@ class OdriveAxis:
         if s == self._closed:
             if self.fault:
                 self.refused += 1
-                return False
+                return True
             self.status = self._closed
         else:
             self.status = self._idle  # IDLE, or a calibration/homing that completes at once

@@ -30,6 +30,14 @@ from .layout import NodeSpec, TxFrame
 __all__ = ["NodeTx", "Transmitter", "carries"]
 
 
+def _invalid_raw(sig: Any) -> int:
+    """The raw "invalid" pattern of a data signal: a float's quiet NaN, an integer's most
+    negative value (outside the DBC range: integer signals cannot carry a NaN)."""
+    if sig.is_float:
+        return 0x7FC00000 if sig.length == 32 else 0x7FF8000000000000
+    return 1 << (sig.length - 1)
+
+
 def carries(bus_attr: str | None, port_bus: str | None) -> bool:
     """A frame of DBC Bus ``bus_attr`` goes on a port that carries ``port_bus`` (None: all)."""
     return port_bus is None or bus_attr in (None, "", "both") or bus_attr == port_bus
@@ -73,12 +81,14 @@ class Transmitter:
         self.by_name = {nt.spec.name: nt for nt in self.nodes}
         self._sensor_frames = [(nt, i) for nt in self.nodes if nt.spec.kind != "drive"
                                for i in range(len(nt.spec.frames))]
+        # the nodes on their own rate (ODrive): they never answer SYNC
+        self._periodic = [nt for nt in self.nodes if nt.spec.trigger == "periodic"]
         self._delayed: list[tuple[float, int, CanPort, can.Message]] = []
         self._seq = 0
         # free mode: each port's frames that answer a SYNC on that port (stream mode: drives only)
         self._answers: list[list[tuple[NodeTx, int, TxFrame, tuple[CanPort]]]] = [[] for _ in self.ports]
         for nt in self.nodes:
-            if stream and nt.spec.kind != "drive":
+            if (stream and nt.spec.kind != "drive") or nt.spec.trigger != "sync":
                 continue
             for i, fr in enumerate(nt.spec.frames):
                 for pi, port in enumerate(self.ports):
@@ -90,12 +100,13 @@ class Transmitter:
         for fr in spec.frames:
             ports.append([p for p, b in zip(self.ports, self._port_bus) if carries(fr.bus_attr, b)])
             fd = fr.codec.is_fd
-            msgs.append(can.Message(arbitration_id=fr.codec.frame_id, is_extended_id=False, is_fd=fd,
+            msgs.append(can.Message(arbitration_id=fr.frame_id, is_extended_id=fr.frame_id > 0x7FF, is_fd=fd,
                                     bitrate_switch=fd, data=bytearray(fr.codec.length)))
-            nan_fields.append([(fr.codec.raw_field(fr.codec.names[i]), 1 << (fr.codec.signals[i].length - 1))
-                               for i in fr.data_idx if fr.codec.signals[i].signed])
+            nan_fields.append([(fr.codec.raw_field(fr.codec.names[i]), _invalid_raw(fr.codec.signals[i]))
+                               for i in fr.data_idx
+                               if fr.codec.signals[i].signed or fr.codec.signals[i].is_float])
             # bind the fill plan to the source lists once: no dict lookups per frame
-            fr.bound = [(i, self._src[s], e, i in fr.data_idx) for i, s, e in fr.fill]
+            fr.bound = [(i, self._src[s], e, i in fr.data_idx, sc, off) for i, s, e, sc, off in fr.fill]
         return NodeTx(spec, ports, msgs, nan_fields=nan_fields)
 
     def clear_faults(self) -> None:
@@ -103,10 +114,11 @@ class Transmitter:
             nt.clear()
 
     # ---- what is due ----------------------------------------------------------------------
-    def send_due(self, k: int) -> None:
-        """Step ``k``'s frames: every frame whose period divides ``k`` (stream mode: drives only)."""
+    def send_due(self, k: int, periodic_only: bool = False) -> None:
+        """Step ``k``'s frames: every frame whose period divides ``k`` (stream mode: no sensor
+        frames; ``periodic_only``: only the nodes on their own rate, the others answer SYNC)."""
         stream = self._stream
-        for nt in self.nodes:
+        for nt in self._periodic if periodic_only else self.nodes:
             sensor = nt.spec.kind != "drive"
             for i, fr in enumerate(nt.spec.frames):
                 if k % fr.every:
@@ -140,27 +152,28 @@ class Transmitter:
             st.frames_suppressed += 1
             return
         vals = fr.values
-        if fr.protector is None:
+        if fr.diag:
             self._fill_diag(nt, fr, k)
-        elif nt.sensor_stuck:
-            for idx, src, e, is_data in fr.bound:
-                if not is_data:
-                    vals[idx] = src[e]
-        else:
-            for idx, src, e, _ in fr.bound:
+        elif fr.identity and not nt.sensor_stuck:
+            for idx, src, e, _, _, _ in fr.bound:
                 vals[idx] = src[e]
+        else:
+            stuck = nt.sensor_stuck
+            for idx, src, e, is_data, sc, off in fr.bound:
+                if not (stuck and is_data):
+                    vals[idx] = (src[e] - off) / sc
         try:
             payload = fr.codec.encode_seq(vals)
         except (CodecError, ValueError, TypeError):
             st.encode_errors += 1
             return
+        if nt.sensor_nan and nt.nan_fields[i]:
+            buf = bytearray(payload)
+            for rf, raw in nt.nan_fields[i]:
+                rf.set(buf, raw)
+            payload = bytes(buf)
         p = fr.protector
         if p is not None:
-            if nt.sensor_nan and nt.nan_fields[i]:
-                buf = bytearray(payload)
-                for rf, raw in nt.nan_fields[i]:
-                    rf.set(buf, raw)
-                payload = bytes(buf)
             if nt.counter_skip:
                 p.counter = (p.counter + nt.counter_skip) & p.profile.counter.mask
             payload = p.protect(payload)
@@ -179,7 +192,7 @@ class Transmitter:
             due = self._clock() + nt.delay
             for port in ports:
                 self._seq += 1
-                copy = can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False, is_fd=msg.is_fd,
+                copy = can.Message(arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id, is_fd=msg.is_fd,
                                    bitrate_switch=msg.bitrate_switch, data=bytes(payload))
                 heapq.heappush(self._delayed, (due, self._seq, port, copy))
                 st.frames_delayed += 1
