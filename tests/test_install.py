@@ -143,9 +143,10 @@ def test_copy_refuses_to_overwrite_a_different_file(tmp_path: Path) -> None:
 
 
 def test_copied_plant_config_keeps_its_layout_name(tmp_path: Path) -> None:
-    """An emulator config names its layout (``dbc = "fd"``): a name, not a file, left as it is."""
+    """An emulator config names its bus description (``signal_map = "exo7_fd"``, a shipped map): a
+    name, not a file, left as it is."""
     copy_config("plant-bench", tmp_path)
-    assert tomllib.loads((tmp_path / "plant-bench.toml").read_text())["emulator"]["dbc"] == "fd"
+    assert tomllib.loads((tmp_path / "plant-bench.toml").read_text())["emulator"]["signal_map"] == "exo7_fd"
     from plant_emulator.config import load_config
 
     assert load_config(tmp_path / "plant-bench.toml") is not None
