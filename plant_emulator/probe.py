@@ -2,6 +2,8 @@
 
     python -m plant_emulator.probe --config configs/plant-bench.toml --seconds 2 [--out FILE]
 
+Listens for ``--seconds`` from the first frame it receives (60 s at most for that frame).
+
 Prints ``READY`` once subscribed, then at the end one JSON summary: per DBC message the frame
 count and E2E classification counts, per drive the Status/Fault sequence (run-length encoded) and
 how many of its status frames came before the first fault (the map's drive_status and
@@ -42,6 +44,9 @@ def _drive_status(smap: SignalMap) -> dict[int, tuple[str, int, int, int | None]
     return out
 
 
+FIRST_FRAME_WAIT_S = 60.0
+
+
 def listen(config: str, seconds: float) -> dict[str, Any]:
     cfg = load_config(config)
     smap = SignalMap.from_toml(cfg.signal_map)
@@ -69,12 +74,17 @@ def listen(config: str, seconds: float) -> dict[str, Any]:
     ports = [open_bus(b) for b in cfg.buses]
     try:
         print("READY", flush=True)
-        end = time.monotonic() + seconds
+        # the window starts with the first frame: an emulator started after READY may take
+        # seconds to import and build under load (FIRST_FRAME_WAIT_S at most)
+        end = time.monotonic() + FIRST_FRAME_WAIT_S
+        started = False
         fds = [p.bus.fileno() for p in ports]
         while time.monotonic() < end:
             # one frame per port per turn would fall behind two 1 kHz buses: drain what is queued
             select.select(fds, [], [], 0.01)
             for msg in (m for p in ports for m in p.drain()):
+                if not started:
+                    started, end = True, time.monotonic() + seconds
                 fid = msg.arbitration_id
                 c = codecs.get(fid)
                 if c is None:
