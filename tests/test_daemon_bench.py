@@ -73,8 +73,13 @@ WALK_COLLECT_FRACTION = 50.0
 
 
 def daemon_config(tmp: Path, name: str, law: str, lifecycle: str = "",
-                  collect_fraction: float = BENCH_COLLECT_FRACTION) -> Path:
+                  collect_fraction: float = BENCH_COLLECT_FRACTION, elapsed: str = "steps") -> Path:
+    """``elapsed = "steps"``: the lockstep plant steps once per SYNC, so the controller integrates one
+    period per step, not the deadlines an overrun skipped (exo_rt.loop.feedback); "deadlines" for
+    a free-running plant."""
     text = DAEMON_CFG.read_text()
+    assert "[loop.feedback]" not in text
+    text += f'\n[loop.feedback]\nelapsed = "{elapsed}"\n'
     text = re.sub(r"(?m)^collect_fraction = .*$", f"collect_fraction = {collect_fraction}", text)
     text = text.replace('"../dbc/', f'"{ROOT}/exo_rt/data/dbc/')
     text = re.sub(r'(?m)^law = ".*"$', f'law = "{law}"', text)
