@@ -119,6 +119,24 @@ def test_elapsed_steps_integrates_one_period_per_control_step() -> None:
     assert got == [1, 1, 1, 1] and pol.stats.elapsed_over_one == 0
 
 
+def test_steps_mode_counts_a_slot_age_in_control_steps() -> None:
+    """Lockstep: a sample from cycle 11 is 2 control steps old at cycle 20 when the steps ran at
+    11, 14, 20 (a stall skipped deadlines, not physics); the deadline count would say 9."""
+    pol, wall = _policy(elapsed="steps", max_missing_cycles=3), _policy(max_missing_cycles=3)
+    for k in (11, 14):
+        pol.apply(k, _cycles(k), Meas())
+        wall.apply(k, _cycles(k), Meas())
+    m = Meas()
+    v = pol.apply(20, _cycles(20, {DRIVE0: 9}), m)
+    assert v.max_age == 2 and not v.persisted and not v.fresh
+    assert m.q[0] == pytest.approx(0.1 + 1.0 * 2 * DT)  # predicted over 2 periods
+    w = wall.apply(20, _cycles(20, {DRIVE0: 9}), Meas())
+    assert w.max_age == 9 and w.persisted
+    for k in (21, 22):  # no new sample: 4 steps old at 22 > 3: persisted
+        v = pol.apply(k, _cycles(k, {DRIVE0: k - 11}), Meas())
+    assert v.max_age == 4 and v.persisted
+
+
 @pytest.mark.parametrize("table, words", [
     ({"policy": "guess"}, ["policy", "predict"]),
     ({"max_predict_periods": -1}, ["max_predict_periods", ">= 0"]),

@@ -17,7 +17,8 @@ deadlines. The stated policy, per cycle ``k``:
    (``elapsed_periods`` of ``ControlPipeline.step``: deadlines skipped by an overrun count), so
    the impedance model and the estimators advance with the wall clock, not with the cycle count.
    ``elapsed = "steps"`` integrates one period per control step instead: for a co-simulated plant
-   that steps once per SYNC (the bench's ``--lockstep``), whose physics time is the step count.
+   that steps once per SYNC (the bench's ``--lockstep``), whose physics time is the step count;
+   a slot's age (items 1, 2, 5) is then counted in control steps too, not in deadlines.
 4. **No adaptation on stale data.** ``fresh`` is False whenever any slot is older than 0; the
    pipeline then computes the command with the held parameter estimate and does not step the
    adaptation (``ControlPipeline.step(..., fresh=False)``).
@@ -35,6 +36,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
+
+from bisect import bisect_right
 
 import numpy as np
 
@@ -124,6 +127,8 @@ class FeedbackPolicy:
         self.verdict = FeedbackVerdict()
         self._k_prev: int | None = None
         self._per_step = settings.elapsed == "steps"
+        self._steps: list[int] = []  # steps mode: the cycles of the latest control steps, ascending
+        self._steps_kept = settings.max_missing_cycles + 2
         where: dict[tuple[str, int], int] = {}
         for s, values in enumerate(slots):
             for kind, idx in values:
@@ -151,6 +156,7 @@ class FeedbackPolicy:
     def reset(self) -> None:
         """Forget the previous control step (a re-arm): the next one integrates one period."""
         self._k_prev = None
+        self._steps.clear()
 
     def elapsed(self, k: int) -> int:
         """Periods since the previous control step (1 on the first), and remember ``k``."""
@@ -168,6 +174,13 @@ class FeedbackPolicy:
         v.elapsed_periods = self.elapsed(k)
         if v.elapsed_periods > 1:
             st.elapsed_over_one += 1
+        steps = self._steps
+        if self._per_step:
+            if steps and k <= steps[-1]:
+                steps.clear()
+            steps.append(k)
+            if len(steps) > self._steps_kept:
+                del steps[0]
         if self.n_slots == 0 or int(slot_cycle.min()) >= k:  # the usual cycle: all fresh
             v.fresh, v.missing, v.max_age, v.persisted = True, 0, 0, False
             return v
@@ -187,6 +200,8 @@ class FeedbackPolicy:
                 old[s_] = 0
                 continue
             a = k - c
+            if a > 0 and self._per_step:  # control steps since the sample (older than kept: all)
+                a = len(steps) - bisect_right(steps, c) if c >= steps[0] else len(steps)
             if a > 0:
                 missing += 1
                 st.missing_per_slot[s_] += 1
