@@ -88,3 +88,42 @@ def test_compiled_plant_rejects_a_non_finite_setpoint_like_the_generic_one(exo7)
     u[2] = np.nan
     with pytest.raises(ValueError, match="not finite"):
         pb.step(u, DT)
+
+
+@pytest.fixture(scope="module")
+def profiles():
+    from exo_rt.model import load_robot
+    from plant_emulator.physics.gait import GaitReference, KeyframeProfile, SinusoidPath, StandingProfile
+    exo7, hk4 = load_exo7(), load_robot("hk4")
+    return [
+        (exo7, GaitReference.for_robot(exo7), True),
+        (exo7, GaitReference.for_robot(exo7, speed_scale=1.7, phase0=0.3), True),
+        (hk4, GaitReference.for_robot(hk4), True),
+        (load_onedof(), SinusoidPath((0.05, 0.02, 0.1), (1.0, 3.3, 0.2), (0.0, 0.4, -1.0), 0.1), True),
+        (exo7, StandingProfile(np.linspace(-0.2, 0.3, 7)), True),
+        (exo7, KeyframeProfile([(0.0, np.zeros(7)), (5.0, np.full(7, 0.1))]), False),
+    ]
+
+
+@settings(max_examples=8, deadline=None)
+@given(t0=st.floats(0.0, 5e3), seed=st.integers(0, 2**31 - 1))
+def test_compiled_user_motion_is_the_profiles_own_bit_for_bit(profiles, t0, seed):
+    """The user's motion the kernels evaluate (gait reference, sinusoids, standing; numba's
+    sin/cos are libm's as numpy's, the gait's products accumulate with FMA in np.dot's order)
+    equals the profile's numpy code at every substep time; a keyframe profile stays in Python."""
+    rng = np.random.default_rng(seed)
+    for robot, profile, compiled in profiles:
+        cfg = PlantConfig(profile=profile)
+        pa = Plant(robot, cfg, seed=seed, compiled=False)
+        pb = Plant(robot, cfg, seed=seed, compiled=True)
+        assert pb._engine.gait_compiled is compiled
+        for p in (pa, pb):
+            p.reset(t0)
+        for _ in range(3):
+            u = rng.normal(0.0, 20.0, robot.nv)
+            pa.step(u, DT)
+            pb.step(u, DT)
+            assert np.array_equal(pa._times, pb._times)
+            assert np.array_equal(pa._QVA, pb._QVA), type(profile).__name__
+            assert np.array_equal(pa.truth.q_user, pb.truth.q_user)
+

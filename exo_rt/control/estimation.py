@@ -39,6 +39,7 @@ Used identically by the offline simulator and the daemon (through `ControlPipeli
 from __future__ import annotations
 
 from dataclasses import dataclass
+import functools
 import math
 
 import numpy as np
@@ -194,7 +195,15 @@ class UserMotionSettings:
 
 def steady_state_gain(dt: float, s: UserMotionSettings) -> tuple[FloatArray, FloatArray]:
     """(F, K): the constant-acceleration transition and the steady-state Kalman gain for the
-    measurement z = [angle, rate, acceleration] (Riccati recursion iterated to convergence)."""
+    measurement z = [angle, rate, acceleration] (Riccati recursion iterated to convergence).
+    Fresh copies of one recursion per (dt, settings): the recursion is thousands of small
+    numpy calls, and every pipeline of a run, a paper scenario or a sweep needs the same."""
+    F, K = _steady_state_gain(float(dt), s)
+    return F.copy(), K.copy()
+
+
+@functools.lru_cache(maxsize=64)
+def _steady_state_gain(dt: float, s: UserMotionSettings) -> tuple[FloatArray, FloatArray]:
     F = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
     Q = s.jerk ** 2 * np.array([[dt ** 5 / 20, dt ** 4 / 8, dt ** 3 / 6],
                                 [dt ** 4 / 8, dt ** 3 / 3, dt ** 2 / 2],

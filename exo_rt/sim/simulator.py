@@ -44,8 +44,10 @@ def _cond_every(law_name: str) -> int:
 
 
 def run_law(scenario: Scenario, law_name: str, seconds: float | None = None, seed: int = 0,
-            progress: TextIO | None = sys.stderr) -> RunResult:
-    """Simulate one law of `scenario` for `seconds` (default the scenario's) and trace it."""
+            progress: TextIO | None = sys.stderr, compiled_loop: bool = True) -> RunResult:
+    """Simulate one law of `scenario` for `seconds` (default the scenario's) and trace it.
+    compiled_loop: with a compiled plant and pipeline, run `_loop_compiled` (False: the
+    generic `_loop`, its reference)."""
     duration = scenario.seconds if seconds is None else float(seconds)
     if not (math.isfinite(duration) and duration > 0):
         raise ValueError(f"run_law: seconds must be finite and > 0, got {seconds!r}")
@@ -68,14 +70,38 @@ def run_law(scenario: Scenario, law_name: str, seconds: float | None = None, see
         pipe.reset(u)
         plant.actuators.reset(u)
     changes = sorted(scenario.load_changes)
-    ci = 0
     data = robot.create_data()
     every = _cond_every(law_name)
     lo, hi = robot.joint_limits[:, 0] - _ESCAPE_RAD, robot.joint_limits[:, 1] + _ESCAPE_RAD
     lo_l, hi_l = lo.tolist(), hi.tolist()
     next_report = 1.0
+    rec = None
+    if compiled_loop and pipe.compiled and plant.compiled:
+        from exo_rt.sim.compiled_trace import CompiledRecorder
+        rec = CompiledRecorder.build(trace, plant, pipe, lo, hi)
     t0 = time.perf_counter()
-    stopped = False
+    if rec is not None:
+        stopped = _loop_compiled(scenario, law_name, plant, pipe, rec, robot, data, u, changes,
+                                 n_steps, every, duration, progress)
+    else:
+        stopped = _loop(scenario, law_name, plant, pipe, trace, robot, data, u, changes,
+                        n_steps, every, lo_l, hi_l, duration, progress)
+    wall = time.perf_counter() - t0
+    basis = None
+    adapt = getattr(law, "adaptation", None)
+    if adapt is not None and hasattr(adapt, "identified_basis"):
+        basis = adapt.identified_basis()
+    return RunResult(law_name, trace, robot, wall, stopped, basis)
+
+
+def _loop(scenario: Scenario, law_name: str, plant: Any, pipe: ControlPipeline, trace: Trace,
+          robot: Any, data: Any, u: np.ndarray, changes: list, n_steps: int, every: int,
+          lo_l: list[float], hi_l: list[float], duration: float,
+          progress: TextIO | None) -> bool:
+    """The generic loop (module docstring); True if the run stopped early."""
+    dt = scenario.dt
+    ci = 0
+    next_report = 1.0
     for k in range(n_steps):
         if ci < len(changes) and plant.t + 1e-12 >= changes[ci][0]:
             plant.set_load(changes[ci][1])
@@ -91,17 +117,61 @@ def run_law(scenario: Scenario, law_name: str, seconds: float | None = None, see
             trace.cond_M_hat[k] = _cond(robot, data, q, out.control.p_hat)
         # escaped (or NaN: every comparison fails) — a few Python floats beat three reductions
         if not all(a <= x <= b for a, x, b in zip(lo_l, q.tolist(), hi_l)):
-            stopped = True
-            break
+            return True
         if progress is not None and plant.t >= next_report:
             progress.write(f"  {scenario.name} {law_name}: t = {plant.t:5.1f} / {duration:.1f} s\n")
             next_report += 1.0
-    wall = time.perf_counter() - t0
-    basis = None
-    adapt = getattr(law, "adaptation", None)
-    if adapt is not None and hasattr(adapt, "identified_basis"):
-        basis = adapt.identified_basis()
-    return RunResult(law_name, trace, robot, wall, stopped, basis)
+    return False
+
+
+def _loop_compiled(scenario: Scenario, law_name: str, plant: Any, pipe: ControlPipeline,
+                   rec: Any, robot: Any, data: Any, u: np.ndarray, changes: list, n_steps: int,
+                   every: int, duration: float, progress: TextIO | None) -> bool:
+    """`_loop` for a compiled plant and pipeline: the same calls in the same order, minus the
+    per-step Python around them (the engines' steps called directly, dt checked once, the
+    trace row, limiter flag and escape check in one kernel: compiled_trace). Pinned to `_loop`
+    bit for bit by tests/test_sim.py."""
+    dt = scenario.dt
+    plant._check_dt(dt)
+    pstep, read, cstep = plant._engine.step, plant._engine.read, pipe._engine.step
+    trace, record = rec.trace, rec.record
+    eps_norm, cond_M_hat = trace.eps_norm, trace.cond_M_hat
+    out = pipe.out
+    ctrl = out.control
+    eps = ctrl.eps
+    diag = ctrl.diagnostics
+    q = plant.truth.q
+    ci = 0
+    n_changes = len(changes)
+    t_change = changes[0][0] if changes else math.inf
+    next_report = 1.0 if progress is not None else math.inf
+    for k in range(n_steps):
+        if plant.t + 1e-12 >= t_change:
+            plant.set_load(changes[ci][1])
+            ci += 1
+            t_change = changes[ci][0] if ci < n_changes else math.inf
+        pstep(u, dt)
+        t = plant.t
+        cstep(read(t), 1, True)
+        u = out.u_applied
+        code = record(k, t)
+        if eps is not None:
+            eps_norm[k] = math.sqrt(_dot(eps, eps))
+        if diag:
+            cond = diag.get("cond_M_hat")
+            if cond is not None:
+                cond_M_hat[k] = cond
+        if every and k % every == 0:
+            cond_M_hat[k] = _cond(robot, data, q, ctrl.p_hat)
+        if code & 2:
+            return True
+        if t >= next_report:
+            progress.write(f"  {scenario.name} {law_name}: t = {t:5.1f} / {duration:.1f} s\n")
+            next_report += 1.0
+    return False
+
+
+_dot = getattr(np.dot, "_implementation", np.dot)
 
 
 def _cond(robot: Any, data: Any, q: np.ndarray, p_hat: np.ndarray | None) -> float:
@@ -125,7 +195,12 @@ _raw_svd = getattr(getattr(np.linalg, "_umath_linalg", None), "svd", None)
 
 def _cond_of(M: np.ndarray) -> float:
     """float(np.linalg.cond(M)) (2-norm): s_max / s_min of the same singular values, from the
-    gufunc without np.linalg's wrapper when M is finite and the result plain; else numpy."""
+    gufunc without np.linalg's wrapper when M is finite and the result plain; else numpy.
+    1 x 1 (the 1-DOF plant): |m| / |m| is exactly 1 for a finite non-zero m."""
+    if M.shape == (1, 1):
+        m = float(M[0, 0])
+        if math.isfinite(m) and m != 0.0:
+            return 1.0
     if _raw_svd is not None and np.isfinite(M).all():
         with np.errstate(all="ignore"):
             sv = _raw_svd(M, signature="d->d")

@@ -18,6 +18,8 @@ import math
 
 import numpy as np
 from numba import njit
+from numba.core import types as _nbt
+from numba.extending import intrinsic
 
 # rows of P
 Q, V, A, Q0, V0, A0, F, TAU_ACT, TAU, TMP, PEN, STOP = 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11
@@ -33,7 +35,11 @@ I_ENC_K, I_IMU_K, I_CUFF_K, I_ENC_H, I_IMU_H, I_CUFF_H = 6, 7, 8, 9, 10, 11
 # offsets of the blocks inside the one flat buffer B (fewer kernel arguments: each array
 # argument costs its unboxing on every call)
 O_P, O_S3, O_MATS, O_SC, O_QVA, O_D, O_NOISE, I_KD = 12, 13, 14, 15, 16, 17, 18, 19
-N_I = 20
+# the user's motion: the times of the period's substeps (S + 1) and the profile's parameters
+# (layout per kind: `PlantEngine._gait_params`); kind GAIT_PY: the profile is called from Python
+O_TIMES, O_GAIT, I_GAIT_KIND, I_GAIT_M = 20, 21, 22, 23
+N_I = 24
+GAIT_PY, GAIT_FOURIER, GAIT_SINUSOID, GAIT_STANDING = 0, 1, 2, 3
 # scalars in SC
 S_H, S_KSTOP, S_ENC_RES, S_VEL_RES = 0, 1, 2, 3
 S_SIG_V, S_SIG_Q0, S_SIG_V0, S_SIG_A0, S_SIG_F = 4, 5, 6, 7, 8
@@ -41,10 +47,86 @@ N_SC = 9
 
 _OPTS = dict(cache=True, nogil=True)
 # MATS (5, n, n): K A, C A, Bᵀ, B K A, B C A (Plant._KA, _CA, _B.T, _BKA, _BCA)
-_SIG_BEGIN = "int64(float64[::1], int64[::1], float64[:])"
+_SIG_BEGIN = "int64(float64[::1], int64[::1], float64[:], float64)"
 _SIG_SAMPLE = "int64(float64[::1], int64[::1])"
 _SIG_SUB = "int64(float64[::1], int64[::1], float64[:], int64)"
 _SIG_END = "int64(float64[::1], int64[::1])"
+
+
+@intrinsic
+def _fma(typingctx, a, b, c):  # noqa: ANN001, ANN202
+    """a·b + c with one rounding (llvm.fma): the accumulation of OpenBLAS's dgemm kernels, so
+    the gait's two small matrix products below are np.dot's bit for bit (measured on this
+    machine's DYNAMIC_ARCH kernel; tests/test_compiled_plant.py pins it)."""
+    sig = _nbt.float64(_nbt.float64, _nbt.float64, _nbt.float64)
+
+    def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202
+        return builder.fma(*args)
+    return sig, codegen
+
+
+@njit(**_OPTS)
+def _gait(B, I, QVA, t0, h):  # noqa: ANN001, ANN202
+    """[q0 | q̇0 | q̈0] at the substep times t0 + s·h (s = 0..S) into QVA, as the profiles'
+    numpy code computes it (gait.py): GaitReference.evaluate_stacked (arguments t·rate + phase,
+    cos/sin, two products with the harmonic map, + offset), SinusoidPath.evaluate per time,
+    StandingProfile (the posture, zero rates)."""
+    n, S, kind, m = I[I_N], I[I_S], I[I_GAIT_KIND], I[I_GAIT_M]
+    times = B[I[O_TIMES]:I[O_TIMES] + S + 1]
+    for s in range(S + 1):
+        times[s] = float(s) * h + t0
+    g = I[O_GAIT]
+    n3 = 3 * n
+    if kind == GAIT_FOURIER:
+        rate, phase = B[g:g + m], B[g + m:g + 2 * m]
+        o = g + 2 * m
+        Gc = B[o:o + m * n3].reshape((m, n3))
+        o += m * n3
+        Gs = B[o:o + m * n3].reshape((m, n3))
+        o += m * n3
+        off = B[o:o + n3]
+        o += n3
+        c, sn = B[o:o + m], B[o + m:o + 2 * m]
+        for s in range(S + 1):
+            ts = times[s]
+            for j in range(m):
+                arg = ts * rate[j]
+                arg += phase[j]
+                c[j] = math.cos(arg)
+                sn[j] = math.sin(arg)
+            for col in range(n3):
+                acc = 0.0
+                for j in range(m):
+                    acc = _fma(c[j], Gc[j, col], acc)
+                acc2 = 0.0
+                for j in range(m):
+                    acc2 = _fma(sn[j], Gs[j, col], acc2)
+                acc += acc2
+                QVA[s, col] = acc + off[col]
+    elif kind == GAIT_SINUSOID:
+        amp, w, ph = B[g:g + m], B[g + m:g + 2 * m], B[g + 2 * m:g + 3 * m]
+        offset = B[g + 3 * m]
+        for s in range(S + 1):
+            ts = times[s]
+            x = 0.0
+            dx = 0.0
+            ddx = 0.0
+            for k in range(m):
+                arg = w[k] * ts + ph[k]
+                sk, ck = math.sin(arg), math.cos(arg)
+                x += amp[k] * sk
+                dx += amp[k] * w[k] * ck
+                ddx -= amp[k] * w[k] * w[k] * sk
+            QVA[s, 0] = offset + x
+            QVA[s, 1] = dx
+            QVA[s, 2] = ddx
+    elif kind == GAIT_STANDING:
+        for s in range(S + 1):
+            for j in range(n):
+                QVA[s, j] = B[g + j]
+                QVA[s, n + j] = 0.0
+                QVA[s, 2 * n + j] = 0.0
+    return 0
 
 
 @njit(**_OPTS)
@@ -110,10 +192,11 @@ def _substep_force(P, S3, MATS, I, SC, s):  # noqa: ANN001, ANN202
 
 
 @njit(_SIG_BEGIN, **_OPTS)
-def begin(B, I, u_set):  # noqa: ANN001, ANN201
+def begin(B, I, u_set, t0):  # noqa: ANN001, ANN201
     """Setpoints held (clamped to ±limit, ActuatorDynamics.set_setpoint; only with the
-    actuators), user cuff terms per substep time, actuators over the period, τ of the first
-    substep. Returns 1, changing nothing, for a non-finite setpoint (the caller raises as
+    actuators), the user's motion at the substep times from t0 (a compiled profile; else the
+    caller wrote QVA), user cuff terms per substep time, actuators over the period, τ of the
+    first substep. Returns 1, changing nothing, for a non-finite setpoint (the caller raises as
     the generic check does), else 0. QVA: [q0 | q̇0 | q̈0] per time."""
     P, S3, MATS, SC, QVA, D, noise = _views(B, I)
     n, S = I[I_N], I[I_S]
@@ -125,6 +208,8 @@ def begin(B, I, u_set):  # noqa: ANN001, ANN201
             return 1
         for i in range(n):
             P[ACT_U, i] = _npmin(_npmax(u_set[i], -P[ACT_LIMIT, i]), P[ACT_LIMIT, i])
+    if I[I_GAIT_KIND] != GAIT_PY:
+        _gait(B, I, QVA, t0, SC[S_H])
     KA, CA, BT = MATS[0], MATS[1], MATS[2]
     for s in range(S + 1):
         for i in range(n):

@@ -16,7 +16,26 @@ import numpy as np
 import pinocchio as pin
 
 from . import compiled_kernels as K
+from .gait import GaitReference, SinusoidPath, StandingProfile
 from .sensors import Measurement
+
+
+def _gait_params(profile: Any, n: int) -> tuple[int, int, np.ndarray]:
+    """(kind, m, parameters) of a profile the kernels evaluate (exact types: a subclass may
+    change the motion), in the layout `compiled_kernels._gait` reads; GAIT_PY otherwise."""
+    kind = type(profile)
+    if kind is GaitReference:
+        m = profile._rate.size
+        # rate, phase, Gc, Gs, offset, then scratch for the cos and sin of the arguments
+        return K.GAIT_FOURIER, m, np.concatenate([profile._rate, profile._phase,
+                                                   profile._Gc.ravel(), profile._Gs.ravel(),
+                                                   profile._offset, np.zeros(2 * m)])
+    if kind is SinusoidPath:
+        amp, w, ph = profile._arr
+        return K.GAIT_SINUSOID, amp.size, np.concatenate([amp, w, ph, [profile.offset]])
+    if kind is StandingProfile:
+        return K.GAIT_STANDING, n, profile.posture.astype(np.float64)
+    return K.GAIT_PY, 0, np.zeros(0)
 
 
 class PlantEngine:
@@ -30,15 +49,19 @@ class PlantEngine:
         n_noise = sum(n for x in sig if x > 0.0)
         kd = max(c.encoder_latency, c.imu_latency, c.cuff_latency) + 1
         self.I = I = np.zeros(K.N_I, dtype=np.int64)
+        gait_kind, gait_m, gait = _gait_params(p._profile, n)
+        # O_NOISE must be right before O_D (the noise block is B[O_NOISE:O_D])
         sizes = ((K.O_P, K.N_ROWS * n), (K.O_S3, (S + 1) * 4 * n), (K.O_MATS, 5 * n * n),
-                 (K.O_SC, K.N_SC), (K.O_QVA, (S + 1) * 3 * n), (K.O_NOISE, n_noise),
-                 (K.O_D, 6 * kd * n))
+                 (K.O_SC, K.N_SC), (K.O_QVA, (S + 1) * 3 * n), (K.O_TIMES, S + 1),
+                 (K.O_GAIT, gait.size), (K.O_NOISE, n_noise), (K.O_D, 6 * kd * n))
         o = 0
         for key, size in sizes:
             I[key] = o
             o += size
         self.B = B = np.zeros(o)
         I[K.I_N], I[K.I_S], I[K.I_KD] = n, S, kd
+        I[K.I_GAIT_KIND], I[K.I_GAIT_M] = gait_kind, gait_m
+        self.gait_compiled = gait_kind != K.GAIT_PY
 
         def view(key: int, size: int, shape: tuple[int, ...]) -> np.ndarray:
             return B[I[key]:I[key] + size].reshape(shape)
@@ -52,6 +75,10 @@ class PlantEngine:
         QVA[...] = p._QVA
         p._QVA = QVA
         p._Q0, p._V0, p._A0 = QVA[:, :n], QVA[:, n:2 * n], QVA[:, 2 * n:]
+        times = view(K.O_TIMES, S + 1, (S + 1,))
+        times[...] = p._times
+        p._times = times
+        view(K.O_GAIT, gait.size, (gait.size,))[...] = gait
         # rebind the plant's state to rows of P (values copied first)
         for name, row in (("_q", K.Q), ("_v", K.V), ("_a", K.A), ("_f", K.F),
                           ("_tau_act", K.TAU_ACT), ("_tau", K.TAU), ("_tau_hold", K.TAU_HOLD),
@@ -88,6 +115,9 @@ class PlantEngine:
                                  P[K.M_A0])
         self._aba = pin.aba
         self._shape = (n,)
+        self._S = S
+        self._qvt = (P[K.Q], P[K.V], P[K.TAU])
+        self._ready_dt = float("nan")   # the dt `step` may take directly (see advance)
 
     def reset_sensors(self) -> None:
         """After SensorModel.reset (the bias drawn): the first sample fills every delay line."""
@@ -104,21 +134,38 @@ class PlantEngine:
         return m
 
     def step(self, u: np.ndarray, dt: float) -> None:
-        """Plant.step: the setpoints are checked and clamped inside the first kernel."""
-        self.advance(dt, True, u)
+        """Plant.step: the setpoints are checked and clamped inside the first kernel. The
+        period of the last step with the same dt (a compiled profile, the actuators' lag
+        factors already set up) skips straight to the kernels."""
+        if (dt != self._ready_dt or type(u) is not np.ndarray or u.shape != self._shape
+                or u.dtype != np.float64):
+            self.advance(dt, True, u)
+            return
+        p, B, I = self.plant, self.B, self.I   # I_USE_ACT is 1 since that step
+        if K.begin(B, I, u, p.t):
+            p.actuators._check(u, "setpoint")   # raises, naming the actuator
+        model, data, aba, sub = p._model, p._data, self._aba, K.substep
+        q, v, tau = self._qvt
+        for s in range(self._S):
+            sub(B, I, aba(model, data, q, v, tau), s)
+        p.t += dt
+        if self._noise.size:
+            self._rng.standard_normal(out=self._noise)
+        K.end(B, I)
 
     def advance(self, dt: float, use_actuators: bool, u: np.ndarray | None = None) -> None:
         p, P, I, SC, S3 = self.plant, self.P, self.I, self.SC, self.S3
         S = p._S
         h = dt / S
         SC[K.S_H] = h
-        times = p._times
-        np.multiply(p._steps, h, out=times)
-        times += p.t
-        if p._stacked is not None:
-            p._stacked(times, p._QVA)
-        else:
-            p._profile.evaluate_into(times, p._Q0, p._V0, p._A0)
+        if not self.gait_compiled:   # else begin evaluates it (after the setpoint check)
+            times = p._times
+            np.multiply(p._steps, h, out=times)
+            times += p.t
+            if p._stacked is not None:
+                p._stacked(times, p._QVA)
+            else:
+                p._profile.evaluate_into(times, p._Q0, p._V0, p._A0)
         act = p.actuators
         if use_actuators and (h, S) != act._hS:
             act.advance_setup(h)
@@ -133,7 +180,7 @@ class PlantEngine:
         elif not (type(u) is np.ndarray and u.shape == self._shape and u.dtype == np.float64):
             act._check(u, "setpoint")   # the generic errors (shape, finiteness)
             u = np.array(u, dtype=np.float64)
-        if K.begin(B, I, u):
+        if K.begin(B, I, u, p.t):
             act._check(u, "setpoint")   # raises, naming the actuator
         q, v, tau = P[K.Q], P[K.V], P[K.TAU]
         model, data, aba, sub = p._model, p._data, self._aba, K.substep
@@ -143,3 +190,5 @@ class PlantEngine:
         if self._noise.size:
             self._rng.standard_normal(out=self._noise)
         K.end(B, I)
+        self._ready_dt = dt if (use_actuators and self.gait_compiled and p._S == self._S
+                                and act._hS == (h, S)) else float("nan")

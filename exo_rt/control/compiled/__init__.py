@@ -28,7 +28,8 @@ def enabled() -> bool:
 
 
 # every module whose import compiles kernels
-_KERNEL_MODULES = ("exo_rt.control.compiled.kernels", "plant_emulator.physics.compiled_kernels")
+_KERNEL_MODULES = ("exo_rt.control.compiled.kernels", "plant_emulator.physics.compiled_kernels",
+                   "exo_rt.sim.compiled_trace")
 
 
 def warm_up() -> float:

@@ -147,6 +147,7 @@ class CompiledEngine:
         self._dummy = np.zeros((n, max(1, 10 * robot.model.nbodies)))
         self._bind_outputs()
         self._diag = law.out.diagnostics
+        self._synced: list[int] | None = None
 
     # -- layout helpers ----------------------------------------------------------------------
     def _seg(self, key: int, size: int) -> np.ndarray:
@@ -217,6 +218,7 @@ class CompiledEngine:
     # -- reset / arm -----------------------------------------------------------------------
     def reset(self, u0: np.ndarray | None) -> None:
         pipe, R, I, F = self.pipe, self.R, self.I, self.F
+        self._synced = None
         pipe.limiter.reset(u0)          # validates u0, writes R[UAPP] and the flags (views)
         I[K.I_APPLIED_FINITE] = 1
         I[K.I_NF_DIRTY] = 0
@@ -342,7 +344,14 @@ class CompiledEngine:
         return o
 
     def _sync_adaptation(self) -> None:
-        I, d, ad = self.I, self._diag, self.law.adaptation
+        """The kernels' adaptation flags onto the generic object and the law's diagnostics;
+        skipped while they are the ones last written (reset() forgets them)."""
+        I = self.I
+        s = I[K.I_FROZEN:K.I_HELD + 1].tolist()
+        if s == self._synced:
+            return
+        self._synced = s
+        d, ad = self._diag, self.law.adaptation
         ad.frozen = d["frozen"] = bool(I[K.I_FROZEN])
         ad.frozen_count = d["frozen_count"] = int(I[K.I_FROZEN_COUNT])
         ad.diverged = d["diverged"] = bool(I[K.I_DIVERGED])
