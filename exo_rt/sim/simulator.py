@@ -77,8 +77,9 @@ def run_law(scenario: Scenario, law_name: str, seconds: float | None = None, see
     next_report = 1.0
     rec = None
     if compiled_loop and pipe.compiled and plant.compiled:
-        from exo_rt.sim.compiled_trace import CompiledRecorder
-        rec = CompiledRecorder.build(trace, plant, pipe, lo, hi)
+        from exo_rt.control.compiled import load_kernels
+        rec = load_kernels("exo_rt.sim.compiled_trace").CompiledRecorder.build(trace, plant, pipe,
+                                                                               lo, hi)
     t0 = time.perf_counter()
     if rec is not None:
         stopped = _loop_compiled(scenario, law_name, plant, pipe, rec, robot, data, u, changes,

@@ -15,9 +15,12 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from . import compiled_kernels as K
+from exo_rt.control.compiled import load_kernels
+
 from .gait import GaitReference, SinusoidPath, StandingProfile
 from .sensors import Measurement
+
+K = load_kernels("plant_emulator.physics.compiled_kernels")
 
 
 def _gait_params(profile: Any, n: int) -> tuple[int, int, np.ndarray]:
