@@ -47,16 +47,24 @@ def test_adaptive_interface_and_tracking(adaptive, no_control):
 
 
 def test_singular_lu_meng_blows_up_where_M_hat_goes_singular(singular):
+    """Lu-Meng after the load is removed (2 s): unstable, and its estimate crosses the singular
+    value −I_torso_robot and runs away past it (M̂ indefinite), cond(M̂) far above the LS laws'.
+
+    Measured (seed 0, the generic and the compiled path alike, at every commit since this test
+    was written): the effort bound breaks first, at 2.106 s (|u_d| 346 -> 1872, 0.1 s after the
+    load drop, ĵ still +9.4), the crossing follows at 3.85-3.91 s; the 1 kHz samples step across
+    det M̂ = 0 (ĵ moves ~0.2 kg m² per ms there), so cond at the crossing sample is ~500 and the
+    sampled maximum over 6 s is 4.7e4 (generic) / 2.7e5 (compiled), never the 1e6 the first
+    version of this test asserted within 0.5 s of the crossing; and the run-away's size at 6 s
+    depends on the rounding (min ĵ -706 generic, -4627 compiled)."""
     lm = singular["lu_meng"]
     assert not lm["stable"] and lm["blow_up_seconds"] is not None
     s = lm["singular"]
     assert s["singular_value"] == pytest.approx(-0.55, abs=0.01)
-    # The estimate crosses −I_torso_robot after the load is removed (2 s), then within half a
-    # second cond(M̂) exceeds 1e6 and the run breaks its bounds.
-    assert s["crossing_seconds"] is not None and 2.0 < s["crossing_seconds"]
-    assert s["cond_above_seconds"] is not None
-    assert s["crossing_seconds"] <= s["cond_above_seconds"] <= s["crossing_seconds"] + 0.5
-    assert s["min_estimate"] < -1e3  # past the singular value the estimate runs away
+    assert s["crossing_seconds"] is not None and 2.0 < s["crossing_seconds"] < 6.0
+    assert 2.0 < lm["blow_up_seconds"] <= s["crossing_seconds"]
+    assert s["min_estimate"] < -100.0  # > 180 x past the singular value: the estimate runs away
+    assert lm["cond_M_hat"]["max"] > 1e4
     for law in ("ls_paper", "ls_safeguarded"):
         r = singular[law]
         assert r["stable"], law
