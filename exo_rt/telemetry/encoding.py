@@ -7,6 +7,7 @@ infinities to null because strict JSON readers (Foxglove, browsers) reject them.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import struct
@@ -68,14 +69,29 @@ def decode_header(payload: bytes | memoryview) -> Header:
         raise DecodeError(f"schema version {ver} is not supported (this decoder: {SCHEMA_VERSION})")
     if kid not in KEY_BY_ID:
         raise DecodeError(f"unknown key id {kid}")
-    lay = Layout(n_joints=nj, n_cuffs=nc, n_params=npar, n_combos=ncomb, n_buses=nb)
+    lay, _dt = _layout_dtype(KEY_BY_ID[kid], nj, nc, npar, ncomb, nb)
     return Header(version=ver, key=KEY_BY_ID[kid], count=count, itemsize=itemsize, layout=lay)
+
+
+@functools.lru_cache(maxsize=256)
+def _layout_dtype(key: str, nj: int, nc: int, npar: int, ncomb: int,
+                  nb: int) -> tuple[Layout, np.dtype | None]:
+    """One Layout and record dtype per header shape: a subscriber decodes hundreds of messages a
+    second of the same few shapes (building them each time took most of the bench monitor's CPU)."""
+    lay = Layout(n_joints=nj, n_cuffs=nc, n_params=npar, n_combos=ncomb, n_buses=nb)
+    try:
+        return lay, dtype_for(key, lay)
+    except ValueError:
+        return lay, None  # a JSON key: no record dtype
 
 
 def decode_records(payload: bytes | memoryview) -> tuple[Header, np.ndarray]:
     """Header and a read-only structured array view of the records."""
     hdr = decode_header(payload)
-    dt = dtype_for(hdr.key, hdr.layout)
+    lay = hdr.layout
+    dt = _layout_dtype(hdr.key, lay.n_joints, lay.n_cuffs, lay.n_params, lay.n_combos, lay.n_buses)[1]
+    if dt is None:
+        dt = dtype_for(hdr.key, lay)  # raises: the key has no binary records
     if dt.itemsize != hdr.itemsize:
         raise DecodeError(
             f"{hdr.key}: header itemsize {hdr.itemsize} != schema itemsize {dt.itemsize}"
