@@ -115,6 +115,29 @@ def test_cycle_unwrap_and_running_window() -> None:
     assert rp.running_window(tr[:2]) is None
 
 
+def test_realtime_criteria_both_sides_and_the_busy_bound_scales_with_the_period() -> None:
+    """Item 4's criteria: each fails just past its bound and holds just inside; the busy CPU
+    bounds are 15 % / 40 % of the period (150 / 400 us at 1 kHz, 600 / 1600 us at 250 Hz)."""
+    def timing(rate: float, **kw: float) -> dict:
+        t = rp.realtime_timing({"realtime": {"running": {"executed": 990, "deadlines": 1000, "overruns": 10},
+                                             "feedback": {"cycles": 990, "incomplete": 5},
+                                             "cpu": {"p50_us": 100.0, "p99_us": 300.0}}},
+                               None, {"overrun_ratio": 0.01}, "free", 0.995, rate)
+        t.update(kw)
+        return t
+    assert rp.realtime_problems(timing(1000.0)) == []
+    assert (timing(1000.0)["busy_limit_p50_us"], timing(250.0)["busy_limit_p99_us"]) == (150.0, 1600.0)
+    for key, bad, good in (("plant_wall_ratio", 0.98, 0.99), ("executed_ratio", 0.96, 0.97),
+                           ("incomplete_feedback_ratio", 0.011, 0.01), ("overrun_vs_baseline", 3.1, 3.0),
+                           ("busy_p50_us", 151.0, 150.0), ("busy_p99_us", 401.0, 400.0)):
+        assert [p.split(" = ")[0] for p in rp.realtime_problems(timing(1000.0, **{key: bad}))] == [
+            f"real time: timing.{key}"], key
+        assert rp.realtime_problems(timing(1000.0, **{key: good})) == [], key
+    assert rp.realtime_problems(timing(250.0, busy_p50_us=600.0, busy_p99_us=1600.0)) == []
+    assert len(rp.realtime_problems(timing(250.0, busy_p50_us=601.0))) == 1
+    assert rp.realtime_problems(timing(1000.0, busy_p99_us=None)) == ["real time: timing.busy_p99_us unknown"]
+
+
 def test_compare_flags_a_link_outside_the_tolerance() -> None:
     off = {"interface_moment_rms": [1.0, 2.0], "tracking_rms_deg": [0.1, 0.2]}
     ok = rp.compare({"interface_moment_rms": [1.05, 1.9], "tracking_rms_deg": [0.1, 0.21]}, off)

@@ -16,7 +16,10 @@ the real-time criteria hold (``REALTIME_CRITERIA``, figures under ``timing``): p
 walked seconds >= 0.99, executed cycles over deadlines >= 0.97, cycles with incomplete feedback
 <= 1 %, the daemon's overrun ratio <= 3 x the late (overrun) ratio of a bare SCHED_FIFO sleep
 loop at the same period and priority run beside it during the walk (exo_rt.bench.baseline), and
-the daemon's busy CPU per cycle (every phase but its waits) p50 <= 150 us, p99 <= 400 us.
+the daemon's busy CPU per cycle (every phase but its waits) p50 <= 15 % and p99 <= 40 % of the
+period: 150 us and 400 us at the 1 kHz target, scaled with the period at a lower ``--rate-hz``
+(the CPU share of one core the loop leaves to the emulator, tap and monitor is what the bound
+keeps; ``timing.busy_limit_p50_us`` / ``busy_limit_p99_us`` say the bounds that applied).
 ``timing.mode`` says which mode ran; with ``--lockstep`` the physics waits for the controller (a
 co-simulation): the real-time figures are reported but are not part of ``success`` then, and the
 report says it was not real time. ``success_problems`` says which criterion failed.
@@ -47,7 +50,9 @@ import numpy as np
 REALTIME_CRITERIA = (("plant_wall_ratio", 0.99, "min"), ("executed_ratio", 0.97, "min"),
                      ("incomplete_feedback_ratio", 0.01, "max"),
                      ("overrun_vs_baseline", 3.0, "max"),
-                     ("busy_p50_us", 150.0, "max"), ("busy_p99_us", 400.0, "max"))
+                     ("busy_p50_us", "busy_limit_p50_us", "max"), ("busy_p99_us", "busy_limit_p99_us", "max"))
+# the busy CPU bounds as fractions of the period (issue 11: 150 / 400 us of the 1 ms period)
+BUSY_P50_SHARE, BUSY_P99_SHARE = 0.15, 0.40
 TIMING_KEYS = {"rate_hz": "rate_hz", "period_jitter_p99_us": "jitter_p99_us",
                "compute_p50_us": "compute_p50_us", "compute_p99_us": "compute_p99_us",
                "overrun_ratio": "overrun_rate"}
@@ -243,7 +248,7 @@ def plant_wall_from_truth(truth_path: Path | None, window: tuple[int, int | None
 
 def realtime_timing(stats: dict[str, Any] | None, plant_done: dict[str, Any] | None,
                     baseline: dict[str, Any] | None, mode: str,
-                    plant_wall: float | None) -> dict[str, Any]:
+                    plant_wall: float | None, target_rate_hz: float = 1000.0) -> dict[str, Any]:
     """The real-time figures (module docstring) from the daemon's ``realtime`` stats (running
     cycles: executed, deadlines, overruns, phase breakdown, feedback policy counts), the
     emulator's DONE (its step breakdown, its own plant/wall ratio) and the baseline's DONE."""
@@ -275,6 +280,9 @@ def realtime_timing(stats: dict[str, Any] | None, plant_done: dict[str, Any] | N
         # busy: the loop thread's CPU time per running cycle (its waits cost none); the wall
         # time of the non-waiting phases beside it (includes waiting for a core or the GIL)
         "busy_p50_us": cpu.get("p50_us"), "busy_p99_us": cpu.get("p99_us"),
+        "target_rate_hz": target_rate_hz,
+        "busy_limit_p50_us": round(BUSY_P50_SHARE * 1e6 / target_rate_hz, 3),
+        "busy_limit_p99_us": round(BUSY_P99_SHARE * 1e6 / target_rate_hz, 3),
         "busy_wall_p50_us": busy.get("p50_us"), "busy_wall_p99_us": busy.get("p99_us"),
         "daemon_cycle": phases or None,
         "emulator_step": (plant_done or {}).get("phases"),
@@ -288,6 +296,11 @@ def realtime_problems(timing: dict[str, Any]) -> list[str]:
     problems = []
     for key, bound, kind in REALTIME_CRITERIA:
         v = timing.get(key)
+        if isinstance(bound, str):  # a bound computed for the run (the busy CPU's, from the period)
+            bound = timing.get(bound)
+            if bound is None:
+                problems.append(f"real time: timing.{key}'s bound unknown")
+                continue
         if v is None:
             problems.append(f"real time: timing.{key} unknown")
         elif (kind == "min" and not v >= bound) or (kind == "max" and not v <= bound):
@@ -475,7 +488,7 @@ def build(rec: Any, opts: Any, *, offline: bool = True, figures: bool = True) ->
     timing = timing_from_stats(stats)
     plant_wall = _guard(errors, "plant/wall", plant_wall_from_truth, rec.truth, window)
     timing.update(realtime_timing(stats, rec.plant_done, getattr(rec, "baseline_done", None), mode,
-                                  plant_wall))
+                                  plant_wall, float(getattr(rec.configs, "rate_hz", 1000.0))))
     rt_problems = realtime_problems(timing)
     timing["realtime_criteria_met"] = not rt_problems
     if mode == "free":
