@@ -28,7 +28,6 @@ import pytest
 
 from daemon_peers import bench_plant_toml
 from exo_rt.can.netns import ChildHandle, NetnsSession
-from exo_rt.loop.feedback import FeedbackSettings
 from exo_rt.model import load_exo7
 from plant_emulator.faults.control import send_control
 
@@ -373,10 +372,9 @@ EMULATOR_FAULTS = [
     ({"fault": "sensor_nan", "node": "cuffsensor_r", "duration_ms": 50}, "sensor_fault", 1),
     ({"fault": "crc_corrupt", "node": "imu_l", "duration_ms": 100}, "e2e", 11),  # > 10 in the window
     ({"fault": "counter_stuck", "node": "imu_r", "duration_ms": 100}, "e2e", 11),
-    # a silent per-cycle sensor: the feedback policy's bound (more than [loop.feedback]
-    # max_missing_cycles control steps without a sample) trips before the heartbeat's 150 cycles
-    ({"fault": "silent", "node": "cuffsensor_l", "duration_ms": 400}, "bus_timeout",
-     FeedbackSettings().max_missing_cycles + 1),
+    # a silent per-cycle sensor: the heartbeat's 150 cycles, which is also the feedback policy's
+    # bound when [loop.feedback] max_missing_cycles is unset (control steps without a sample)
+    ({"fault": "silent", "node": "cuffsensor_l", "duration_ms": 400}, "bus_timeout", 151),
     ({"fault": "counter_skip", "node": "cuffsensor_r", "duration_ms": 100, "skip": 2}, None, 0),
     ({"fault": "garbage_burst", "node": "drive_hip_l", "count": 20}, None, 0),
     ({"fault": "error_frame_burst", "node": "drive_hip_r", "count": 3, "error_class": 0x04}, None, 0),

@@ -152,3 +152,18 @@ def test_settings_errors_name_the_key(table: dict, words: list[str]) -> None:
         assert w in str(err.value)
     assert FeedbackSettings.from_dict({"policy": "hold", "max_missing_cycles": 3}) == FeedbackSettings(
         policy="hold", max_missing_cycles=3)
+
+
+def test_unset_bound_in_a_daemon_config_is_the_heartbeat_timeout(tmp_path) -> None:
+    """Without [loop.feedback] max_missing_cycles the policy faults where the heartbeat does; a
+    value given is kept."""
+    from exo_rt.loop.config import load_config
+    from exo_rt.resources import resolve_config
+
+    src = resolve_config("exo7-bench-fd")
+    cfg = load_config(src)
+    assert cfg.loop.feedback.max_missing_cycles == cfg.lifecycle.heartbeat_timeout_cycles == 150
+    own = tmp_path / "own.toml"
+    text = src.read_text().replace('"../dbc/', f'"{src.parent.parent}/dbc/')
+    own.write_text(text + "\n[loop.feedback]\nmax_missing_cycles = 7\n")
+    assert load_config(own).loop.feedback.max_missing_cycles == 7

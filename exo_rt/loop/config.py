@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Mapping
 
@@ -215,6 +215,10 @@ def parse_config(doc: Mapping[str, Any], base: Path, path: Path = Path("<config>
     model = _model(top.sub("model", ("robot",)), base)
     robot = load_model(model)
     lifecycle = _lifecycle(top.sub("lifecycle", tuple(LifecycleSettings.__dataclass_fields__)))
+    if "max_missing_cycles" not in (doc.get("loop") or {}).get("feedback", {}):
+        # unset: the feedback policy faults where the heartbeat does (a silent node trips both at
+        # once, and a reset is refused as long as either would fault again)
+        loop = replace(loop, feedback=replace(loop.feedback, max_missing_cycles=lifecycle.heartbeat_timeout_cycles))
     controller = _controller(top.sub("controller", tuple(ControllerSettings.__dataclass_fields__)),
                              robot, loop.rate_hz)
     estimation, user_motion = _estimation(top.sub("estimation", ESTIMATION_KEYS), loop.rate_hz)

@@ -24,7 +24,9 @@ deadlines. The stated policy, per cycle ``k``:
    adaptation (``ControlPipeline.step(..., fresh=False)``).
 5. **Fault when it persists.** A slot older than ``max_missing_cycles`` (consecutive cycles
    without a new sample) sets ``persisted``: the daemon faults (its feedback is no longer a
-   measurement of the robot). Slots never heard are reported but do not predict.
+   measurement of the robot). Slots never heard are reported but do not predict. In a daemon
+   config without ``[loop.feedback] max_missing_cycles`` the bound is the lifecycle's
+   ``heartbeat_timeout_cycles`` (exo_rt.loop.config), so both detectors agree on a silent node.
 
 Everything is counted (``FeedbackStats``): cycles, incomplete cycles, predicted and held values,
 cycles run with elapsed > 1, the largest age, the trips of the persistence bound.
