@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 DEFAULT_SCENARIO = "exo7-adaptive"
+DEFAULT_ROBOT = "exo7"
 MIN_SECONDS = 2.0  # the metrics skip the first second after the enable
 
 
@@ -49,8 +50,12 @@ def _rate(text: str) -> int:
 def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seconds", type=_seconds, default=20.0, help="walking time after the enable (default 20)")
     p.add_argument("--out", type=Path, required=True, help="output folder (created; report.json goes here)")
-    p.add_argument("--scenario", default=DEFAULT_SCENARIO,
-                   help=f"offline scenario to compare with (default {DEFAULT_SCENARIO}); must run the daemon's law")
+    p.add_argument("--robot", default=DEFAULT_ROBOT,
+                   help=f"the robot to walk (default {DEFAULT_ROBOT}): its shipped daemon and emulator configs "
+                        "(configs/bench-robots.toml)")
+    p.add_argument("--scenario", default=None,
+                   help=f"offline scenario to compare with (default: the robot's adaptive walk, "
+                        f"{DEFAULT_SCENARIO} for exo7); must run the daemon's law")
     p.add_argument("--seed", type=int, default=0, help="emulator and offline simulator seed (default 0)")
     p.add_argument("--transport", choices=("auto", "vcan", "netns", "netns-udp"), default="auto",
                    help="auto: vcan0/vcan1 if present, else exo_mcast (Cannelloni datagrams) in a private "
@@ -64,17 +69,21 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def _check(args: argparse.Namespace) -> str | None:
-    from exo_rt.bench.configs import DAEMON_BASE, _load
-    from exo_rt.sim.scenarios import get
+    from exo_rt.bench.configs import _load, bench_bases
+    from exo_rt.sim.scenarios import find
 
     try:
-        sc = get(args.scenario)
-    except ValueError as exc:
-        return f"--scenario: {exc}"
-    try:
-        law = str(_load(DAEMON_BASE).get("controller", {}).get("law", "ls_safeguarded"))
+        daemon_base, _plant = bench_bases(args.robot)
+        base = _load(daemon_base)
     except ValueError as exc:
         return str(exc)
+    robot = str(base.get("model", {}).get("robot", DEFAULT_ROBOT))
+    try:
+        sc = find(args.scenario or "adaptive", robot)
+    except ValueError as exc:
+        return f"--scenario: {exc}"
+    args.scenario = sc.name
+    law = str(base.get("controller", {}).get("law", "ls_safeguarded"))
     if law not in sc.laws:
         return f"--scenario {args.scenario!r} does not run the daemon's law {law!r} (its laws: {list(sc.laws)})"
     out: Path = args.out
@@ -142,7 +151,7 @@ def run(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     opts = BenchOptions(seconds=args.seconds, out=args.out.resolve(), scenario=args.scenario,
                         seed=args.seed, transport=args.transport, state_hz=args.state_hz,
-                        can_log=not args.no_can_log)
+                        can_log=not args.no_can_log, robot=args.robot)
     bench = Bench(opts, stop)
     try:
         try:

@@ -32,6 +32,40 @@ PLANT_FREE_RUN_AFTER_PERIODS = 200.0
 DRIVE_WATCHDOG_MS = 250.0
 DAEMON_BASE = CONFIGS / "exo7-bench-fd.toml"
 PLANT_BASE = CONFIGS / "plant-bench.toml"
+BENCH_ROBOTS = CONFIGS / "bench-robots.toml"  # --robot NAME -> the shipped configs it derives from
+DEFAULT_ROBOT = "exo7"
+
+
+def bench_robots() -> dict[str, tuple[Path, Path]]:
+    """robot -> (daemon base, plant base): configs/bench-robots.toml, shipped config names."""
+    from exo_rt.resources import ResourceError, resolve_config
+
+    out = {}
+    for robot, t in _load(BENCH_ROBOTS).items():
+        try:
+            out[robot] = (resolve_config(t["daemon"]), resolve_config(t["plant"]))
+        except (KeyError, TypeError, ResourceError) as exc:
+            raise ValueError(f"{BENCH_ROBOTS} [{robot}]: needs daemon = and plant = shipped config "
+                             f"names: {exc}") from None
+    return out
+
+
+def bench_bases(robot: str = DEFAULT_ROBOT) -> tuple[Path, Path]:
+    """The daemon and emulator configs a bench run of ``robot`` is derived from (ValueError
+    naming the robots the bench knows otherwise)."""
+    known = bench_robots()
+    if robot not in known:
+        raise ValueError(f"--robot {robot!r}: no bench configs for it in {BENCH_ROBOTS.name}; "
+                         f"bench robots: {sorted(known)}")
+    return known[robot]
+
+
+def bus_tables(daemon_base: Path) -> list[dict[str, Any]]:
+    """The daemon config's [[bus]] tables: the bench's buses (names, dbc_bus, fd, bit rates)."""
+    buses = _load(daemon_base).get("bus")
+    if not isinstance(buses, list) or not buses:
+        raise ValueError(f"{daemon_base}: no [[bus]] tables")
+    return buses
 
 
 @dataclass(frozen=True)

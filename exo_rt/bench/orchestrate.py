@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, TextIO
 
-from exo_rt.bench.configs import RunConfigs, write_run_configs
+from exo_rt.bench.configs import DEFAULT_ROBOT, RunConfigs, bench_bases, bus_tables, write_run_configs
 from exo_rt.bench.transport import Child, Launcher, Transport, choose, launcher_for
 
 PY = sys.executable
@@ -77,6 +77,7 @@ class BenchOptions:
     state_hz: int = 250
     arm_timeout: float = 60.0
     can_log: bool = True
+    robot: str = DEFAULT_ROBOT  # configs/bench-robots.toml: the shipped configs the run derives from
 
 
 @dataclass
@@ -323,9 +324,11 @@ class Bench:
     def run(self, progress: Callable[[dict[str, Any], float], None]) -> RunRecord:
         o = self.opts
         o.out.mkdir(parents=True, exist_ok=True)
-        transport = choose(o.transport)
-        self.say(f"bus: {transport.kind} ({transport.detail})")
-        configs = write_run_configs(o.out, transport, o.seed, o.state_hz, o.can_log)
+        daemon_base, plant_base = bench_bases(o.robot)
+        transport = choose(o.transport, bus_tables(daemon_base))
+        self.say(f"robot {o.robot}; bus: {transport.kind} ({transport.detail})")
+        configs = write_run_configs(o.out, transport, o.seed, o.state_hz, o.can_log,
+                                    daemon_base=daemon_base, plant_base=plant_base)
         self.record = RunRecord(transport, configs)
         try:
             self.launcher = launcher_for(transport)

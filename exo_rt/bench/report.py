@@ -133,14 +133,29 @@ def bench_trace(truth: dict[str, np.ndarray], state: np.ndarray, adapt: np.ndarr
     return tr
 
 
+DRIVE_COMMAND_ROLES = ("command", "drive_request", "drive_reset")  # the frames the drives take
+
+
+def run_bus(daemon_config: Path) -> tuple[Any, set[int]]:
+    """The robot the run's daemon config names and the frame ids of its drives' commands (the
+    signal map's command, drive_request and drive_reset entries, whatever the drive profile)."""
+    from exo_rt.loop.config import load_config
+
+    cfg = load_config(daemon_config, budget_check=False)
+    ids = {r.frame_id for r in cfg.bus.smap.refs.values() if r.role in DRIVE_COMMAND_ROLES}
+    return cfg.robot, ids
+
+
 def metrics_from_files(truth_path: Path, mcap: Path, window: tuple[int, int | None],
-                        law: str) -> dict[str, Any]:
-    from exo_rt.model import load_exo7
+                        law: str, robot: Any = None) -> dict[str, Any]:
     from exo_rt.sim.metrics import compute
     from exo_rt.telemetry.recorder import read_arrays
     from plant_emulator.truth import load_truth
 
-    robot = load_exo7()
+    if robot is None:
+        from exo_rt.model import load_exo7
+
+        robot = load_exo7()
     truth = load_truth(truth_path)
     _device, arrays = read_arrays(mcap)
     if "state" not in arrays:
@@ -209,10 +224,12 @@ def _e2e_checkers(dbc_paths: list[Path]) -> tuple[dict[int, Any], dict[int, str]
 
 
 def bus_from_logs(logs: dict[str, Path], dbc_paths: list[Path], loads: dict[str, float],
-                  plant_done: dict[str, Any] | None, stats: dict[str, Any] | None) -> dict[str, Any]:
+                  plant_done: dict[str, Any] | None, stats: dict[str, Any] | None,
+                  command_ids: set[int] | None = None) -> dict[str, Any]:
     """Per bus: the daemon's sent/received counters (--stats-json), the load and the frames lost
     as the bench's CAN tap saw them (E2E counter gaps per frame id, every sender), and the
-    commands lost toward the emulator (DriveCmd frames on the bus minus those it counted)."""
+    commands lost toward the emulator (drive command frames on the bus, ``command_ids``, minus
+    those it counted; default: the frames named DriveCmd_*)."""
     from exo_rt.can.e2e import E2EChecker
     from exo_rt.can.recording import read_log
 
@@ -230,7 +247,8 @@ def bus_from_logs(logs: dict[str, Path], dbc_paths: list[Path], loads: dict[str,
                 continue
             seen += 1
             chk.check(msg.arbitration_id, bytes(msg.data), i)
-            if names.get(msg.arbitration_id, "").startswith("DriveCmd_"):
+            if (msg.arbitration_id in command_ids if command_ids is not None
+                    else names.get(msg.arbitration_id, "").startswith("DriveCmd_")):
                 drivecmd += 1
         lost = sum(c.lost for c in chk.counters.values())
         e2e = sum(c.corrupted for c in chk.counters.values())
@@ -269,13 +287,20 @@ def bus_from_logs(logs: dict[str, Path], dbc_paths: list[Path], loads: dict[str,
     return out
 
 
-def measured_loads(logs: dict[str, Path], fd: bool, bitrate: int, data_bitrate: int) -> dict[str, float]:
-    """Bus time of every logged frame (worst-case stuffing, exo_rt.can.busload) over the log span."""
+def measured_loads(logs: dict[str, Path], fd: bool, bitrate: int, data_bitrate: int,
+                   per_bus: dict[str, dict[str, Any]] | None = None) -> dict[str, float]:
+    """Bus time of every logged frame (worst-case stuffing, exo_rt.can.busload) over the log span;
+    ``per_bus``: a bus's own fd / bitrate / data_bitrate (its [[bus]] table) over the defaults."""
     from exo_rt.can.busload import FrameSpec, frame_bits_and_time
     from exo_rt.can.recording import read_log
 
     out = {}
+    defaults = (fd, bitrate, data_bitrate)
     for bus, path in logs.items():
+        t = (per_bus or {}).get(bus) or {}
+        fd = bool(t.get("fd", defaults[0]))
+        bitrate = int(t.get("bitrate") or defaults[1])
+        data_bitrate = int(t.get("data_bitrate") or defaults[2])
         busy, t0, t1 = 0.0, math.inf, -math.inf
         cache: dict[int, float] = {}
         for msg in read_log(path):
@@ -325,10 +350,12 @@ def build(rec: Any, opts: Any, *, offline: bool = True, figures: bool = True) ->
         for t in ((rec.monitor_done or {}).get("transitions_seen") or [])]
     window = running_window(transitions)
     metrics = None
+    robot, command_ids = _guard(errors, "daemon config", run_bus, rec.configs.daemon) or (None, None)
     if window is None:
         errors.append("metrics: the controller never reached running")
     elif rec.truth is not None and rec.mcap is not None:
-        metrics = _guard(errors, "metrics", metrics_from_files, rec.truth, rec.mcap, window, rec.configs.law)
+        metrics = _guard(errors, "metrics", metrics_from_files, rec.truth, rec.mcap, window, rec.configs.law,
+                         robot)
     walked = round(float(rec.walk_seconds), 3)
     off = None
     # the physics seconds the bench walked (its trace's time axis starts at the enable)
@@ -339,8 +366,9 @@ def build(rec: Any, opts: Any, *, offline: bool = True, figures: bool = True) ->
     logs = {p.stem.split("-", 1)[1]: p for p in sorted((out / "can").glob("bus-*.blf"))}
     from exo_rt.loop.cli_ctl import config_dbc_paths
     dbcs = list(config_dbc_paths(rec.configs.daemon))
-    loads = _guard(errors, "bus load", measured_loads, logs, True, 1_000_000, 5_000_000) or {}
-    bus = _guard(errors, "bus", bus_from_logs, logs, dbcs, loads, rec.plant_done, stats)
+    per_bus = {b["name"]: b for b in rec.transport.buses}
+    loads = _guard(errors, "bus load", measured_loads, logs, True, 1_000_000, 5_000_000, per_bus) or {}
+    bus = _guard(errors, "bus", bus_from_logs, logs, dbcs, loads, rec.plant_done, stats, command_ids)
     if bus is not None and stats:
         bus["daemon_e2e_errors"] = int(sum(stats.get("e2e_errors") or []))
         bus["daemon_missing_per_slot"] = (stats.get("bus") or {}).get("missing_per_slot")

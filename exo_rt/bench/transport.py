@@ -43,9 +43,10 @@ class Transport:
                 "buses": [{k: v for k, v in b.items() if k != "dbc_bus"} for b in self.buses]}
 
 
-def vcan_fd_ready(sys_class_net: Path = Path("/sys/class/net")) -> tuple[bool, str]:
-    """(usable, why) for the vcan path: both links exist, are up and carry FD frames."""
-    for ch in VCAN_CHANNELS:
+def vcan_fd_ready(sys_class_net: Path = Path("/sys/class/net"),
+                  channels: Sequence[str] = VCAN_CHANNELS) -> tuple[bool, str]:
+    """(usable, why) for the vcan path: the links exist, are up and carry FD frames."""
+    for ch in channels:
         d = sys_class_net / ch
         if not d.exists():
             return False, f"no {ch} (/sys/class/net/{ch} missing)"
@@ -58,10 +59,10 @@ def vcan_fd_ready(sys_class_net: Path = Path("/sys/class/net")) -> tuple[bool, s
             return False, f"{ch}: mtu {mtu} carries no CAN FD frames (ip link set {ch} mtu 72)"
         if not up:
             return False, f"{ch}: link is down (ip link set {ch} up)"
-    return _socketcan_opens(VCAN_CHANNELS[0])
+    return _socketcan_opens(channels[0], channels)
 
 
-def _socketcan_opens(channel: str) -> tuple[bool, str]:
+def _socketcan_opens(channel: str, channels: Sequence[str] = VCAN_CHANNELS) -> tuple[bool, str]:
     # /sys can list a link the process may not open (no CAN_RAW in the kernel, seccomp, ...)
     try:
         s = socket.socket(socket.PF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
@@ -73,45 +74,63 @@ def _socketcan_opens(channel: str) -> tuple[bool, str]:
         return False, f"cannot bind a CAN_RAW socket to {channel}: {exc}"
     finally:
         s.close()
-    return True, f"{', '.join(VCAN_CHANNELS)} present (SocketCAN, CAN FD)"
+    return True, f"{', '.join(channels)} present (SocketCAN, CAN FD)"
 
 
-def _fd_bus(name: str, extra: dict[str, Any]) -> dict[str, Any]:
-    return {"name": name, "dbc_bus": name, "fd": True, "bitrate": 1000000, "data_bitrate": 5000000,
-            **extra}
+# The exo7 bench's two FD leg buses; a robot's bench runs the buses of its daemon config
+# (exo_rt.bench.configs.bus_tables: hk4 has two classic leg buses and an FD sensor bus).
+DEFAULT_BUSES: tuple[dict[str, Any], ...] = tuple(
+    {"name": n, "dbc_bus": n, "fd": True, "bitrate": 1000000, "data_bitrate": 5000000} for n in ("left", "right"))
+_KEPT = ("name", "dbc_bus", "fd", "bitrate", "data_bitrate")  # of a config's bus: the rest is the transport's
 
 
-def vcan_transport() -> Transport:
-    buses = tuple(_fd_bus(n, {"interface": "socketcan", "channel": ch})
-                  for n, ch in zip(("left", "right"), VCAN_CHANNELS))
-    return Transport("socketcan", buses, free_tcp_port(), "vcan0 (left), vcan1 (right)")
+def _bus(table: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+    b = {k: table[k] for k in _KEPT if k in table}
+    if not b.get("fd", False):
+        b.pop("data_bitrate", None)
+    return {**b, **extra}
+
+
+def vcan_transport(tables: Sequence[dict[str, Any]] = DEFAULT_BUSES) -> Transport:
+    chans = [f"vcan{i}" for i in range(len(tables))]
+    buses = tuple(_bus(t, {"interface": "socketcan", "channel": ch}) for t, ch in zip(tables, chans))
+    return Transport("socketcan", buses, free_tcp_port(),
+                     ", ".join(f"{ch} ({t['name']})" for t, ch in zip(tables, chans)))
 
 
 NETNS_INTERFACES = ("exo_mcast", "udp_multicast")
 
 
-def netns_transport(interface: str = "exo_mcast") -> Transport:
+def _group(i: int) -> tuple[str, int]:
+    # exo7's two buses keep their groups; further buses continue the range
+    if i < len(MULTICAST_GROUPS):
+        return MULTICAST_GROUPS[i], MULTICAST_PORTS[i]
+    return f"239.74.163.{2 + i}", MULTICAST_PORTS[0] + i
+
+
+def netns_transport(interface: str = "exo_mcast", tables: Sequence[dict[str, Any]] = DEFAULT_BUSES) -> Transport:
     if interface not in NETNS_INTERFACES:
         raise TransportError(f"netns transport: interface {interface!r}; known: {list(NETNS_INTERFACES)}")
-    buses = tuple(_fd_bus(n, {"interface": interface, "channel": g, "options": {"port": p}})
-                  for n, g, p in zip(("left", "right"), MULTICAST_GROUPS, MULTICAST_PORTS))
+    buses = tuple(_bus(t, {"interface": interface, "channel": _group(i)[0], "options": {"port": _group(i)[1]}})
+                  for i, t in enumerate(tables))
     return Transport(interface, buses, NETNS_ZENOH_PORT,
                      f"{interface} inside a private network namespace (created and removed by the bench)")
 
 
-def choose(requested: str) -> Transport:
+def choose(requested: str, tables: Sequence[dict[str, Any]] = DEFAULT_BUSES) -> Transport:
     """``auto``: vcan if usable, else exo_mcast in a namespace; ``vcan``, ``netns`` (exo_mcast)
-    and ``netns-udp`` (python-can's udp_multicast): forced."""
+    and ``netns-udp`` (python-can's udp_multicast): forced. ``tables``: the buses to carry (the
+    daemon config's [[bus]] tables; only names, dbc_bus, fd and bit rates are kept)."""
     if requested == "netns":
-        return netns_transport()
+        return netns_transport(tables=tables)
     if requested == "netns-udp":
-        return netns_transport("udp_multicast")
-    ok, why = vcan_fd_ready()
+        return netns_transport("udp_multicast", tables)
+    ok, why = vcan_fd_ready(channels=[f"vcan{i}" for i in range(len(tables))])
     if requested == "vcan" and not ok:
         raise TransportError(f"--transport vcan: {why}")
     if ok:
-        return vcan_transport()
-    t = netns_transport()
+        return vcan_transport(tables)
+    t = netns_transport(tables=tables)
     return Transport(t.kind, t.buses, t.zenoh_port, f"{t.detail}; {why}")
 
 

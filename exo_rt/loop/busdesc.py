@@ -8,6 +8,7 @@ Format: docs/daemon.md, "Signal map".
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Any, Sequence
@@ -42,6 +43,12 @@ ROLE_UNITS = {"position": "rad", "velocity": "rad/s", "cuff": "Nm", "user_angle"
               "user_rate": "rad/s", "user_accel": "rad/s^2"}
 ACTUATOR_UNITS = {"motor": "Nm", "cylinder": "N"}
 RESOLUTION_FRACTION = 0.01  # a command step coarser than 1 % of the actuator limit is refused
+# Profiles whose drive works at the motor (ODrive: Set_Input_Torque in motor Nm, encoder estimates
+# in motor turns): the map's scales give the drive's own SI quantities, the robot's gear_ratio N
+# takes them to the joint (exo_rt.model.actuators: motor torque = u / N, motor angle = q N), as
+# the emulator does (plant_emulator.nodes.layout). Exponent of N per role: joint = motor x N^e.
+MOTOR_SIDE_PROFILES = frozenset({"odrive_cansimple"})
+GEARED_ROLES = {"position": -1, "velocity": -1, "command": 1}
 
 
 @dataclass(frozen=True)
@@ -90,9 +97,21 @@ class BusDescription:
         self.panel_required = panel_required
         self.where = str(smap.path) if smap.path is not None else smap.where
         self.profiles = tuple(smap.profiles.get(j, "exo_rt") for j in self.joints)
+        self.gear = {j: float(getattr(a, "gear_ratio", 1.0)) for j, a, prof in
+                     zip(self.joints, self.actuators, self.profiles) if prof in MOTOR_SIDE_PROFILES}
 
     # ---- lookups ---------------------------------------------------------------------------------
     def ref(self, role: str, owner: str) -> SignalRef | None:
+        """The entry at the joint: a motor-side drive's position, velocity and command with the
+        joint's gear ratio folded into scale and offset (``raw_ref``: as the map says)."""
+        r = self.raw_ref(role, owner)
+        n = self.gear.get(owner)
+        if r is None or n is None or n == 1.0 or role not in GEARED_ROLES:
+            return r
+        k = n ** GEARED_ROLES[role]
+        return dataclasses.replace(r, scale=r.scale * k, offset=r.offset * k)
+
+    def raw_ref(self, role: str, owner: str) -> SignalRef | None:
         return self.smap.get(role, owner) if self.smap.has(role, owner) else None
 
     def drive_refs(self, j: str) -> dict[str, SignalRef]:
@@ -337,6 +356,7 @@ class BusDescription:
     def _unit(self, ref: SignalRef, key: str, want: str | None) -> list[str]:
         if want is None or not ref.signal:
             return []
+        ref = self.raw_ref(ref.role, ref.owner) or ref  # the unit is the drive's, before the gear
         sig = ref.message.get_signal_by_name(ref.signal)
         unit = (sig.unit or "").strip()
         if unit in ("", "-"):

@@ -131,6 +131,8 @@ class ExoRtDrives:
         self.modes = {v: _choice(refs[0]["drive_mode"], name, v) for name, v in EXO_MODES.items()} if refs else {}
 
     def encode(self, u: np.ndarray, mode: int, enable: bool, reset: bool, out: list[list[TxFrame]]) -> None:
+        if not self.joints:  # a robot without exo_rt drives (hk4: all ODrive)
+            return
         en = 1.0 if (enable or reset) else 0.0
         md = float(self.modes[0] if reset else self.modes[mode])
         for j, tx, (im, ie, isp), sc in zip(self.joints, self.frames, self._idx, self._scale):

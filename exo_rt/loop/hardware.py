@@ -239,6 +239,7 @@ class CanHardware:
         unprotected_budget: list[int] = []
         slots = 0
         panel_node = -1
+        rx_bus: dict[int, str | None] = {}
         for fid, m in desc.rx_messages().items():
             codec = Codec(m.layout)
             targets, scaled = [], []
@@ -265,6 +266,7 @@ class CanHardware:
                 unprotected_budget.append(budget)
             self._rx[fid] = _Rx(codec, targets, scaled, node_ids.index(m.node), slots if every else -1,
                                 m.e2e, age_idx)
+            rx_bus[fid] = m.bus
             slots += 1 if every else 0
         self.node_ids = node_ids
         self.n_expected = slots
@@ -301,8 +303,10 @@ class CanHardware:
         # tx
         self._wire = [0.0] * len(self.ports)
         self._port_e2e = [0] * len(self.ports)
-        for rx in self._rx.values():
-            rx.wire = tuple(wire_seconds(rx.codec, p.config) for p in self.ports)
+        for fid, rx in self._rx.items():
+            # only on the ports of its own bus: an FD frame has no wire time on a classic bus
+            mine = self._ports_for(rx_bus[fid])
+            rx.wire = tuple(wire_seconds(rx.codec, p.config) if i in mine else 0.0 for i, p in enumerate(self.ports))
         acc = self._wire
         self._out: list[list[TxFrame]] = [[] for _ in self.ports]
 
