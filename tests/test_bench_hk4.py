@@ -59,7 +59,7 @@ def test_hk4_bench_walks_on_odrive_cansimple_drives(tmp_path: Path) -> None:
             seen[node, cmd] += 1
             m = odrive.get_message_by_frame_id(msg.arbitration_id)
             assert len(msg.data) == m.length, (m.name, msg.data)
-            values = m.decode(bytes(msg.data)) if m.length else {}
+            values = m.decode(bytes(msg.data), decode_choices=False) if m.length else {}
             if cmd == SET_INPUT_TORQUE:  # motor Nm: the joint's setpoint over its gear ratio
                 j = axes[node]
                 assert abs(values["Input_Torque"]) <= limit[j] / gear[j] * (1 + 1e-6), (j, values)

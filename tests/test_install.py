@@ -23,7 +23,7 @@ from exo_rt.resources import config_names, data_dir, shipped_config
 
 ROOT = Path(__file__).resolve().parents[1]
 EXO_RT = [sys.executable, "-m", "exo_rt.cli"]
-DAEMON_CONFIGS = ("exo7-bench-fd", "exo7-classic", "exo7-virtual")
+DAEMON_CONFIGS = ("exo7-bench-fd", "exo7-classic", "exo7-virtual", "hk4-bench")
 
 
 def _imports(path: Path) -> set[str]:
