@@ -17,10 +17,12 @@ import pinocchio as pin
 
 from exo_rt.control.adaptation import LSAdaptation
 from exo_rt.control.baselines import LuMengAdaptation, LuMengLaw, _cond_and_solve
-from exo_rt.control.compiled import kernels as K
+from exo_rt.control.compiled import load_kernels
 from exo_rt.control.laws import AdaptiveLaw, CommonLaw, FixedLoadLaw, NoControl, ProposedLaw
 from exo_rt.control.limits import LimitFlags
 from exo_rt.control.types import ControlInput, check_input
+
+K = load_kernels("exo_rt.control.compiled.kernels")
 
 _KINDS = {NoControl: K.KIND_NONE, ProposedLaw: K.KIND_PROPOSED, FixedLoadLaw: K.KIND_PROPOSED,
           CommonLaw: K.KIND_COMMON, AdaptiveLaw: K.KIND_ADAPTIVE, LuMengLaw: K.KIND_LUMENG}
@@ -147,6 +149,7 @@ class CompiledEngine:
         self._dummy = np.zeros((n, max(1, 10 * robot.model.nbodies)))
         self._bind_outputs()
         self._diag = law.out.diagnostics
+        self._synced: list[int] | None = None
 
     # -- layout helpers ----------------------------------------------------------------------
     def _seg(self, key: int, size: int) -> np.ndarray:
@@ -217,6 +220,7 @@ class CompiledEngine:
     # -- reset / arm -----------------------------------------------------------------------
     def reset(self, u0: np.ndarray | None) -> None:
         pipe, R, I, F = self.pipe, self.R, self.I, self.F
+        self._synced = None
         pipe.limiter.reset(u0)          # validates u0, writes R[UAPP] and the flags (views)
         I[K.I_APPLIED_FINITE] = 1
         I[K.I_NF_DIRTY] = 0
@@ -342,7 +346,14 @@ class CompiledEngine:
         return o
 
     def _sync_adaptation(self) -> None:
-        I, d, ad = self.I, self._diag, self.law.adaptation
+        """The kernels' adaptation flags onto the generic object and the law's diagnostics;
+        skipped while they are the ones last written (reset() forgets them)."""
+        I = self.I
+        s = I[K.I_FROZEN:K.I_HELD + 1].tolist()
+        if s == self._synced:
+            return
+        self._synced = s
+        d, ad = self._diag, self.law.adaptation
         ad.frozen = d["frozen"] = bool(I[K.I_FROZEN])
         ad.frozen_count = d["frozen_count"] = int(I[K.I_FROZEN_COUNT])
         ad.diverged = d["diverged"] = bool(I[K.I_DIVERGED])
