@@ -77,3 +77,28 @@ def test_hk4_bench_walks_on_odrive_cansimple_drives(tmp_path: Path) -> None:
                                                 CLEAR_ERRORS}
     # the ODrive ids (0x000-0x0FF) never travel on the sensor bus
     assert all(m.arbitration_id > 0xFF for m in read_log(logs["sensors"]) if not m.is_error_frame)
+
+
+def test_unknown_robot_is_named(tmp_path: Path) -> None:
+    res = subprocess.run([sys.executable, "-m", "exo_rt.cli", "bench", "--robot", "exo9", "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert res.returncode == 2 and "--robot 'exo9'" in res.stderr and "['exo7', 'hk4']" in res.stderr, res.stderr
+
+
+def test_hk4_run_configs_carry_its_three_buses(tmp_path: Path) -> None:
+    """The bench's transport carries the daemon config's buses (names, classic/FD, bit rates), the
+    same to the daemon and the emulator; exo7's stay its two FD leg buses."""
+    import tomllib
+
+    from exo_rt.bench.configs import bench_bases, bus_tables, write_run_configs
+    from exo_rt.bench.transport import choose
+
+    for robot, want in (("hk4", {"left": False, "right": False, "sensors": True}), ("exo7", {"left": True, "right": True})):
+        daemon, plant = bench_bases(robot)
+        t = choose("netns", bus_tables(daemon))
+        rc = write_run_configs(tmp_path / robot, t, seed=0, state_hz=100, daemon_base=daemon, plant_base=plant)
+        d, p = (tomllib.loads(f.read_text()) for f in (rc.daemon, rc.plant))
+        assert d["model"]["robot"] == p["model"]["robot"] == robot
+        assert {b["name"]: b["fd"] for b in d["bus"]} == {b["name"]: b["fd"] for b in p["bus"]} == want
+        assert len({(b["channel"], b["options"]["port"]) for b in d["bus"]}) == len(want)  # a group per bus
+        assert all(b["interface"] == "exo_mcast" for b in d["bus"] + p["bus"])
