@@ -112,6 +112,12 @@ class Rig(Bench):
         assert self.plant.wait(timeout=30) == 0, self.plant.errors()[-2000:]
         return load_truth(self.truth)
 
+    def arm(self, d: Any, pos: int = 0) -> int:
+        """Bench.arm after a start-up that may take minutes: imports, the model and the compiled
+        kernels' cache, at SCHED_FIFO 5 under two cores' worth of other benches (seen: > 60 s)."""
+        _wait_log(d, "-> ready", 300, pos)
+        return super().arm(d, pos)
+
     def all_enabled(self) -> bool:
         drives = self.control({"cmd": "status"})["drives"]
         return all(v["status"] == "enabled" for v in drives.values())

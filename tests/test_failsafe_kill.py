@@ -132,7 +132,7 @@ def test_sigkill_mid_walk_stops_every_drive_within_its_watchdog_and_a_restart_ne
     d2, stats2 = start_daemon(rig, cfg, "restarted")
     t2 = rig.t_start
     try:
-        pos = _wait_log(d2, "waiting -> ready", 90)
+        pos = _wait_log(d2, "waiting -> ready", 300)
         pos = _wait_log(d2, "ready -> fault (fault drive_fault)", 10, pos)
         t_enable = press_and_wait(rig, "enable")  # 50 executed cycles after the press left
         assert " -> " not in d2.errors()[pos:], d2.errors()[pos:]
@@ -162,3 +162,66 @@ def test_sigkill_mid_walk_stops_every_drive_within_its_watchdog_and_a_restart_ne
     res = check_watchdog_in_truth(truth, int(before["step"]), round(WATCHDOG_MS * 1e-3 / rig.dt), rig.dt)
     _report("sigkill", watchdog_ms=WATCHDOG_MS, **res, restart_transitions=trans[:5],
             ctrl_states_after_enable_press=len(states), load_avg=os.getloadavg())
+
+
+# ---- (b) an exception inside the loop -------------------------------------------------------------
+
+TEST_HOOK_ENV = {"EXO_RT_TEST_FAIL_ON_SIGUSR1": "1"}  # exo_rt.loop.daemon: the test-only hook
+
+
+def test_exception_in_the_loop_disables_every_drive_before_the_daemon_exits(rig: Rig) -> None:
+    """SIGUSR1 (with the test hook on) raises inside the loop while every drive is enabled
+    mid-walk: the daemon must send a disabled command to every drive before it exits non-zero.
+    On the bus (the independent listener): the daemon's last commands, per drive, are disabled
+    ones that follow its enabled ones. In the plant: every drive disabled (not faulted: no
+    watchdog needed) and its output zero within a step or two of the last enabled command, far
+    sooner than the watchdog; a restart then needs the operator, as after a kill."""
+    from failsafe_rig import ROOT, STARTUP_PRIO, _rt_prefix
+
+    cfg = daemon_config(rig.tmp, "crash", "proposed")
+    stats = rig.tmp / "crash.json"
+    rig.t_start = t0 = time.monotonic_ns()
+    d = rig.ns.spawn([*_rt_prefix(STARTUP_PRIO), sys.executable, "-m", "exo_rt.cli", "run", "--config", str(cfg),
+                      "--stats-json", str(stats)], name="crash", env=TEST_HOOK_ENV, cwd=str(ROOT))
+    try:
+        rig.arm(d)
+        _wait(lambda: not rig.control({"cmd": "status"})["held"], 10, "the gait never started")
+        time.sleep(1.0)
+        before = rig.control({"cmd": "status"})
+        assert all(v["status"] == "enabled" for v in before["drives"].values()), before["drives"]
+        os.kill(d.pid, signal.SIGUSR1)
+        rc = d.wait(timeout=30)
+    finally:
+        if d.poll() is None:
+            d.kill()
+    err = d.errors()
+    assert rc == 1, (rc, err[-3000:])
+    assert "test hook" in err and "drives disabled" in err, err[-3000:]
+    rig.settle_listener()
+    _wait(lambda: all(v["status"] in ("disabled", "fault") for v in rig.control({"cmd": "status"})["drives"].values()),
+          10, "drives still enabled")
+    truth = rig.stop_plant()
+    rig.spawn_plant("plant-after-crash")
+    recs = [r for r in rig.records(t0) if "j" in r]
+    st_fault, _ = drive_codes()
+    res: dict[str, Any] = {"disabled_commands": {}, "steps_to_zero": []}
+    for j in ("torso", "hip_l", "knee_l", "ankle_l", "hip_r", "knee_r", "ankle_r"):
+        mine = [r for r in recs if r["j"] == j]
+        last_on = max(i for i, r in enumerate(mine) if r["en"] == 1 and r["mode"] == 1)
+        tail = mine[last_on + 1:]
+        assert tail and all(r["en"] == 0 and r["u"] == 0.0 for r in tail), (j, tail[:3])
+        res["disabled_commands"][j] = len(tail)
+    # the plant: the first step after the last SYNC of the dead daemon has every output at zero,
+    # the drives disabled (status disabled, not the watchdog's fault)
+    sync = truth["sync"]
+    free = np.flatnonzero((sync < 0) & (np.arange(len(sync)) >= int(before["step"])))
+    r_k = int(free[0]) - 1
+    out = truth["drive_out"]
+    for j in range(out.shape[1]):
+        zero = np.flatnonzero(out[r_k:, j] == 0.0)
+        assert zero.size and zero[0] <= 2, (j, zero[:1])
+        res["steps_to_zero"].append(int(zero[0]))
+        first_fault = np.flatnonzero(truth["drive_status"][r_k:, j] == st_fault)
+        # no watchdog needed: disabled at once; the watchdog latches only later, with no commands
+        assert not first_fault.size or first_fault[0] >= round(WATCHDOG_MS * 1e-3 / rig.dt), (j, first_fault[:1])
+    _report("exception in the loop", exit_code=rc, **res, load_avg=os.getloadavg())

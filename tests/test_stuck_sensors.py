@@ -49,8 +49,11 @@ def _pack(meas, out: np.ndarray, scale: np.ndarray) -> np.ndarray:
     return out
 
 
-def _stream(standing: bool, seconds: float) -> tuple[np.ndarray, object, dict[str, np.ndarray]]:
-    """Packed, DBC-quantised measurements of a controlled run, one row per control period."""
+def _stream(standing: bool, seconds: float, freeze_imu_at: int | None = None,
+            imu_joints: tuple[int, ...] = (0, 1, 2, 3)) -> tuple[np.ndarray, object, dict[str, np.ndarray]]:
+    """Packed, DBC-quantised measurements of a controlled run, one row per control period.
+    ``freeze_imu_at``: from that step on, the left IMU node (``imu_joints``' user angle, rate,
+    acceleration) repeats its last sample, to the controller as to the stream."""
     from exo_rt.sim import scenarios
 
     sc = scenarios.get("exo7-known")
@@ -76,9 +79,16 @@ def _stream(standing: bool, seconds: float) -> tuple[np.ndarray, object, dict[st
     scale = _scales(robot.joint_names, robot.link_names)
     q_user = np.zeros((steps, n))
     q_true = np.zeros((steps, n))
+    held = None
     for k in range(steps):
         plant.step(u, sc.dt)
         meas = plant.sense()
+        if freeze_imu_at is not None and k >= freeze_imu_at:
+            if held is None:
+                held = [a.copy() for a in (meas.q0, meas.v0, meas.a0)] if k == 0 else held_prev
+            for a, h in zip((meas.q0, meas.v0, meas.a0), held):
+                a[list(imu_joints)] = h[list(imu_joints)]
+        held_prev = [a.copy() for a in (meas.q0, meas.v0, meas.a0)]
         u = pipe.step(meas).u_applied
         _pack(meas, rows[k], scale)
         q_user[k] = plant.truth.q_user
@@ -145,12 +155,13 @@ def _col(robot, name: str) -> int:
 def test_cuff_links_are_paired_with_the_joint_they_hang_from(walk) -> None:
     _, robot, _ = walk
     assert link_joints(robot) == list(range(7))  # exo7: link i is the child of joint i
-    chans = {c.name: c.ref_name for c in _detector(robot).channels}
-    assert chans["cuff moment thigh_l"] == "position hip_l"
-    assert chans["position knee_l"] == "user angle knee_l"
-    assert chans["user angle knee_l"] == "position knee_l"
-    assert chans["user accel ankle_r"] == "velocity ankle_r"
-    assert len(chans) == 5 * 7 + 7
+    pairs = {(c.name, c.ref_name) for c in _detector(robot).channels}
+    assert ("cuff moment thigh_l", "position hip_l") in pairs
+    assert ("position knee_l", "user angle knee_l") in pairs
+    assert ("user angle knee_l", "position knee_l") in pairs
+    assert ("user angle knee_l", "cuff moment shank_l") in pairs
+    assert ("user accel ankle_r", "velocity ankle_r") in pairs
+    assert len(pairs) == 5 * 7 + 7 + 7
 
 
 def test_channels_the_bus_does_not_carry_are_never_checked(walk) -> None:
@@ -319,7 +330,7 @@ def test_window_zero_turns_detection_off(walk) -> None:
     ({"window": 1}, "window must be 0"), ({"window": -3}, "window must be 0"),
     ({"window": 2.5}, "window must be 0"), ({"confirm": 0}, "confirm must be"),
     ({"angle_rad": 0.0}, "angle_rad must be"), ({"rate_rad_s": math.inf}, "rate_rad_s must be"),
-    ({"angle_rad": True}, "angle_rad must be"),
+    ({"angle_rad": True}, "angle_rad must be"), ({"moment_nm": -1.0}, "moment_nm must be"),
 ])
 def test_settings_name_the_bad_value(kwargs: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
@@ -362,3 +373,95 @@ def test_the_compiled_kernel_is_the_numpy_rule_bit_for_bit(walk) -> None:
     assert a.describe(0) == b.describe(0)
     print(f"\n[stuck update] numpy {ta / f.shape[0] * 1e6:.1f} us, compiled {tb / f.shape[0] * 1e6:.1f} us "
           "per cycle (load-dependent; not asserted)")
+
+
+def test_a_frozen_imu_the_controller_follows_is_found(walk) -> None:
+    """The left IMU freezes and the controller (which follows the user's measured motion) holds
+    the left leg at the frozen posture: its encoders nearly stop, the user pulls on the cuffs.
+    The closed loop run on the real plant; detected by whichever pairing moves first, as the rule
+    says; and, positive control of the cuff pairing, the same run without it is detected later
+    or not at all."""
+    rows, robot, _ = _stream(False, WALK_S, freeze_imu_at=1500)
+    det = _detector(robot)
+    c, i = _run(det, rows)
+    assert c >= 0, "the frozen IMU was not found"
+    ch = det.channels[i]
+    assert ch.name.startswith("user ") and ch.name.endswith(("torso", "_l")), det.describe(i)
+    want = expected_detection(rows[:, ch.index], rows[:, ch.ref], S.window, S.confirm, S.threshold(ch.kind))
+    assert c == want and c >= 1500 - 1 + S.window - 1, (c, want)
+    without = [x for x in det.channels if x.kind != "moment"]
+    c2, _ = _run(StuckDetector(S, without), rows)
+    print(f"\n[stuck frozen IMU, closed loop] found at {c - 1499} samples by {ch.name} <- {ch.ref_name}; "
+          f"without the cuff pairing: {c2 - 1499 if c2 >= 0 else 'never'}")
+    assert c2 < 0 or c2 >= c
+
+
+# ---- in the daemon: the fault monitor and the config -------------------------------------------------
+
+def test_the_fault_monitor_reports_a_stuck_sensor_in_its_place(walk) -> None:
+    """FaultMonitor with the daemon's detector: the walking stream with the knee encoder frozen
+    ends in SENSOR_STUCK at the cycle the detector says; in WAITING it says nothing but keeps
+    counting (the fault shows the first cycle checks start); a range fault comes first."""
+    from exo_rt.loop.config import LifecycleSettings
+    from exo_rt.loop.faults import FaultMonitor
+    from exo_rt.loop.hardware import HardwareHealth, Measurement
+    from exo_rt.loop.lifecycle import Fault, State
+
+    rows, robot, _ = walk
+    n, m = 7, 7
+    f = _freeze(rows, _col(robot, "position knee_l"), 1000)
+    want, _ = _run(_detector(robot), f)
+    z = np.zeros(4, dtype=np.int64)
+    health = HardwareHealth((1, 2, 3, 4), np.ones(4, dtype=np.int64), z.copy(), z.copy(), z.copy(), panel=0)
+    lo, hi = np.full(5 * n + m, -np.inf), np.full(5 * n + m, np.inf)
+
+    def monitor() -> FaultMonitor:
+        return FaultMonitor(LifecycleSettings(panel_required=False), 4, (lo, hi), lambda q: False, 3,
+                            _detector(robot))
+
+    def feed(mon: FaultMonitor, c: int, state: State) -> Fault:
+        meas = Measurement(n, m)
+        r = f[c]
+        meas.q[:], meas.v[:], meas.f[:] = r[:n], r[n:2 * n], r[2 * n:2 * n + m]
+        meas.q0[:], meas.v0[:], meas.a0[:] = r[2 * n + m:3 * n + m], r[3 * n + m:4 * n + m], r[4 * n + m:]
+        mon.observe(health)
+        return mon.detect(meas, health, state)
+
+    mon = monitor()
+    faults = [feed(mon, c, State.RUNNING) for c in range(want + 1)]
+    assert faults[want] is Fault.SENSOR_STUCK and set(faults[:want]) == {Fault.NONE}
+    assert mon.stuck_description().startswith("position knee_l frozen at ")
+    mon = monitor()
+    assert {feed(mon, c, State.WAITING) for c in range(want + 5)} == {Fault.NONE}
+    assert feed(mon, want + 5, State.READY) is Fault.SENSOR_STUCK
+    # frozen at its signal's range limit: named as saturated
+    col = _col(robot, "position knee_l")
+    lo[col] = f[999, col]
+    mon = monitor()
+    assert [feed(mon, c, State.RUNNING) for c in range(want + 1)][-1] is Fault.SENSOR_STUCK
+    assert "saturated" in mon.stuck_description()
+    lo[col] = -np.inf
+    lo[_col(robot, "velocity hip_r")] = 1e9  # every sample out of range: SENSOR_FAULT first
+    mon = monitor()
+    assert feed(mon, want, State.RUNNING) is Fault.SENSOR_FAULT
+
+
+@pytest.mark.parametrize("line, match", [
+    ("stuck_window_cycles = 1", "lifecycle.stuck_window_cycles: must be 0 \\(off\\) or >= 2"),
+    ("stuck_confirm_cycles = 0", "lifecycle.stuck_confirm_cycles"),
+    ("stuck_angle_rad = 0.0", "lifecycle.stuck_angle_rad: must be > 0"),
+    ("stuck_moment_nm = -3", "lifecycle.stuck_moment_nm: must be > 0"),
+])
+def test_stuck_settings_in_the_config_name_file_and_key(tmp_path: Path, line: str, match: str) -> None:
+    from exo_rt.loop.config import ConfigError, load_config
+
+    src = ROOT / "exo_rt" / "data" / "configs" / "exo7-bench-fd.toml"
+    text = src.read_text().replace("[lifecycle]\n", f"[lifecycle]\n{line}\n")
+    text = text.replace('"../', f'"{src.parent.parent}/')  # the DBC and map beside the shipped file
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(text)
+    with pytest.raises(ConfigError, match=match) as err:
+        load_config(cfg)
+    assert str(cfg) in str(err.value)
+    ok = load_config(src).lifecycle.stuck()
+    assert ok == StuckSettings()  # positive control: the shipped config gives the defaults

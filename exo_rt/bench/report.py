@@ -10,8 +10,10 @@ at the user's initial posture until the daemon enables every drive, then the gai
 t = 0, the offline run's start; the offline run covers the same physics seconds (the lockstep
 bench runs slower than the wall clock).
 
-``success``: the run completed, the comparison is within the tolerance, ``bus.frames_lost`` is 0
-and the CAN log is complete (``bus.tap_frames_lost`` 0); ``success_problems`` says which failed.
+``success``: the run completed, the comparison is within the tolerance, ``bus.frames_lost`` is 0,
+the CAN log is complete (``bus.tap_frames_lost`` 0) and replays bit for bit (``replay``: the
+tap's logs through ``exo-rt replay``, the daemon's frames found by their ids; ``replay.frames``
+compared, ``replay.mismatches`` 0); ``success_problems`` says which failed.
 
 A frame is lost when it was sent and its receiver never got it: ``bus.frames_lost`` = commands
 the emulator did not count (DriveCmd frames in the CAN log minus the emulator's receive counters)
@@ -292,6 +294,21 @@ def measured_loads(logs: dict[str, Path], fd: bool, bitrate: int, data_bitrate: 
     return out
 
 
+def replay_logs(daemon_cfg: Path, logs: dict[str, Path]) -> dict[str, Any]:
+    """The bench's own CAN logs (the tap's) through the daemon's code offline (exo_rt.loop.replay):
+    every frame the daemon sent, recomputed from the frames it read, compared byte for byte."""
+    import time
+
+    from exo_rt.loop.config import load_config
+    from exo_rt.loop.replay import replay
+
+    t0 = time.perf_counter()
+    res = replay(load_config(daemon_cfg), [logs[b] for b in sorted(logs)], max_report=5)
+    return {"cycles": res.cycles, "frames": res.frames_compared, "mismatches": res.frames_mismatched,
+            "mismatch_cycles": res.mismatch_cycles, "first_mismatches": [str(m) for m in res.mismatches],
+            "seconds": round(time.perf_counter() - t0, 1)}
+
+
 def _file_list(out: Path) -> dict[str, Any]:
     files: dict[str, Any] = {}
     for name, pattern in (("report", "report.json"), ("daemon_config", "daemon.toml"),
@@ -347,6 +364,7 @@ def build(rec: Any, opts: Any, *, offline: bool = True, figures: bool = True) ->
         bus["daemon_missing_per_slot_since_alive"] = (stats.get("bus") or {}).get(
             "missing_per_slot_since_alive")
         bus["daemon_late_frames"] = (stats.get("bus") or {}).get("late_frames")
+    replayed = _guard(errors, "replay", replay_logs, rec.configs.daemon, logs) if logs else None
     if figures and rec.mcap is not None and rec.mcap.is_file():
         from exo_rt.telemetry.plot import plot_recording
         _guard(errors, "figures", plot_recording, rec.mcap, out / "figures")
@@ -368,6 +386,10 @@ def build(rec: Any, opts: Any, *, offline: bool = True, figures: bool = True) ->
         problems.append(f"frames lost: {None if bus is None else bus.get('frames_lost')}")
     if bus is not None and logs and bus.get("tap_frames_lost") != 0:
         problems.append(f"CAN log incomplete: the tap missed {bus.get('tap_frames_lost')} frames")
+    if not (replayed and replayed["frames"] > 0 and replayed["mismatches"] == 0):
+        problems.append("the CAN log does not replay bit for bit: "
+                        + (f"{replayed['mismatches']} of {replayed['frames']} frames differ" if replayed
+                           else "no replay (no CAN log, or it failed: report_errors)"))
     report: dict[str, Any] = {
         "transport": {**rec.transport.to_report(), **rec.launcher_identity,
                       "sched_fifo": rec.priorities},
@@ -380,6 +402,7 @@ def build(rec: Any, opts: Any, *, offline: bool = True, figures: bool = True) ->
         "comparison": comparison,
         "timing": timing_from_stats(stats),
         "bus": bus,
+        "replay": replayed,
         "faults": faults,
         "transitions": transitions,
         "failures": rec.failures, "report_errors": errors,

@@ -37,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({
             "cycles": res.cycles, "frames_compared": res.frames_compared,
-            "mismatch_cycles": res.mismatch_cycles, "shutdown_cycle": res.shutdown_cycle,
+            "mismatch_cycles": res.mismatch_cycles, "frames_mismatched": res.frames_mismatched, "shutdown_cycle": res.shutdown_cycle,
             "transitions": res.transitions,
             "mismatches": [{"cycle": m.cycle, "bus": m.bus, "index": m.index, "expected_id": m.expected_id,
                             "expected": m.expected.hex() if m.expected is not None else None,

@@ -123,6 +123,19 @@ class LifecycleSettings:
     joint_limit_margin_rad: float = 0.05  # beyond the URDF limit by this much: fault
     # a frame without E2E older than this × its own period is stale: fault (0: the heartbeat's)
     feedback_timeout_cycles: int = 0
+    # stuck sensors (exo_rt.loop.stuck): frozen for this many samples (0: off) while the
+    # reference moved by the threshold within them, confirm cycles in a row
+    stuck_window_cycles: int = 50
+    stuck_confirm_cycles: int = 5
+    stuck_angle_rad: float = 0.05
+    stuck_rate_rad_s: float = 0.5
+    stuck_moment_nm: float = 10.0
+
+    def stuck(self) -> Any:
+        from exo_rt.loop.stuck import StuckSettings
+
+        return StuckSettings(self.stuck_window_cycles, self.stuck_confirm_cycles, self.stuck_angle_rad,
+                             self.stuck_rate_rad_s, self.stuck_moment_nm)
 
     @property
     def stale_after(self) -> int:
@@ -402,7 +415,19 @@ def _lifecycle(t: _T) -> LifecycleSettings:
         t.bool("panel_required", True),
         t.num("joint_limit_margin_rad", 0.05, lo=0.0, hi=1.0),
         t.int("feedback_timeout_cycles", 0, lo=0, hi=10000),
+        _stuck_window(t),
+        t.int("stuck_confirm_cycles", 5, lo=1, hi=100000),
+        t.num("stuck_angle_rad", 0.05, lo=0.0, lo_open=True),
+        t.num("stuck_rate_rad_s", 0.5, lo=0.0, lo_open=True),
+        t.num("stuck_moment_nm", 10.0, lo=0.0, lo_open=True),
     )
+
+
+def _stuck_window(t: _T) -> int:
+    w = t.int("stuck_window_cycles", 50, lo=0, hi=100000)
+    if w == 1:
+        raise ConfigError(f"{t.key('stuck_window_cycles')}: must be 0 (off) or >= 2 samples, got 1")
+    return w
 
 
 def _controller(t: _T, robot: Any, rate_hz: float) -> ControllerSettings:

@@ -26,6 +26,7 @@ from __future__ import annotations
 import gc
 import logging
 import logging.handlers
+import os
 import queue
 import signal
 import time
@@ -51,6 +52,13 @@ __all__ = ["CycleResult", "Daemon", "STOP_DISABLED_CYCLES", "StopRequest", "buil
 log = logging.getLogger("exo_rt.daemon")
 
 STOP_DISABLED_CYCLES = 3  # disabled commands after the ramp, so every drive sees one
+# The test-only hook: with this variable at "1", SIGUSR1 raises InjectedFailure inside the loop
+# (tests/test_failsafe_kill.py: the disable to every drive on an exception, seen on the bus).
+TEST_FAIL_ENV = "EXO_RT_TEST_FAIL_ON_SIGUSR1"
+
+
+class InjectedFailure(RuntimeError):
+    """Raised inside the loop by the test-only hook (``TEST_FAIL_ENV``)."""
 # A drive reset (Mode off + Enable 1) is repeated until every drive reports a non-fault status,
 # at most this long: one frame can be lost, and the feedback that shows the cleared state comes
 # back through the bus one or more cycles later (many under load on the bench).
@@ -132,7 +140,8 @@ class Daemon:
         self.safe = SafeOutput(self.robot, cfg.safe_state)
         self.lifecycle = Lifecycle(self.safe.cycles)
         self.monitor = FaultMonitor(cfg.lifecycle, 0, cfg.bus.measurement_ranges(),
-                                    self.gate.joint_limit_violated, reset_hold_cycles(cfg))
+                                    self.gate.joint_limit_violated, reset_hold_cycles(cfg),
+                                    self._stuck_detector())
         self.clock = CycleClock(cfg.loop.period_ns)
         self.stats = DaemonStats(cfg.loop.stats_window, cfg.loop.period_ns,
                                  tuple(e.bus.name for e in cfg.buses), self.robot.n_load_params, self.n)
@@ -146,6 +155,7 @@ class Daemon:
         self.q0_from_encoders = c.q0_source == "encoders"
         self.flags = CycleFlags()
         self._stop = False
+        self._inject_failure = False  # set by the test-only hook (TEST_FAIL_ENV)
         self.telemetry: Any = None
         self.notifier: Any = Notifier()  # no socket until run() takes systemd's from the environment
         self.exit_code = 0
@@ -153,6 +163,17 @@ class Daemon:
         self._k_prev = -1
         self._adaptation = getattr(law, "adaptation", None)
         self._wire = np.zeros(len(cfg.buses))
+
+    def _stuck_detector(self) -> Any:
+        """The stuck-sensor detector over the channels this bus carries (None: detection off)."""
+        from exo_rt.loop.stuck import StuckDetector, default_channels, link_joints, present_on_bus
+
+        settings = self.cfg.lifecycle.stuck()
+        if not settings.enabled:
+            return None
+        r = self.robot
+        present = present_on_bus(self.cfg.bus, r.joint_names, r.link_names)
+        return StuckDetector(settings, default_channels(r.joint_names, r.link_names, link_joints(r), present))
 
     # ---- stop ---------------------------------------------------------------------------------
     def _install_signals(self) -> None:
@@ -324,6 +345,8 @@ class Daemon:
             if fault is Fault.DRIVE_FAULT:
                 log.warning("drive status %s fault codes %s", meas.drive_status.tolist(),
                             meas.drive_fault.tolist())
+            elif fault is Fault.SENSOR_STUCK:
+                log.warning("stuck sensor: %s", self.monitor.stuck_description())
             elif fault is Fault.BUS_TIMEOUT:
                 log.warning("silent nodes %s (cycles since last heard %s)",
                             health.silent_ids(self.cfg.lifecycle.heartbeat_timeout_cycles),
@@ -348,13 +371,20 @@ class Daemon:
         listener.start()
         self.notifier = Notifier.from_env()
         self._install_signals()
+        if os.environ.get(TEST_FAIL_ENV) == "1":
+            signal.signal(signal.SIGUSR1, lambda *_: setattr(self, "_inject_failure", True))
+            log.warning("test hook on (%s=1): SIGUSR1 raises inside the loop", TEST_FAIL_ENV)
         try:
             for problem in rt.apply_realtime(self.cfg.rt):
                 log.warning("realtime setting not applied: %s", problem)
             self.open()
             log.info("buses open: %s; loop %.0f Hz; law %s", [b.bus.name for b in self.cfg.buses],
                      self.cfg.loop.rate_hz, self.cfg.controller.law)
-            self._loop()
+            try:
+                self._loop()
+            except BaseException as exc:
+                self._disable_after(exc)
+                raise
             summ = self.stats.timing.summary(self.clock.overruns)
             log.info("stopped after %d cycles; overruns %d; compute p99 %.0f us; jitter p99 %.0f us",
                      self.stats.timing.n, self.clock.overruns, summ.get("compute_p99_us", 0.0),
@@ -368,6 +398,25 @@ class Daemon:
             log.removeHandler(qh)
             log.propagate = True
         return self.exit_code
+
+    def _disable_after(self, exc: BaseException) -> None:
+        """An exception left the loop: disable every drive before the process exits (the
+        drives' watchdog would stop them too, but only after its timeout). Best effort, several
+        times (a frame can be lost); a failing bus must not hide the original exception."""
+        cmd = self.command
+        cmd.u.fill(0.0)
+        cmd.mode, cmd.enable, cmd.reset = DriveMode.OFF, False, False
+        cmd.state, cmd.fault = int(State.FAULT), self.lifecycle.fault.bus_code
+        sent = failed = 0
+        for i in range(STOP_DISABLED_CYCLES):
+            cmd.cycle = self.clock.k + i
+            try:
+                failed += self.hw.write(cmd)
+                sent += 1
+            except Exception as write_exc:  # noqa: BLE001 - the loop's exception is the one to report
+                log.error("disabling the drives after the failure: %s: %s", type(write_exc).__name__, write_exc)
+        log.critical("exception in the loop (%s: %s): drives disabled (%d disabled commands to every "
+                     "drive, %d sends failed)", type(exc).__name__, exc, sent, failed)
 
     def _loop(self) -> None:
         from exo_rt.loop import systemd
@@ -390,6 +439,8 @@ class Daemon:
             # the window is the schedule's, not the wake-up's: a late wake-up must not push the
             # commands past the next deadline
             r = self.step(k, clock.deadline + collect_ns)
+            if self._inject_failure:
+                raise InjectedFailure(f"test hook: exception injected into the loop at cycle {k}")
             stats.record_cycle(start, clock.deadline, r.compute_ns, r.sent_ns - start, clock.overruns)
             self._publish(k, r)
             act = r.actions

@@ -14,6 +14,7 @@ monitor turns counts into the cycle's fault, first match wins:
     a node's rejected frames in the last e2e_window_cycles > e2e_max_errors   E2E
     a drive reports a fault (not while a reset is held)  DRIVE_FAULT
     a measurement non-finite or outside its signal range SENSOR_FAULT
+    a sensor frozen while an independent one moves       SENSOR_STUCK (exo_rt.loop.stuck)
     a joint past its limit by more than the margin       LIMIT
 
 plus the drive-reset hold: after an operator reset the drives are sent their reset until every
@@ -21,9 +22,10 @@ drive reports no fault, at most ``reset_hold`` cycles (one frame can be lost, an
 that shows the cleared state comes one or more cycles later); meanwhile a drive fault is not a
 new fault and an enable is refused.
 
-``observe(health)`` must be called once per executed cycle (the E2E window moves by one);
-``detect`` is then pure but for consuming a deferred fault. Later detectors (stuck sensors,
-late feedback) belong here, as more steps of ``detect``.
+``observe(health)`` must be called once per executed cycle (the E2E window moves by one), and
+``detect`` once per executed cycle too: the stuck-sensor detector takes every cycle's
+measurement, in every state (its frozen runs and windows must be current when the checks start),
+and is consulted only where the chain reaches it.
 """
 
 from __future__ import annotations
@@ -43,8 +45,12 @@ _QUIET_STATES = (State.WAITING, State.CONFIGURING, State.STOPPED)
 
 class FaultMonitor:
     def __init__(self, settings: LifecycleSettings, n_nodes: int, ranges: tuple[np.ndarray, np.ndarray],
-                 joint_limit_violated: Any, reset_hold: int) -> None:
+                 joint_limit_violated: Any, reset_hold: int, stuck: Any = None) -> None:
+        """``stuck``: an exo_rt.loop.stuck.StuckDetector over the packed measurement (None: no
+        stuck-sensor detection)."""
         self.s = settings
+        self.stuck = stuck
+        self.stuck_channel = -1  # the detector's channel of the last SENSOR_STUCK
         self._lo, self._hi = ranges
         self._buf = np.zeros_like(self._lo)
         self._limit = joint_limit_violated
@@ -79,6 +85,8 @@ class FaultMonitor:
     def detect(self, meas: Measurement, health: HardwareHealth, state: State,
                silent: int | None = None) -> Fault:
         """The first fault present in this cycle's inputs (module docstring), Fault.NONE if none."""
+        self._pack(meas)
+        stuck = self.stuck.update(self._buf) if self.stuck is not None else -1
         if self._deferred is not Fault.NONE:
             f, self._deferred = self._deferred, Fault.NONE
             return f
@@ -101,8 +109,11 @@ class FaultMonitor:
             return Fault.E2E
         if self.resetting == 0 and meas.drive_faulted.any():
             return Fault.DRIVE_FAULT
-        if self._implausible(meas):
+        if self._implausible():
             return Fault.SENSOR_FAULT
+        if stuck >= 0:
+            self.stuck_channel = stuck
+            return Fault.SENSOR_STUCK
         if self._limit(meas.q):
             return Fault.LIMIT
         return Fault.NONE
@@ -128,9 +139,24 @@ class FaultMonitor:
     def _stale(self, h: HardwareHealth) -> bool:
         return bool(np.any(h.unprotected_age > self.s.stale_after * h.unprotected_budget))
 
-    def _implausible(self, meas: Measurement) -> bool:
+    def _pack(self, meas: Measurement) -> None:
+        """[q, v, f, q0, v0, a0] into the one buffer the range check and the stuck detector read."""
         b = self._buf
         n, m = meas.n, meas.m
         b[:n], b[n:2 * n], b[2 * n:2 * n + m] = meas.q, meas.v, meas.f
         b[2 * n + m:3 * n + m], b[3 * n + m:4 * n + m], b[4 * n + m:] = meas.q0, meas.v0, meas.a0
+
+    def _implausible(self) -> bool:
+        b = self._buf
         return bool(not np.all(np.isfinite(b)) or np.any(b < self._lo) or np.any(b > self._hi))
+
+    def stuck_description(self) -> str:
+        """The last stuck channel, its frozen value and what its reference did (for the log)."""
+        if self.stuck is None or self.stuck_channel < 0:
+            return "none"
+        i = self.stuck_channel
+        text = self.stuck.describe(i)
+        c = self.stuck.channels[i].index
+        if self.stuck.frozen_value(i) in (self._lo[c], self._hi[c]):
+            text += "; the value is its signal's range limit: saturated, the measurement is lost"
+        return text

@@ -53,11 +53,13 @@ class Fault(enum.IntEnum):
     BUS_OFF = 9
     ADAPTATION = 10  # adaptation diverged / non-finite controller output
     SEND_FAILED = 11
+    SENSOR_STUCK = 12  # a sensor frozen while an independent one of the same motion moves
 
     @property
     def bus_code(self) -> int:
         """The code carried in CtrlState.Fault (5 bits, DBC table 0..8)."""
-        return {Fault.BUS_OFF: 1, Fault.ADAPTATION: 8, Fault.SEND_FAILED: 1}.get(self, int(self))
+        return {Fault.BUS_OFF: 1, Fault.ADAPTATION: 8, Fault.SEND_FAILED: 1,
+                Fault.SENSOR_STUCK: 8}.get(self, int(self))
 
 
 class Output(enum.IntEnum):

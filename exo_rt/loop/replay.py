@@ -1,7 +1,11 @@
 """Offline replay of a recorded daemon session through the daemon's own code, bit for bit.
 
 A daemon run with ``[recording] can_log = "run.blf"`` writes one python-can log per bus
-(``run-left.blf``, ``run-right.blf``; Tx and Rx frames in the order the loop sent and read them).
+(``run-left.blf``, ``run-right.blf``; Tx and Rx frames in the order the loop sent and read them);
+any other recording of the buses replays as well (the bench's CAN tap, a lab's logger: frames in
+the order they crossed the bus). The daemon's frames are found by their ids (the bus
+description's SYNC, state frame and drive commands, ``daemon_tx_ids``), never by the direction
+flag, which a separate recorder sets to "received" for every frame.
 Replay builds the same ``Daemon`` from the same config, with its own ``CanHardware`` on python-can
 ``virtual`` buses private to the replay, and calls the loop's own ``Daemon.step`` offline:
 
@@ -44,8 +48,8 @@ from exo_rt.can.codec import Codec
 from exo_rt.can.recording import RecordingError, read_log
 from exo_rt.loop.config import DaemonConfig
 
-__all__ = ["CycleFrames", "Mismatch", "ReplayError", "ReplayResult", "load_cycles", "offline_config",
-           "replay", "resolve_logs"]
+__all__ = ["CycleFrames", "Mismatch", "ReplayError", "ReplayResult", "daemon_tx_ids", "load_cycles",
+           "offline_config", "replay", "resolve_logs"]
 
 log = logging.getLogger("exo_rt.replay")
 SYNC_MESSAGE = "SYNC"
@@ -87,6 +91,7 @@ class ReplayResult:
     frames_compared: int = 0
     mismatches: list[Mismatch] = field(default_factory=list)
     mismatch_cycles: int = 0
+    frames_mismatched: int = 0  # every one, not only the reported
     shutdown_cycle: int | None = None
     transitions: list[tuple[int, str, str, str]] = field(default_factory=list)
 
@@ -124,19 +129,30 @@ def resolve_logs(logs: Sequence[Path], bus_names: Sequence[str]) -> dict[str, Pa
     return out
 
 
+def daemon_tx_ids(desc: Any) -> frozenset[int]:
+    """The ids the daemon sends (SYNC, its state frame, every drive command of every profile),
+    from the bus description. A recording's direction flag is no guide: the daemon's own log
+    marks them sent, a separate recorder (the bench's CAN tap, a lab's logger) received."""
+    return frozenset(int(r["id"]) for r in desc.protections(0) if r["dir"] == "tx")
+
+
 def _sync_cycles(frames: Iterator[can.Message], sync_id: int, sync_codec: Codec, where: str,
-                 cycle_signal: str = "Cycle") -> Iterator[tuple[int, CycleFrames]]:
-    """Split one bus's log at the daemon's SYNC frames; the 16-bit cycle is unwrapped.
+                 cycle_signal: str = "Cycle", tx_ids: frozenset[int] | None = None
+                 ) -> Iterator[tuple[int, CycleFrames]]:
+    """Split one bus's log at the daemon's SYNC frames; the 16-bit cycle is unwrapped. The
+    daemon's frames are told by their ids (``tx_ids``; default SYNC alone), whoever recorded them.
 
     Frames read after a cycle's last sent frame were read before the next SYNC was sent (the
     loop reads nothing between its commands and the next cycle), so they open the next cycle.
     """
+    tx_ids = frozenset({sync_id}) if tx_ids is None else tx_ids
     cur: CycleFrames | None = None
     after_tx: list[can.Message] = []
     k = -1
     full = 0
     for msg in frames:
-        if msg.is_rx is False and msg.arbitration_id == sync_id and not msg.is_error_frame:
+        sent = (not msg.is_error_frame and not msg.is_extended_id and msg.arbitration_id in tx_ids)
+        if sent and msg.arbitration_id == sync_id:
             raw = int(sync_codec.decode(bytes(msg.data))[cycle_signal])
             full = raw if k < 0 else full + ((raw - full) & 0xFFFF)
             if cur is not None:
@@ -147,9 +163,9 @@ def _sync_cycles(frames: Iterator[can.Message], sync_id: int, sync_codec: Codec,
             after_tx = []
             cur.tx.append(msg)
         elif cur is None:
-            if msg.is_rx is not False:
+            if not sent:
                 after_tx.append(msg)  # read before the first SYNC: taken in by start_cycle(0)
-        elif msg.is_rx is False:
+        elif sent:
             cur.rx.extend(after_tx)  # read between two sent frames of the same cycle
             after_tx = []
             cur.tx.append(msg)
@@ -160,16 +176,18 @@ def _sync_cycles(frames: Iterator[can.Message], sync_id: int, sync_codec: Codec,
         yield k, cur
 
 
-def load_cycles(files: Mapping[str, Path], sync_message: Any, cycle_signal: str = "Cycle"
-                ) -> dict[int, dict[str, CycleFrames]]:
-    """cycle -> bus -> frames, for every cycle some bus has a SYNC for."""
+def load_cycles(files: Mapping[str, Path], sync_message: Any, cycle_signal: str = "Cycle",
+                tx_ids: frozenset[int] | None = None) -> dict[int, dict[str, CycleFrames]]:
+    """cycle -> bus -> frames, for every cycle some bus has a SYNC for; the daemon's frames are
+    those with ``tx_ids`` (default: SYNC alone, which only suits a log of SYNCs)."""
+    tx_ids = frozenset({sync_message.frame_id}) if tx_ids is None else tx_ids | {sync_message.frame_id}
     sync_codec = Codec(sync_message)
     out: dict[int, dict[str, CycleFrames]] = {}
     for bus, path in files.items():
         n = 0
         try:
             for k, frames in _sync_cycles(read_log(path), sync_message.frame_id, sync_codec, str(path),
-                                          cycle_signal):
+                                          cycle_signal, tx_ids):
                 out.setdefault(k, {})[bus] = frames
                 n += 1
         except RecordingError as exc:
@@ -241,6 +259,7 @@ def _compare(k: int, bus: str, expected: Sequence[can.Message], got: Sequence[ca
         result.frames_compared += 1
         if not same:
             bad = True
+            result.frames_mismatched += 1
             if len(result.mismatches) < max_report:
                 result.mismatches.append(Mismatch(k, bus, i, e.arbitration_id if e else None, ed,
                                                   g.arbitration_id if g else None, gd))
@@ -296,7 +315,7 @@ def replay(cfg: DaemonConfig, logs: Sequence[Path], max_report: int = 100) -> Re
     sync = cfg.bus.sync
     if sync is None:
         raise ReplayError(f"config {cfg.path}: the bus description has no sync frame to tell cycles by")
-    cycles = load_cycles(files, sync.message, sync.signal or "Cycle")
+    cycles = load_cycles(files, sync.message, sync.signal or "Cycle", daemon_tx_ids(offline.bus))
     if not cycles:
         raise ReplayError(f"{[str(p) for p in files.values()]}: no cycles")
     cmd = _Cmd(cfg.bus)

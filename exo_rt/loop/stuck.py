@@ -9,7 +9,9 @@ posture every frame carries the same sample. A channel is only implausible when 
 while the thing it measures moves, and "moves" has to come from another sensor: a frozen encoder
 is detected by the user's segment angle from the IMU (the robot is strapped to the user: when the
 user's knee turns by δ, the robot's knee turns with it), a frozen IMU channel by the encoder of
-the same joint, a frozen cuff moment by the encoder of the joint that carries the cuff's link.
+the same joint or by the cuff on the link that joint carries (a controller that follows a frozen
+IMU holds the robot still: the encoders stop with it, the cuff moments do not), a frozen cuff
+moment by the encoder of the joint that carries the cuff's link.
 At rest nothing moves, so nothing is detected; no reference, no detection.
 
 Rule, per monitored channel ``x`` with reference ``r`` and threshold ``δ`` (``StuckSettings``):
@@ -43,9 +45,9 @@ from typing import Sequence
 import numpy as np
 
 __all__ = ["StuckChannel", "StuckDetector", "StuckSettings", "default_channels", "link_joints",
-           "packed_names"]
+           "packed_names", "present_on_bus"]
 
-ANGLE, RATE = "angle", "rate"
+ANGLE, RATE, MOMENT = "angle", "rate", "moment"
 
 
 @dataclass(frozen=True)
@@ -56,6 +58,7 @@ class StuckSettings:
     confirm: int = 5
     angle_rad: float = 0.05
     rate_rad_s: float = 0.5
+    moment_nm: float = 10.0
 
     def __post_init__(self) -> None:
         if isinstance(self.window, bool) or not isinstance(self.window, int) or self.window < 0 \
@@ -63,7 +66,7 @@ class StuckSettings:
             raise ValueError(f"stuck window must be 0 (off) or an integer >= 2 samples, got {self.window!r}")
         if isinstance(self.confirm, bool) or not isinstance(self.confirm, int) or self.confirm < 1:
             raise ValueError(f"stuck confirm must be an integer >= 1 cycles, got {self.confirm!r}")
-        for name in ("angle_rad", "rate_rad_s"):
+        for name in ("angle_rad", "rate_rad_s", "moment_nm"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise ValueError(f"stuck {name} must be a finite number > 0, got {v!r}")
@@ -73,7 +76,7 @@ class StuckSettings:
         return self.window > 0
 
     def threshold(self, kind: str) -> float:
-        return self.angle_rad if kind == ANGLE else self.rate_rad_s
+        return {ANGLE: self.angle_rad, RATE: self.rate_rad_s, MOMENT: self.moment_nm}[kind]
 
 
 @dataclass(frozen=True)
@@ -82,7 +85,7 @@ class StuckChannel:
 
     index: int
     ref: int
-    kind: str  # ANGLE or RATE: which threshold the reference's displacement is held to
+    kind: str  # ANGLE, RATE or MOMENT: which threshold the reference's displacement is held to
     name: str  # for the log line: "position knee_l"
     ref_name: str
 
@@ -108,14 +111,18 @@ def default_channels(joints: Sequence[str], links: Sequence[str], link_joint: Se
     names = packed_names(joints, links)
     if len(present) != len(names):
         raise ValueError(f"present: expected {len(names)} entries (5 n + m), got {len(present)}")
-    if len(link_joint) != m or any(not 0 <= j < n for j in link_joint):
-        raise ValueError(f"link_joint: expected {m} joint indices in [0, {n}), got {list(link_joint)}")
+    if len(link_joint) != m or any(not -1 <= j < n for j in link_joint):
+        raise ValueError(f"link_joint: expected {m} joint indices in [0, {n}) or -1, got {list(link_joint)}")
     Q, V, F, Q0, V0, A0 = 0, n, 2 * n, 2 * n + m, 3 * n + m, 4 * n + m
     pairs: list[tuple[int, int, str]] = []
     for i in range(n):
         pairs += [(Q + i, Q0 + i, ANGLE), (V + i, V0 + i, RATE),  # the robot's joint, by the user's
                   (Q0 + i, Q + i, ANGLE), (V0 + i, V + i, RATE), (A0 + i, V + i, RATE)]  # and back
-    pairs += [(F + k, Q + link_joint[k], ANGLE) for k in range(m)]
+    pairs += [(F + k, Q + link_joint[k], ANGLE) for k in range(m) if link_joint[k] >= 0]
+    # and the user's segment angle by the cuff on the link its joint carries: a frozen IMU angle
+    # makes a controller that follows it hold the robot still (the encoders stop too), while the
+    # user pulls on the cuffs
+    pairs += [(Q0 + link_joint[k], F + k, MOMENT) for k in range(m) if link_joint[k] >= 0]
     return [StuckChannel(c, r, kind, names[c], names[r]) for c, r, kind in pairs
             if present[c] and present[r]]
 
@@ -217,6 +224,9 @@ class StuckDetector:
             return -1
         return int(np.argmax(self._stuck))
 
+    def frozen_value(self, i: int) -> float:
+        return float(self._x0[i])
+
     def describe(self, i: int) -> str:
         """One line for the log: which channel, its frozen value and what its reference did."""
         ch = self.channels[i]
@@ -227,14 +237,26 @@ class StuckDetector:
 
 def link_joints(robot: object) -> list[int]:
     """Per cuff link, the index (in ``robot.joint_names``) of the joint its cuff frame hangs
-    from: the joint whose motion moves that link (from the URDF tree, not from names)."""
+    from: the joint whose motion moves that link (from the URDF tree, not from names); -1 if
+    that joint is not actuated (no encoder to check the cuff against)."""
     model = robot.model  # type: ignore[attr-defined]
     names = list(robot.joint_names)  # type: ignore[attr-defined]
     out = []
     for fid in robot.cuff_frame_ids:  # type: ignore[attr-defined]
         joint = model.names[model.frames[fid].parentJoint]
-        if joint not in names:
-            raise ValueError(f"cuff frame {model.frames[fid].name!r} hangs from joint {joint!r}, "
-                             f"which is not actuated ({names})")
-        out.append(names.index(joint))
+        out.append(names.index(joint) if joint in names else -1)
+    return out
+
+
+PACKED_ROLES = (("position", "joint"), ("velocity", "joint"), ("cuff", "link"), ("user_angle", "joint"),
+                ("user_rate", "joint"), ("user_accel", "joint"))
+
+
+def present_on_bus(desc: object, joints: Sequence[str], links: Sequence[str]) -> list[bool]:
+    """Per packed entry, whether the bus description maps a signal to it (``desc.ref(role,
+    owner)``, exo_rt.loop.busdesc): what the bus does not carry stays 0.0 and is never checked."""
+    out: list[bool] = []
+    for role, kind in PACKED_ROLES:
+        for owner in (joints if kind == "joint" else links):
+            out.append(desc.ref(role, owner) is not None)  # type: ignore[attr-defined]
     return out

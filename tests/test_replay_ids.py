@@ -1,0 +1,103 @@
+"""Replay finds the daemon's frames by their ids (issue 14 item 7), not by the direction flag.
+
+A recording made by anyone but the daemon (the bench's CAN tap, a lab's logger) marks every frame
+received; the daemon's own marks its frames sent. Both must split into the same cycles. The
+frames here are the reference bus's own (SYNC, feedback, commands, the state frame, a panel
+frame), written with python-can's BLF writer as a recorder would write them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import can
+import pytest
+
+from exo_rt.loop.config import load_config
+from exo_rt.loop.replay import ReplayError, daemon_tx_ids, load_cycles
+
+ROOT = Path(__file__).resolve().parents[1]
+CFG = ROOT / "exo_rt" / "data" / "configs" / "exo7-bench-fd.toml"
+
+
+@pytest.fixture(scope="module")
+def desc():
+    return load_config(CFG).bus
+
+
+def _ids(desc) -> dict[str, int]:
+    return {r["name"]: r["id"] for r in desc.protections(0)}
+
+
+def test_the_daemons_ids_come_from_the_bus_description(desc) -> None:
+    tx = daemon_tx_ids(desc)
+    ids = _ids(desc)
+    assert {ids["SYNC"], ids["CtrlState"]} <= tx
+    assert {ids[f"DriveCmd_{j}"] for j in ("torso", "hip_l", "knee_l", "ankle_l", "hip_r", "knee_r", "ankle_r")} <= tx
+    # what the daemon reads is never its own
+    assert not ({ids["Panel"], ids["DriveFb_knee_l"], ids["CuffL"], ids["MotionL"]} & tx)
+
+
+def _session(desc, cycles: int) -> list[tuple[can.Message, bool]]:
+    """A recorded session as (frame, sent by the daemon): per cycle SYNC, the drive's and the
+    cuff's answers, the command, every 10th cycle CtrlState and a panel frame."""
+    ids = _ids(desc)
+    out = []
+    t = 100.0
+
+    def m(name: str, data: bytes) -> can.Message:
+        nonlocal t
+        t += 1e-5
+        return can.Message(timestamp=t, arbitration_id=ids[name], is_extended_id=False, data=data, is_fd=True,
+                           channel="left")
+
+    for k in range(cycles):
+        out.append((m("SYNC", bytes([0, k & 0xFF, k >> 8])), True))
+        out.append((m("DriveFb_knee_l", bytes(12)), False))
+        out.append((m("CuffL", bytes(12)), False))
+        out.append((m("DriveCmd_knee_l", bytes(5)), True))
+        if k % 10 == 0:
+            out.append((m("CtrlState", bytes(4)), True))
+            out.append((m("Panel", bytes(3)), False))  # read after the commands: the next cycle's
+    return out
+
+
+def _write(path: Path, frames: list[tuple[can.Message, bool]], as_tap: bool) -> Path:
+    with can.BLFWriter(str(path)) as w:
+        for msg, sent in frames:
+            msg.is_rx = True if as_tap else not sent
+            w.on_message_received(msg)
+    return path
+
+
+def _shape(cycles: dict) -> dict:
+    return {k: {b: ([f.arbitration_id for f in cf.early], [f.arbitration_id for f in cf.rx],
+                    [f.arbitration_id for f in cf.tx]) for b, cf in per.items()} for k, per in cycles.items()}
+
+
+def test_a_tap_log_splits_into_the_same_cycles_as_the_daemons_own(desc, tmp_path: Path) -> None:
+    frames = _session(desc, 25)
+    own = _write(tmp_path / "run-left.blf", frames, as_tap=False)
+    tap = _write(tmp_path / "bus-left.blf", frames, as_tap=True)
+    sync = _sync_message(desc)
+    tx = daemon_tx_ids(desc)
+    a = load_cycles({"left": own}, sync, tx_ids=tx)
+    b = load_cycles({"left": tap}, sync, tx_ids=tx)
+    assert list(a) == list(range(25)) and _shape(a) == _shape(b)
+    ids = _ids(desc)
+    assert _shape(b)[3]["left"] == ([], [ids["DriveFb_knee_l"], ids["CuffL"]], [ids["SYNC"], ids["DriveCmd_knee_l"]])
+    assert _shape(b)[1]["left"][0] == [ids["Panel"]]  # after cycle 0's commands: read before SYNC 1
+    # positive control: by SYNC alone, the tap's commands would be taken for frames the daemon read
+    c = load_cycles({"left": tap}, sync)
+    assert _shape(c)[3]["left"][2] == [ids["SYNC"]] and ids["DriveCmd_knee_l"] in _shape(c)[4]["left"][0]
+
+
+def test_a_log_without_the_daemons_sync_is_refused(desc, tmp_path: Path) -> None:
+    frames = [(msg, sent) for msg, sent in _session(desc, 5) if not sent]
+    tap = _write(tmp_path / "bus-left.blf", frames, as_tap=True)
+    with pytest.raises(ReplayError, match="no SYNC frame sent by the daemon"):
+        load_cycles({"left": tap}, _sync_message(desc), tx_ids=daemon_tx_ids(desc))
+
+
+def _sync_message(desc):
+    return desc.sync.message
