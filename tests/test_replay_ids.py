@@ -101,3 +101,48 @@ def test_a_log_without_the_daemons_sync_is_refused(desc, tmp_path: Path) -> None
 
 def _sync_message(desc):
     return desc.sync.message
+
+
+def test_a_tap_shows_frames_before_the_loop_read_them_and_regroup_puts_them_back(desc, tmp_path: Path) -> None:
+    """On the bus a frame can come after the cycle's last per-cycle frame and before the
+    daemon's commands: the loop had stopped reading (complete) and was computing, it read that
+    frame in the next cycle. Likewise after the collection deadline of a cycle that never
+    completed. regroup_as_read moves such frames to the next cycle, by the recorder's stamps."""
+    from exo_rt.loop.replay import regroup_as_read
+
+    ids = _ids(desc)
+    period = 1e-3
+    frames = []
+    for k in range(6):
+        t0 = 100.0 + k * period
+        frames.append((can.Message(timestamp=t0, arbitration_id=ids["SYNC"], data=bytes([0, k, 0]), is_fd=True, is_extended_id=False), True))
+        if k != 4:  # cycle 4 never completes: its cuff frame is missing
+            frames.append((can.Message(timestamp=t0 + 2e-4, arbitration_id=ids["DriveFb_knee_l"], data=bytes(12),
+                                       is_fd=True, is_extended_id=False), False))
+        frames.append((can.Message(timestamp=t0 + 3e-4, arbitration_id=ids["CuffL"], data=bytes(12), is_fd=True),
+                       False))
+        if k in (2, 4):  # after the cycle's last per-cycle frame (2) / after the deadline (4)
+            frames.append((can.Message(timestamp=t0 + 7e-4, arbitration_id=ids["Panel"], data=bytes(3), is_fd=True),
+                           False))
+        frames.append((can.Message(timestamp=t0 + 8e-4, arbitration_id=ids["DriveCmd_knee_l"], data=bytes(5),
+                                   is_fd=True, is_extended_id=False), True))
+    tap = _write(tmp_path / "bus-left.blf", frames, as_tap=True)
+    cycles = load_cycles({"left": tap}, _sync_message(desc), tx_ids=daemon_tx_ids(desc))
+    assert ids["Panel"] in [m.arbitration_id for m in cycles[2]["left"].rx]  # bus order
+    per_cycle = frozenset({ids["DriveFb_knee_l"], ids["CuffL"]})
+    moved = regroup_as_read(cycles, per_cycle, period, 0.6 * period)
+    assert moved == 2
+    for k in (2, 4):
+        assert ids["Panel"] not in [m.arbitration_id for m in cycles[k]["left"].rx], k
+        assert [m.arbitration_id for m in cycles[k + 1]["left"].early] == [ids["Panel"]], k
+    # positive control: what came in time stays where it was read
+    assert [m.arbitration_id for m in cycles[3]["left"].rx] == [ids["DriveFb_knee_l"], ids["CuffL"]]
+    assert [m.arbitration_id for m in cycles[4]["left"].rx] == [ids["CuffL"]]
+
+
+def test_the_daemons_own_log_is_told_from_a_tap(desc, tmp_path: Path) -> None:
+    from exo_rt.loop.replay import recorded_by_daemon
+
+    frames = _session(desc, 5)
+    assert recorded_by_daemon(_write(tmp_path / "run-left.blf", frames, as_tap=False), daemon_tx_ids(desc))
+    assert not recorded_by_daemon(_write(tmp_path / "bus-left.blf", frames, as_tap=True), daemon_tx_ids(desc))

@@ -117,6 +117,11 @@ def _summary(rep: dict[str, Any]) -> str:
         lines.append(f"  bus: sent {b.get('frames_sent')}, received {b.get('frames_received')}, "
                      f"lost {b.get('frames_lost')}, late feedback slots {b.get('feedback_late_slots')}, "
                      f"e2e errors {b.get('e2e_errors')}, load {b.get('load')}")
+    rp = rep.get("replay")
+    if rp:
+        lines.append(f"  replay of the CAN log: {rp['cycles']} cycles, {rp['frames']} frames compared, "
+                     f"{rp['mismatches']} differ ({rp['regrouped_frames']} frames regrouped as read, "
+                     f"{rp['seconds']} s)")
     lines.append(f"  faults: {rep['faults'] or 'none'}")
     for e in rep.get("failures", []) + rep.get("report_errors", []):
         lines.append(f"  ! {e.splitlines()[0]}")

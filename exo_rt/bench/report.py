@@ -305,6 +305,7 @@ def replay_logs(daemon_cfg: Path, logs: dict[str, Path]) -> dict[str, Any]:
     t0 = time.perf_counter()
     res = replay(load_config(daemon_cfg), [logs[b] for b in sorted(logs)], max_report=5)
     return {"cycles": res.cycles, "frames": res.frames_compared, "mismatches": res.frames_mismatched,
+            "regrouped_frames": res.regrouped,
             "mismatch_cycles": res.mismatch_cycles, "first_mismatches": [str(m) for m in res.mismatches],
             "seconds": round(time.perf_counter() - t0, 1)}
 

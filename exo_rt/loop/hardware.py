@@ -435,6 +435,11 @@ class CanHardware:
             np.subtract(self.n_reads, self._msg_last, out=h.unprotected_age)
         return ms
 
+    def per_cycle_ids(self) -> frozenset[int]:
+        """The frames expected every cycle: when all have come, ``collect`` stops reading (a
+        recorder outside the daemon needs this to tell which cycle read a frame)."""
+        return frozenset(fid for fid, rx in self._rx.items() if rx.slot >= 0)
+
     def mark_nodes_alive(self) -> None:
         """Every node has been heard: feedback missing from now on counts as lost."""
         np.copyto(self.slot_missing_at_alive, self.slot_missing)

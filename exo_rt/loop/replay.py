@@ -49,7 +49,7 @@ from exo_rt.can.recording import RecordingError, read_log
 from exo_rt.loop.config import DaemonConfig
 
 __all__ = ["CycleFrames", "Mismatch", "ReplayError", "ReplayResult", "daemon_tx_ids", "load_cycles",
-           "offline_config", "replay", "resolve_logs"]
+           "offline_config", "recorded_by_daemon", "regroup_as_read", "replay", "resolve_logs"]
 
 log = logging.getLogger("exo_rt.replay")
 SYNC_MESSAGE = "SYNC"
@@ -92,6 +92,7 @@ class ReplayResult:
     mismatches: list[Mismatch] = field(default_factory=list)
     mismatch_cycles: int = 0
     frames_mismatched: int = 0  # every one, not only the reported
+    regrouped: int = 0  # frames a separate recorder showed before the loop read them (regroup_as_read)
     shutdown_cycle: int | None = None
     transitions: list[tuple[int, str, str, str]] = field(default_factory=list)
 
@@ -200,6 +201,60 @@ def load_cycles(files: Mapping[str, Path], sync_message: Any, cycle_signal: str 
     return dict(sorted(out.items()))
 
 
+def recorded_by_daemon(path: Path, tx_ids: frozenset[int], look: int = 5000) -> bool:
+    """Whether the daemon itself wrote this log: it marks its own frames sent (a separate
+    recorder marks every frame received). Its order is then the order the loop read them."""
+    try:
+        for i, msg in enumerate(read_log(path)):
+            if i >= look:
+                break
+            if msg.arbitration_id in tx_ids and not msg.is_error_frame and msg.is_rx is False:
+                return True
+    except Exception:  # a damaged file is load_cycles' to report
+        return False
+    return False
+
+
+def regroup_as_read(cycles: Mapping[int, dict[str, CycleFrames]], per_cycle: frozenset[int],
+                    period_s: float, collect_s: float) -> int:
+    """A recording from outside the daemon holds the frames in bus order, not in the order the
+    loop read them: between SYNC k and its commands it shows frames that came after the loop had
+    stopped reading for cycle k (while it computed), which the loop read in the next cycle. The
+    loop stops when every per-cycle frame of cycle k has come (``CanHardware.collect``), or at
+    its deadline (the cycle's start + ``collect_s``, the start estimated from the SYNC stamps:
+    the loop sends SYNC k as it wakes, at or after its deadline k x period); the frames after
+    that moment (across all buses, by the recorder's stamps) move to the next cycle, before what
+    is already there. Returns how many frames moved."""
+    ks = list(cycles)
+    syncs = [(cf.tx[0].timestamp, k) for k in ks for cf in cycles[k].values() if cf.tx]
+    t0 = min(t - k * period_s for t, k in syncs) if syncs else 0.0
+    moved = 0
+    for i, k in enumerate(ks):
+        per_bus = cycles[k]
+        merged = sorted(((m.timestamp, b, j) for b, cf in per_bus.items() for j, m in enumerate(cf.rx)),
+                        key=lambda x: x[0])
+        seen: set[int] = set()
+        stop = t0 + k * period_s + collect_s  # the deadline, unless complete before it
+        for t, b, j in merged:
+            fid = per_bus[b].rx[j].arbitration_id
+            if fid in per_cycle and fid not in seen:
+                seen.add(fid)
+                if len(seen) == len(per_cycle):
+                    stop = min(stop, t)
+                    break
+        nxt = cycles[ks[i + 1]] if i + 1 < len(ks) else None
+        for b, cf in per_bus.items():
+            keep = [m for m in cf.rx if m.timestamp <= stop]
+            late = [m for m in cf.rx if m.timestamp > stop]
+            if not late:
+                continue
+            cf.rx = keep
+            if nxt is not None and b in nxt:
+                nxt[b].early[:0] = late
+            moved += len(late)
+    return moved
+
+
 # ---- running the daemon offline ---------------------------------------------------------------
 
 def offline_config(cfg: DaemonConfig, tag: str) -> DaemonConfig:
@@ -241,7 +296,7 @@ class _Cmd:
                 c = self.codecs.get(m.arbitration_id)
                 if c is not None:
                     try:
-                        return int(c[0].decode(bytes(m.data), decode_choices=False)[c[1]]) == self.safe_mode
+                        return int(c[0].decode(bytes(m.data))[c[1]]) == self.safe_mode  # numbers, no choices
                     except Exception:
                         return False
         return False
@@ -335,6 +390,10 @@ def replay(cfg: DaemonConfig, logs: Sequence[Path], max_report: int = 100) -> Re
         return k == stop_k and state not in (State.SAFE_STOP, State.STOPPED)
 
     daemon.open()
+    tx_ids = daemon_tx_ids(offline.bus)
+    if not any(recorded_by_daemon(p, tx_ids) for p in files.values()):
+        result.regrouped = regroup_as_read(cycles, can_hw.per_cycle_ids(), 1.0 / cfg.loop.rate_hz,
+                                           cfg.loop.collect_fraction / cfg.loop.rate_hz)
     try:
         for k, frames in cycles.items():
             hw.frames = frames
