@@ -52,21 +52,21 @@ __all__ = ["CycleResult", "Daemon", "STOP_DISABLED_CYCLES", "StopRequest", "buil
 log = logging.getLogger("exo_rt.daemon")
 
 STOP_DISABLED_CYCLES = 3  # disabled commands after the ramp, so every drive sees one
-# The test-only hook: with this variable at "1", SIGUSR1 raises InjectedFailure inside the loop
-# (tests/test_failsafe_kill.py: the disable to every drive on an exception, seen on the bus).
-TEST_FAIL_ENV = "EXO_RT_TEST_FAIL_ON_SIGUSR1"
-
-
-class InjectedFailure(RuntimeError):
-    """Raised inside the loop by the test-only hook (``TEST_FAIL_ENV``)."""
 # A drive reset (Mode off + Enable 1) is repeated until every drive reports a non-fault status,
 # at most this long: one frame can be lost, and the feedback that shows the cleared state comes
 # back through the bus one or more cycles later (many under load on the bench).
 DRIVE_RESET_HOLD_S = 0.05
+# The test-only hook: with this variable at "1", SIGUSR1 raises InjectedFailure inside the loop
+# (tests/test_failsafe_kill.py: the disable to every drive on an exception, seen on the bus).
+TEST_FAIL_ENV = "EXO_RT_TEST_FAIL_ON_SIGUSR1"
 BUS_STATS_EVERY = 16  # cycles between bus-count updates when no telemetry reads them each cycle
 
 # stop_request(k, meas, fault) -> True to request a stop in cycle k (replay infers SIGTERM so)
 StopRequest = Callable[[int, Measurement, Fault], bool]
+
+
+class InjectedFailure(RuntimeError):
+    """Raised inside the loop by the test-only hook (``TEST_FAIL_ENV``)."""
 
 
 def build_robot(cfg: DaemonConfig) -> Any:
