@@ -155,7 +155,10 @@ class Nodes:
             b.shutdown()
 
 
-def run(root: Path, layout: str, recording: Path | None = None, cfg: Any = None) -> list[str]:
+def run(root: Path, layout: str, recording: Path | None = None, cfg: Any = None,
+        late: frozenset[int] = frozenset()) -> list[str]:
+    """``late``: cycles whose feedback comes after the daemon's collection (it takes it in at
+    the next cycle's start, as late answers; tests/test_replay_ids.py)."""
     from exo_rt.loop.daemon import Daemon
 
     cfg = cfg if cfg is not None else _config(root, layout, recording)
@@ -178,6 +181,10 @@ def run(root: Path, layout: str, recording: Path | None = None, cfg: Any = None)
             def read(self, k: int, deadline_ns: int) -> Any:
                 inner.start_cycle(k)
                 nodes.drain(k)
+                if k in late:
+                    meas = inner.collect(k, time.monotonic_ns())
+                    nodes.answer(k)
+                    return meas
                 nodes.answer(k)
                 return inner.collect(k, time.monotonic_ns())
 

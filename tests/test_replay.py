@@ -31,8 +31,7 @@ PLANT_TOML = bench_plant_toml(watchdog_ms=1000.0, decimation=10)
 def daemon_config(tmp: Path, kd: float = 100.0) -> Path:
     text = (ROOT / "exo_rt" / "data" / "configs" / "exo7-bench-fd.toml").read_text()
     text = text.replace('map = "../dbc/exo7_fd.map.toml"', f'map = "{ROOT / "exo_rt" / "data" / "dbc" / "exo7_fd.map.toml"}"')
-    # `ctl heartbeat` is the panel here; `ctl enable` interleaves its frames (E2E repeats on the panel
-    # node), so a lapse of the software heartbeat on the loaded 2 cores must not e-stop the run
+    # the peer's heartbeat is the panel here: a lapse of it on the loaded 2 cores must not e-stop the run
     text = text.replace("panel_required = true", "panel_required = false")
     text = text.replace("heartbeat_timeout_cycles = 20", "heartbeat_timeout_cycles = 1000")
     text = re.sub(r"Kd = [0-9.]+", f"Kd = {kd}", text)
@@ -61,11 +60,17 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     plant_cfg = tmp / "plant.toml"
     plant_cfg.write_text(PLANT_TOML)
     cfg = daemon_config(tmp)
+    cmd = tmp / "panel.cmd"
+    cmd.write_text("")
     with NetnsSession() as ns:
         plant = ns.spawn([sys.executable, "-m", "plant_emulator.cli", "--config", str(plant_cfg)], name="plant")
+        # the panel: one peer process whose buttons are lines appended to a file (tests/daemon_peers.py),
+        # no `exo-rt ctl` start-up per press (seconds each on the loaded cores)
+        panel = ns.spawn([sys.executable, str(ROOT / "tests" / "daemon_peers.py"), str(cfg), "--commands",
+                          str(cmd), "--out", str(tmp / "listen.jsonl"), "--hold-frames", "10"],
+                         name="panel", cwd=str(ROOT))
         plant.wait_for_output("READY", timeout=180)  # first start compiles the numba kernels
-        panel = ns.spawn([sys.executable, "-m", "exo_rt.cli", "ctl", "heartbeat", "--config", str(cfg),
-                          "--seconds", "120"], name="panel")
+        panel.wait_for_output("READY", timeout=60)
         daemon = ns.spawn([sys.executable, "-m", "exo_rt.cli", "run", "--config", str(cfg)], name="daemon")
         wait_log(daemon, "-> ready", 180)
         # the drives may have latched their watchdog fault while the daemon started (or on a
@@ -73,16 +78,14 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
         # operator would, until the daemon runs
         for _attempt in range(6):
             for button in ("reset", "enable"):
+                with cmd.open("a") as fh:
+                    fh.write(button + "\n")
                 time.sleep(0.3)
-                # niced: its start-up must not starve the 1 kHz loop on 2 shared cores (drive watchdogs)
-                ctl = ns.spawn(["nice", "-n", "19", sys.executable, "-m", "exo_rt.cli", "ctl", button,
-                                "--config", str(cfg)], name=button)
-                assert ctl.wait(timeout=240) == 0, ctl.errors()  # niced under two SCHED_FIFO loops
-            if wait_log(daemon, "-> running", 5, must=False):
+            if wait_log(daemon, "-> running", 3, must=False):
                 break
         else:
             raise AssertionError(f"daemon never reached running:\n{daemon.errors()[-3000:]}")
-        time.sleep(1.5)  # walking with adaptation: the commands depend on every input
+        time.sleep(1.0)  # walking with adaptation: the commands depend on every input
         os.kill(daemon.pid, signal.SIGTERM)  # same pid namespace: only the network is private
         assert daemon.wait(timeout=30) == 0, daemon.errors()[-3000:]
         plant.kill()

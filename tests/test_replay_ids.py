@@ -146,3 +146,35 @@ def test_the_daemons_own_log_is_told_from_a_tap(desc, tmp_path: Path) -> None:
     frames = _session(desc, 5)
     assert recorded_by_daemon(_write(tmp_path / "run-left.blf", frames, as_tap=False), daemon_tx_ids(desc))
     assert not recorded_by_daemon(_write(tmp_path / "bus-left.blf", frames, as_tap=True), daemon_tx_ids(desc))
+
+
+def test_late_answers_are_logged_before_the_sync_of_the_cycle_that_took_them_in(tmp_path: Path) -> None:
+    """The daemon takes in late answers right after it sent SYNC k (start_cycle), then cycle k's
+    feedback (collect): in wire order both come after SYNC k, and replay could not tell them
+    apart (CI: mismatches in the cycles after a late frame). Its own log shows the late ones
+    before SYNC k, where replay feeds them to the cycle's start; the session replays bit for bit."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    import frame_pin
+    from exo_rt.loop.replay import replay
+
+    late = frozenset({*range(100, 104), *range(330, 333), 400})  # idle, running, running
+    log = tmp_path / "run.blf"
+    cfg = frame_pin._config(ROOT, "fd", log)
+    frame_pin.run(ROOT, "fd", cfg=cfg, late=late)
+    cycles = load_cycles({"left": tmp_path / "run-left.blf", "right": tmp_path / "run-right.blf"},
+                         cfg.bus.sync.message, tx_ids=daemon_tx_ids(cfg.bus))
+    fb = {r["id"] for r in cfg.bus.protections(0) if r["name"].startswith("DriveFb_")}
+    for k in range(50, 500):
+        early = [m.arbitration_id for cf in cycles[k].values() for m in cf.early]
+        rx = [m.arbitration_id for cf in cycles[k].values() for m in cf.rx]
+        if k - 1 in late:  # cycle k - 1's answers, read at k's start
+            assert fb <= set(early), k
+        else:
+            assert not (fb & set(early)), k
+        # positive control: a late cycle's own feedback is not read in it
+        assert (fb & set(rx)) == (set() if k in late else fb), k
+    res = replay(cfg, [log])
+    assert res.cycles == frame_pin.CYCLES
+    assert res.mismatch_cycles == 0, [str(m) for m in res.mismatches[:3]]

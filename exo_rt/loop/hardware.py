@@ -313,6 +313,9 @@ class CanHardware:
 
         sync = desc.sync
         self._sync = frames(sync) if sync is not None else []
+        self._sync_sent = [False] * len(self._sync)
+        # per port its recorder, if the run records (start_cycle logs SYNC after the late frames)
+        self._recs = [p.recorder for p in self.ports] if any(p.recorder for p in self.ports) else []
         self._i_cycle = self._sync[0].codec.index[sync.signal] if self._sync else 0
         ctrl = desc.ctrl()
         self._state_tx = frames(ctrl["ctrl_state"]) if ctrl else []
@@ -368,15 +371,28 @@ class CanHardware:
     def start_cycle(self, k: int) -> bool:
         """SYNC k on every bus, then takes in what is already queued: late answers to earlier
         cycles, because the nodes answer SYNC k only after a physics step (hundreds of us).
-        Taken after the sends so that a CAN log records them in cycle k, where they are used."""
+        Taken after the sends; the daemon's CAN log shows them before SYNC k all the same
+        (``_sync_recorded``), so that replay (``exo_rt.loop.replay``) can tell the frames this
+        drain took in as late from those ``collect`` took in for cycle k: their order after
+        SYNC k would be the same."""
         ok = True
-        for tx in self._sync:
+        ports = self.ports
+        recs = self._recs
+        if recs:
+            for p in ports:
+                p.recorder = None
+        sent = self._sync_sent
+        for i, tx in enumerate(self._sync):
             tx.vals[self._i_cycle] = k & 0xFFFF
             if tx.prot is not None:
                 tx.prot.counter = k & tx.prot.profile.counter.mask  # the cycle is SYNC's counter
-            ok = tx.queue() and ok
-        for p in self.ports:  # SYNC goes out now: the nodes answer it
+            sent[i] = tx.queue()
+            ok = sent[i] and ok
+        for p in ports:  # SYNC goes out now: the nodes answer it
             ok = p.flush() == 0 and ok
+        if recs:
+            for p, r in zip(ports, recs):
+                p.recorder = r
         self.n_reads += 1
         self.health.e2e_errors.fill(0)  # this cycle's count starts with the late frames
         n = 0
@@ -388,7 +404,17 @@ class CanHardware:
                 if self._on_frame(msg, k - 1, pi, late=True) >= 0:
                     n += 1
         self.late_frames += n
+        if recs:
+            self._sync_recorded()
         return ok
+
+    def _sync_recorded(self) -> None:
+        """SYNC k into the CAN log after the frames the cycle's start took in as late (its
+        timestamp stays the send time; a frame whose send failed is not recorded, as elsewhere)."""
+        for tx, sent in zip(self._sync, self._sync_sent):
+            r = self._recs[tx.pi]
+            if sent and r is not None:
+                r.put(tx.msg, is_rx=False)
 
     def collect(self, k: int, deadline_ns: int) -> Measurement:
         """Receive until every per-cycle frame of cycle ``k`` arrived or ``deadline_ns``."""
