@@ -175,7 +175,8 @@ def test_exception_in_the_loop_disables_every_drive_before_the_daemon_exits(rig:
     On the bus (the independent listener): the daemon's last commands, per drive, are disabled
     ones that follow its enabled ones. In the plant: every drive disabled (not faulted: no
     watchdog needed) and its output zero within a step or two of the last enabled command, far
-    sooner than the watchdog; a restart then needs the operator, as after a kill."""
+    sooner than the watchdog; a restarted daemon comes up in fault and an enable alone does not
+    make it run, as after a kill (where reset and enable then do: the SIGKILL test)."""
     from failsafe_rig import ROOT, STARTUP_PRIO, _rt_prefix
 
     cfg = daemon_config(rig.tmp, "crash", "proposed")
@@ -200,9 +201,22 @@ def test_exception_in_the_loop_disables_every_drive_before_the_daemon_exits(rig:
     rig.settle_listener()
     _wait(lambda: all(v["status"] in ("disabled", "fault") for v in rig.control({"cmd": "status"})["drives"].values()),
           10, "drives still enabled")
+    # (c) after the exception too: a restarted daemon comes up ready, then fault on the drives'
+    # watchdog (latched meanwhile, no commands), and an enable alone does not make it run
+    d2, stats2 = start_daemon(rig, cfg, "after-crash")
+    try:
+        pos = _wait_log(d2, "waiting -> ready", 300)
+        pos = _wait_log(d2, "ready -> fault (fault drive_fault)", 10, pos)
+        press_and_wait(rig, "enable")
+        after_enable = d2.errors()[pos:]
+    finally:
+        st2 = rig.stop_daemon(d2, stats2)
+    assert " -> running" not in after_enable, after_enable
+    kinds2 = [t[1:3] for t in st2["transitions"]]
+    assert ["ready", "fault"] in kinds2 and ["ready", "running"] not in kinds2, kinds2
     truth = rig.stop_plant()
     rig.spawn_plant("plant-after-crash")
-    recs = [r for r in rig.records(t0) if "j" in r]
+    recs = [r for r in rig.records(t0) if "j" in r and r["t"] < rig.t_start]  # the crashed daemon's
     st_fault, _ = drive_codes()
     res: dict[str, Any] = {"disabled_commands": {}, "steps_to_zero": []}
     for j in ("torso", "hip_l", "knee_l", "ankle_l", "hip_r", "knee_r", "ankle_r"):

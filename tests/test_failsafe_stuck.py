@@ -2,7 +2,7 @@
 (``sensor_stuck``: the values of its last frame, counters and CRCs still live) mid-walk, the
 daemon detects it (exo_rt.loop.stuck, wired into the fault monitor) and goes to the safe state.
 
-One daemon session walks; per kind, a stuck encoder (the knee drive's feedback), a stuck cuff
+One daemon session walks (a module fixture; one test per kind asserts on it); per kind, a stuck encoder (the knee drive's feedback), a stuck cuff
 sensor (the left cuffs) and a stuck IMU (the left segments' motion node) are injected in turn,
 each followed by the safe stop, fault, and the operator's reset and enable. Detection is counted
 in executed cycles (the listener's command cycles, complete by their E2E counters), with both
@@ -101,12 +101,15 @@ def _report(name: str, **values: Any) -> None:
     print(f"\n[{name}] " + json.dumps(values, default=float))
 
 
-def test_stuck_encoder_cuff_and_imu_reach_the_safe_state_within_their_bounds(rig: Rig) -> None:
+@pytest.fixture(scope="module")
+def walk(rig: Rig) -> dict[str, Any]:
+    """One daemon session: held still, armed, then each kind of KINDS injected in turn mid-walk,
+    each followed by its safe stop, fault, and the operator's reset and enable."""
     cfg = stuck_config(rig)
     d, stats_path = start_daemon(rig, cfg, "stuck")
     injected: list[tuple[str, int, str]] = []
     try:
-        held_cycles_before = rig.control({"cmd": "status"})["held"]
+        held_before = rig.control({"cmd": "status"})["held"]
         _wait_log(d, "-> ready", 300)
         time.sleep(2.0)  # held still: every channel frozen, the detector running (ready, fault)
         pos = rig.arm(d)
@@ -123,7 +126,7 @@ def test_stuck_encoder_cuff_and_imu_reach_the_safe_state_within_their_bounds(rig
             rig.control({"cmd": "clear"})
             time.sleep(0.3)
             pos = rig.reset_enable(d, pos)
-            time.sleep(1.0)
+            time.sleep(0.6)
     finally:
         st = rig.stop_daemon(d, stats_path)
         (rig.tmp / "stuck-injected.json").write_text(json.dumps(
@@ -132,24 +135,37 @@ def test_stuck_encoder_cuff_and_imu_reach_the_safe_state_within_their_bounds(rig
     rig.spawn_plant("plant-after-stuck")
     recs = wait_listener(rig, st)
     check_commands(recs, st)
-    trans = st["transitions"]
     executed = sorted({r["sync"] for r in recs if r.get("j") == "torso"})
-    reasons = [t[3] for t in trans]
-    first_stuck = reasons.index("fault sensor_stuck")
-    # the negative control: held still for a long frozen stretch, then walking, nothing stuck
-    assert held_cycles_before and trans[first_stuck][0] > injected[0][1] - 1, (trans, injected)
+    return {"held_before": held_before, "injected": {k: (c0, line) for k, c0, line in injected},
+            "order": [k for k, _, _ in injected], "trans": st["transitions"], "executed": executed,
+            "truth": truth}
+
+
+def test_nothing_is_called_stuck_while_held_still_or_walking_before_an_injection(walk: dict[str, Any]) -> None:
+    """The negative control: held still for a long frozen stretch (ready, fault on the drives'
+    latched watchdog, reset, enable), then walking, nothing stuck until the first injection."""
+    trans, executed = walk["trans"], walk["executed"]
+    first_stuck = [t[3] for t in trans].index("fault sensor_stuck")
+    c_first = walk["injected"][walk["order"][0]][0]
+    assert walk["held_before"] and trans[first_stuck][0] > c_first - 1, (trans, walk["injected"])
     k_ready = next(t[0] for t in trans if t[2] == "ready")
     k_run = next(t[0] for t in trans if t[2] == "running")
     held = len([k for k in executed if k_ready <= k < k_run])  # detection runs in ready and fault
     assert held > 4 * STUCK["window"], ("the held stretch was short", held)
-    out = []
-    for (kind, c0, line), (node, _, field, joint, lat, sigma) in zip(injected, KINDS):
-        k_safe = next(t[0] for t in trans if t[0] >= c0 and t[2] == "safe_stop")
-        reason = next(t[3] for t in trans if t[0] == k_safe and t[2] == "safe_stop")
-        assert reason == "fault sensor_stuck", (kind, reason)
-        ran = len([k for k in executed if c0 <= k <= k_safe])
-        lo, hi = detection_bounds(executed, truth, c0, field, joint, lat, sigma)
-        assert lo <= ran <= hi, (kind, lo, ran, hi, line)
-        out.append({"kind": kind, "node": node, "executed_cycles_to_safe_stop": ran, "bounds": [lo, hi],
-                    "log": line})
-    _report("stuck sensors", settings=STUCK, detections=out, load_avg=os.getloadavg())
+    # positive control: every injection was called stuck (one safe stop each)
+    assert [t[3] for t in trans if t[2] == "safe_stop"].count("fault sensor_stuck") == len(KINDS), trans
+
+
+@pytest.mark.parametrize("kind", [k[1] for k in KINDS])
+def test_a_stuck_sensor_reaches_the_safe_state_within_its_bounds(walk: dict[str, Any], kind: str) -> None:
+    node, _, field, joint, lat, sigma = next(k for k in KINDS if k[1] == kind)
+    trans, executed = walk["trans"], walk["executed"]
+    c0, line = walk["injected"][kind]
+    k_safe = next(t[0] for t in trans if t[0] >= c0 and t[2] == "safe_stop")
+    reason = next(t[3] for t in trans if t[0] == k_safe and t[2] == "safe_stop")
+    assert reason == "fault sensor_stuck", (kind, reason)
+    ran = len([k for k in executed if c0 <= k <= k_safe])
+    lo, hi = detection_bounds(executed, walk["truth"], c0, field, joint, lat, sigma)
+    assert lo <= ran <= hi, (kind, lo, ran, hi, line)
+    _report("stuck sensor", kind=kind, node=node, executed_cycles_to_safe_stop=ran, bounds=[lo, hi],
+            log=line, settings=STUCK, load_avg=os.getloadavg())
