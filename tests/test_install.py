@@ -51,14 +51,13 @@ def test_telemetry_never_imports_dashboards_and_still_serves() -> None:
 
 def test_no_module_reads_data_through_the_checkout() -> None:
     """Shipped data is found through exo_rt.resources / importlib.resources, never through a path
-    built from a module's own location (``__file__``, ``.parents``), which in a wheel is not the
-    checkout."""
+    built from a module's own location (``__file__``), which in a wheel is not the checkout.
+    (``.parents`` alone is no sign: Pinocchio's ``model.parents`` is the kinematic tree.)"""
     bad = []
     for pkg in ("exo_rt", "plant_emulator", "dashboards"):
         for p in (ROOT / pkg).rglob("*.py"):
             for node in ast.walk(ast.parse(p.read_text(), str(p))):
-                if (isinstance(node, ast.Name) and node.id == "__file__") or (
-                        isinstance(node, ast.Attribute) and node.attr == "parents"):
+                if isinstance(node, ast.Name) and node.id == "__file__":
                     bad.append(f"{p.relative_to(ROOT)}:{node.lineno}")
     assert bad == []
 
@@ -143,9 +142,10 @@ def test_copy_refuses_to_overwrite_a_different_file(tmp_path: Path) -> None:
 
 
 def test_copied_plant_config_keeps_its_layout_name(tmp_path: Path) -> None:
-    """An emulator config names its layout (``dbc = "fd"``): a name, not a file, left as it is."""
+    """An emulator config names its bus description (``signal_map = "exo7_fd"``, a shipped map): a
+    name, not a file, left as it is."""
     copy_config("plant-bench", tmp_path)
-    assert tomllib.loads((tmp_path / "plant-bench.toml").read_text())["emulator"]["dbc"] == "fd"
+    assert tomllib.loads((tmp_path / "plant-bench.toml").read_text())["emulator"]["signal_map"] == "exo7_fd"
     from plant_emulator.config import load_config
 
     assert load_config(tmp_path / "plant-bench.toml") is not None
