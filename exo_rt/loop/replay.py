@@ -1,7 +1,11 @@
 """Offline replay of a recorded daemon session through the daemon's own code, bit for bit.
 
 A daemon run with ``[recording] can_log = "run.blf"`` writes one python-can log per bus
-(``run-left.blf``, ``run-right.blf``; Tx and Rx frames in the order the loop sent and read them).
+(``run-left.blf``, ``run-right.blf``; Tx and Rx frames in the order the loop sent and read them);
+any other recording of the buses replays as well (the bench's CAN tap, a lab's logger: frames in
+the order they crossed the bus). The daemon's frames are found by their ids (the bus
+description's SYNC, state frame and drive commands, ``daemon_tx_ids``), never by the direction
+flag, which a separate recorder sets to "received" for every frame.
 Replay builds the same ``Daemon`` from the same config, with its own ``CanHardware`` on python-can
 ``virtual`` buses private to the replay, and calls the loop's own ``Daemon.step`` offline:
 
@@ -44,8 +48,8 @@ from exo_rt.can.codec import Codec
 from exo_rt.can.recording import RecordingError, read_log
 from exo_rt.loop.config import DaemonConfig
 
-__all__ = ["CycleFrames", "Mismatch", "ReplayError", "ReplayResult", "load_cycles", "offline_config",
-           "replay", "resolve_logs"]
+__all__ = ["CycleFrames", "Mismatch", "ReplayError", "ReplayResult", "daemon_tx_ids", "load_cycles",
+           "offline_config", "recorded_by_daemon", "regroup_as_read", "replay", "resolve_logs"]
 
 log = logging.getLogger("exo_rt.replay")
 SYNC_MESSAGE = "SYNC"
@@ -87,6 +91,8 @@ class ReplayResult:
     frames_compared: int = 0
     mismatches: list[Mismatch] = field(default_factory=list)
     mismatch_cycles: int = 0
+    frames_mismatched: int = 0  # every one, not only the reported
+    regrouped: int = 0  # frames a separate recorder showed before the loop read them (regroup_as_read)
     shutdown_cycle: int | None = None
     transitions: list[tuple[int, str, str, str]] = field(default_factory=list)
 
@@ -124,19 +130,30 @@ def resolve_logs(logs: Sequence[Path], bus_names: Sequence[str]) -> dict[str, Pa
     return out
 
 
+def daemon_tx_ids(desc: Any) -> frozenset[int]:
+    """The ids the daemon sends (SYNC, its state frame, every drive command of every profile),
+    from the bus description. A recording's direction flag is no guide: the daemon's own log
+    marks them sent, a separate recorder (the bench's CAN tap, a lab's logger) received."""
+    return frozenset(int(r["id"]) for r in desc.protections(0) if r["dir"] == "tx")
+
+
 def _sync_cycles(frames: Iterator[can.Message], sync_id: int, sync_codec: Codec, where: str,
-                 cycle_signal: str = "Cycle") -> Iterator[tuple[int, CycleFrames]]:
-    """Split one bus's log at the daemon's SYNC frames; the 16-bit cycle is unwrapped.
+                 cycle_signal: str = "Cycle", tx_ids: frozenset[int] | None = None
+                 ) -> Iterator[tuple[int, CycleFrames]]:
+    """Split one bus's log at the daemon's SYNC frames; the 16-bit cycle is unwrapped. The
+    daemon's frames are told by their ids (``tx_ids``; default SYNC alone), whoever recorded them.
 
     Frames read after a cycle's last sent frame were read before the next SYNC was sent (the
     loop reads nothing between its commands and the next cycle), so they open the next cycle.
     """
+    tx_ids = frozenset({sync_id}) if tx_ids is None else tx_ids
     cur: CycleFrames | None = None
     after_tx: list[can.Message] = []
     k = -1
     full = 0
     for msg in frames:
-        if msg.is_rx is False and msg.arbitration_id == sync_id and not msg.is_error_frame:
+        sent = (not msg.is_error_frame and not msg.is_extended_id and msg.arbitration_id in tx_ids)
+        if sent and msg.arbitration_id == sync_id:
             raw = int(sync_codec.decode(bytes(msg.data))[cycle_signal])
             full = raw if k < 0 else full + ((raw - full) & 0xFFFF)
             if cur is not None:
@@ -147,9 +164,9 @@ def _sync_cycles(frames: Iterator[can.Message], sync_id: int, sync_codec: Codec,
             after_tx = []
             cur.tx.append(msg)
         elif cur is None:
-            if msg.is_rx is not False:
+            if not sent:
                 after_tx.append(msg)  # read before the first SYNC: taken in by start_cycle(0)
-        elif msg.is_rx is False:
+        elif sent:
             cur.rx.extend(after_tx)  # read between two sent frames of the same cycle
             after_tx = []
             cur.tx.append(msg)
@@ -160,16 +177,18 @@ def _sync_cycles(frames: Iterator[can.Message], sync_id: int, sync_codec: Codec,
         yield k, cur
 
 
-def load_cycles(files: Mapping[str, Path], sync_message: Any, cycle_signal: str = "Cycle"
-                ) -> dict[int, dict[str, CycleFrames]]:
-    """cycle -> bus -> frames, for every cycle some bus has a SYNC for."""
+def load_cycles(files: Mapping[str, Path], sync_message: Any, cycle_signal: str = "Cycle",
+                tx_ids: frozenset[int] | None = None) -> dict[int, dict[str, CycleFrames]]:
+    """cycle -> bus -> frames, for every cycle some bus has a SYNC for; the daemon's frames are
+    those with ``tx_ids`` (default: SYNC alone, which only suits a log of SYNCs)."""
+    tx_ids = frozenset({sync_message.frame_id}) if tx_ids is None else tx_ids | {sync_message.frame_id}
     sync_codec = Codec(sync_message)
     out: dict[int, dict[str, CycleFrames]] = {}
     for bus, path in files.items():
         n = 0
         try:
             for k, frames in _sync_cycles(read_log(path), sync_message.frame_id, sync_codec, str(path),
-                                          cycle_signal):
+                                          cycle_signal, tx_ids):
                 out.setdefault(k, {})[bus] = frames
                 n += 1
         except RecordingError as exc:
@@ -180,6 +199,60 @@ def load_cycles(files: Mapping[str, Path], sync_message: Any, cycle_signal: str 
             raise ReplayError(f"{path}: no SYNC frame sent by the daemon (id 0x{sync_message.frame_id:x}); "
                               "is this a daemon recording?")
     return dict(sorted(out.items()))
+
+
+def recorded_by_daemon(path: Path, tx_ids: frozenset[int], look: int = 5000) -> bool:
+    """Whether the daemon itself wrote this log: it marks its own frames sent (a separate
+    recorder marks every frame received). Its order is then the order the loop read them."""
+    try:
+        for i, msg in enumerate(read_log(path)):
+            if i >= look:
+                break
+            if msg.arbitration_id in tx_ids and not msg.is_error_frame and msg.is_rx is False:
+                return True
+    except Exception:  # a damaged file is load_cycles' to report
+        return False
+    return False
+
+
+def regroup_as_read(cycles: Mapping[int, dict[str, CycleFrames]], per_cycle: frozenset[int],
+                    period_s: float, collect_s: float) -> int:
+    """A recording from outside the daemon holds the frames in bus order, not in the order the
+    loop read them: between SYNC k and its commands it shows frames that came after the loop had
+    stopped reading for cycle k (while it computed), which the loop read in the next cycle. The
+    loop stops when every per-cycle frame of cycle k has come (``CanHardware.collect``), or at
+    its deadline (the cycle's start + ``collect_s``, the start estimated from the SYNC stamps:
+    the loop sends SYNC k as it wakes, at or after its deadline k x period); the frames after
+    that moment (across all buses, by the recorder's stamps) move to the next cycle, before what
+    is already there. Returns how many frames moved."""
+    ks = list(cycles)
+    syncs = [(cf.tx[0].timestamp, k) for k in ks for cf in cycles[k].values() if cf.tx]
+    t0 = min(t - k * period_s for t, k in syncs) if syncs else 0.0
+    moved = 0
+    for i, k in enumerate(ks):
+        per_bus = cycles[k]
+        merged = sorted(((m.timestamp, b, j) for b, cf in per_bus.items() for j, m in enumerate(cf.rx)),
+                        key=lambda x: x[0])
+        seen: set[int] = set()
+        stop = t0 + k * period_s + collect_s  # the deadline, unless complete before it
+        for t, b, j in merged:
+            fid = per_bus[b].rx[j].arbitration_id
+            if fid in per_cycle and fid not in seen:
+                seen.add(fid)
+                if len(seen) == len(per_cycle):
+                    stop = min(stop, t)
+                    break
+        nxt = cycles[ks[i + 1]] if i + 1 < len(ks) else None
+        for b, cf in per_bus.items():
+            keep = [m for m in cf.rx if m.timestamp <= stop]
+            late = [m for m in cf.rx if m.timestamp > stop]
+            if not late:
+                continue
+            cf.rx = keep
+            if nxt is not None and b in nxt:
+                nxt[b].early[:0] = late
+            moved += len(late)
+    return moved
 
 
 # ---- running the daemon offline ---------------------------------------------------------------
@@ -223,7 +296,7 @@ class _Cmd:
                 c = self.codecs.get(m.arbitration_id)
                 if c is not None:
                     try:
-                        return int(c[0].decode(bytes(m.data), decode_choices=False)[c[1]]) == self.safe_mode
+                        return int(c[0].decode(bytes(m.data))[c[1]]) == self.safe_mode  # numbers, no choices
                     except Exception:
                         return False
         return False
@@ -241,6 +314,7 @@ def _compare(k: int, bus: str, expected: Sequence[can.Message], got: Sequence[ca
         result.frames_compared += 1
         if not same:
             bad = True
+            result.frames_mismatched += 1
             if len(result.mismatches) < max_report:
                 result.mismatches.append(Mismatch(k, bus, i, e.arbitration_id if e else None, ed,
                                                   g.arbitration_id if g else None, gd))
@@ -296,7 +370,7 @@ def replay(cfg: DaemonConfig, logs: Sequence[Path], max_report: int = 100) -> Re
     sync = cfg.bus.sync
     if sync is None:
         raise ReplayError(f"config {cfg.path}: the bus description has no sync frame to tell cycles by")
-    cycles = load_cycles(files, sync.message, sync.signal or "Cycle")
+    cycles = load_cycles(files, sync.message, sync.signal or "Cycle", daemon_tx_ids(offline.bus))
     if not cycles:
         raise ReplayError(f"{[str(p) for p in files.values()]}: no cycles")
     cmd = _Cmd(cfg.bus)
@@ -316,6 +390,10 @@ def replay(cfg: DaemonConfig, logs: Sequence[Path], max_report: int = 100) -> Re
         return k == stop_k and state not in (State.SAFE_STOP, State.STOPPED)
 
     daemon.open()
+    tx_ids = daemon_tx_ids(offline.bus)
+    if not any(recorded_by_daemon(p, tx_ids) for p in files.values()):
+        result.regrouped = regroup_as_read(cycles, can_hw.per_cycle_ids(), 1.0 / cfg.loop.rate_hz,
+                                           cfg.loop.collect_fraction / cfg.loop.rate_hz)
     try:
         for k, frames in cycles.items():
             hw.frames = frames
