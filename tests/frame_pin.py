@@ -156,9 +156,11 @@ class Nodes:
 
 
 def run(root: Path, layout: str, recording: Path | None = None, cfg: Any = None,
-        late: frozenset[int] = frozenset()) -> list[str]:
+        late: frozenset[int] = frozenset(), tap: Path | None = None, stats: dict | None = None) -> list[str]:
     """``late``: cycles whose feedback comes after the daemon's collection (it takes it in at
-    the next cycle's start, as late answers; tests/test_replay_ids.py)."""
+    the next cycle's start, as late answers); ``tap``: a separate recorder's log of every bus
+    (``<stem>-<bus><suffix>``, frames in bus order, all marked received); ``stats``: filled with
+    the daemon's --stats-json document (tests/test_replay_ids.py)."""
     from exo_rt.loop.daemon import Daemon
 
     cfg = cfg if cfg is not None else _config(root, layout, recording)
@@ -171,6 +173,14 @@ def run(root: Path, layout: str, recording: Path | None = None, cfg: Any = None,
         for m in load_dbc(p).messages:
             messages.setdefault(m.name, m)
     nodes = Nodes(cfg, messages, tuple(d.robot.joint_names))
+    taps = []
+    if tap is not None:
+        from exo_rt.can.recording import CanRecorder
+
+        for e in cfg.buses:
+            bus = can.Bus(interface="virtual", channel=e.bus.channel)
+            rec = CanRecorder(tap.with_name(f"{tap.stem}-{e.bus.name}{tap.suffix}"), channel=e.bus.name)
+            taps.append((can.Notifier(bus, [lambda m, r=rec: r.put(m, is_rx=True)]), bus, rec))
     if new:
         inner = hw
 
@@ -211,9 +221,15 @@ def run(root: Path, layout: str, recording: Path | None = None, cfg: Any = None,
                 if k % hw.state_every == 0:
                     hw.write_state(int(act.state), d.lifecycle.fault.bus_code, 0x7F if act.drive_enable else 0)
         nodes.drain(CYCLES)
+        if stats is not None:
+            stats.update(d.stats_json())
     finally:
         (d.close() if new else hw.close())
         nodes.close()
+        for notifier, bus, rec in taps:
+            notifier.stop()
+            bus.shutdown()
+            rec.close()
     trans = d.stats.transitions if new else d.transitions
     return nodes.lines + [f"transition {k} {a} {b} {r}" for k, a, b, r in trans]
 

@@ -148,33 +148,91 @@ def test_the_daemons_own_log_is_told_from_a_tap(desc, tmp_path: Path) -> None:
     assert not recorded_by_daemon(_write(tmp_path / "bus-left.blf", frames, as_tap=True), daemon_tx_ids(desc))
 
 
-def test_late_answers_are_logged_before_the_sync_of_the_cycle_that_took_them_in(tmp_path: Path) -> None:
-    """The daemon takes in late answers right after it sent SYNC k (start_cycle), then cycle k's
-    feedback (collect): in wire order both come after SYNC k, and replay could not tell them
-    apart (CI: mismatches in the cycles after a late frame). Its own log shows the late ones
-    before SYNC k, where replay feeds them to the cycle's start; the session replays bit for bit."""
+LATE = frozenset({*range(100, 104), *range(330, 333), 400})  # idle, running, running
+
+
+@pytest.fixture(scope="module")
+def scripted(tmp_path_factory: pytest.TempPathFactory):
+    """tests/frame_pin.py's scripted session (virtual buses, in this process) whose nodes answer
+    the LATE cycles after the daemon's collection: the daemon's own log (run-<bus>.blf), a
+    separate recorder's (tap-<bus>.blf) and the daemon's --stats-json document."""
     import sys
 
     sys.path.insert(0, str(Path(__file__).parent))
     import frame_pin
+
+    tmp = tmp_path_factory.mktemp("scripted")
+    cfg = frame_pin._config(ROOT, "fd", tmp / "run.blf")
+    stats: dict = {}
+    frame_pin.run(ROOT, "fd", cfg=cfg, late=LATE, tap=tmp / "tap.blf", stats=stats)
+    return cfg, tmp, stats, frame_pin.CYCLES
+
+
+def test_late_answers_are_logged_before_the_sync_of_the_cycle_that_took_them_in(scripted) -> None:
+    """The daemon takes in late answers right after it sent SYNC k (start_cycle), then cycle k's
+    feedback (collect): in wire order both come after SYNC k, and replay could not tell them
+    apart (CI: mismatches in the cycles after a late frame). Its own log shows the late ones
+    before SYNC k, where replay feeds them to the cycle's start; the session replays bit for bit."""
     from exo_rt.loop.replay import replay
 
-    late = frozenset({*range(100, 104), *range(330, 333), 400})  # idle, running, running
-    log = tmp_path / "run.blf"
-    cfg = frame_pin._config(ROOT, "fd", log)
-    frame_pin.run(ROOT, "fd", cfg=cfg, late=late)
-    cycles = load_cycles({"left": tmp_path / "run-left.blf", "right": tmp_path / "run-right.blf"},
+    cfg, tmp, _, n_cycles = scripted
+    cycles = load_cycles({"left": tmp / "run-left.blf", "right": tmp / "run-right.blf"},
                          cfg.bus.sync.message, tx_ids=daemon_tx_ids(cfg.bus))
     fb = {r["id"] for r in cfg.bus.protections(0) if r["name"].startswith("DriveFb_")}
     for k in range(50, 500):
         early = [m.arbitration_id for cf in cycles[k].values() for m in cf.early]
         rx = [m.arbitration_id for cf in cycles[k].values() for m in cf.rx]
-        if k - 1 in late:  # cycle k - 1's answers, read at k's start
+        if k - 1 in LATE:  # cycle k - 1's answers, read at k's start
             assert fb <= set(early), k
         else:
             assert not (fb & set(early)), k
         # positive control: a late cycle's own feedback is not read in it
-        assert (fb & set(rx)) == (set() if k in late else fb), k
-    res = replay(cfg, [log])
-    assert res.cycles == frame_pin.CYCLES
+        assert (fb & set(rx)) == (set() if k in LATE else fb), k
+    res = replay(cfg, [tmp / "run.blf"])
+    assert res.cycles == n_cycles
+    assert res.mismatch_cycles == 0, [str(m) for m in res.mismatches[:3]]
+
+
+def test_a_taps_log_is_placed_exactly_by_the_daemons_read_counts(scripted) -> None:
+    """A separate recorder shows the frames in bus order; the daemon's read counts (its
+    --stats-json bus.reads) say which cycle's start (late) or collect read each. Placed by them,
+    the tap's frames are exactly where the daemon's own log has them, late answers included,
+    and the tap replays bit for bit. The estimate from the recorder's stamps alone does not
+    place them so (this session runs far faster than real time: its stamps say nothing)."""
+    from exo_rt.loop.replay import regroup_as_read, replay, split_as_read
+
+    cfg, tmp_path, stats, n_cycles = scripted
+    reads = stats["bus"]["reads"]
+    assert len(reads["cycles"]) == n_cycles and [p["bus"] for p in reads["ports"]] == ["left", "right"]
+    assert sum(c[0][0] + c[1][0] for c in reads["counts"]) > 0  # late answers were read
+    sync, tx = cfg.bus.sync.message, daemon_tx_ids(cfg.bus)
+    per_bus = {b: tmp_path / f"{{}}-{b}.blf" for b in ("left", "right")}
+
+    def load(stem: str) -> dict:
+        return load_cycles({b: Path(str(p).format(stem)) for b, p in per_bus.items()}, sync, tx_ids=tx)
+
+    def shape(cycles: dict) -> dict:
+        return {k: {b: ([(m.arbitration_id, bytes(m.data)) for m in cf.early],
+                        [(m.arbitration_id, bytes(m.data)) for m in cf.rx]) for b, cf in per.items()}
+                for k, per in cycles.items()}
+
+    from exo_rt.loop.daemon import build_robot
+    from exo_rt.loop.hardware import CanHardware
+    from exo_rt.loop.replay import offline_config
+
+    hw = CanHardware(offline_config(cfg, "ids"), build_robot(cfg))
+    hw.open()
+    try:
+        accepted = hw.accepted_ids()
+    finally:
+        hw.close()
+    truth = shape(load("run"))
+    placed = load("tap")
+    assert split_as_read(placed, reads, accepted, tx)
+    assert shape(placed) == truth
+    estimated = load("tap")
+    regroup_as_read(estimated, hw.per_cycle_ids(), 1e-3, 0.6e-3)
+    assert shape(estimated) != truth  # positive control
+    res = replay(cfg, [tmp_path / "tap-left.blf", tmp_path / "tap-right.blf"], reads=reads)
+    assert res.split_by_reads and res.cycles == n_cycles
     assert res.mismatch_cycles == 0, [str(m) for m in res.mismatches[:3]]

@@ -120,7 +120,10 @@ def _summary(rep: dict[str, Any]) -> str:
     rp = rep.get("replay")
     if rp:
         lines.append(f"  replay of the CAN log: {rp['cycles']} cycles, {rp['frames']} frames compared, "
-                     f"{rp['mismatches']} differ ({rp['regrouped_frames']} frames regrouped as read, "
+                     f"{rp['mismatches']} differ ("
+                     + ("frames placed by the daemon's read counts, " if rp.get("split_by_daemon_reads")
+                        else f"{rp['regrouped_frames']} frames regrouped as read, ")
+                     + 
                      f"{rp['seconds']} s)")
     lines.append(f"  faults: {rep['faults'] or 'none'}")
     for e in rep.get("failures", []) + rep.get("report_errors", []):

@@ -294,18 +294,20 @@ def measured_loads(logs: dict[str, Path], fd: bool, bitrate: int, data_bitrate: 
     return out
 
 
-def replay_logs(daemon_cfg: Path, logs: dict[str, Path]) -> dict[str, Any]:
+def replay_logs(daemon_cfg: Path, logs: dict[str, Path], stats: dict[str, Any] | None = None) -> dict[str, Any]:
     """The bench's own CAN logs (the tap's) through the daemon's code offline (exo_rt.loop.replay):
-    every frame the daemon sent, recomputed from the frames it read, compared byte for byte."""
+    every frame the daemon sent, recomputed from the frames it read, compared byte for byte; the
+    daemon's read counts (its stats' ``bus.reads``) say which cycle read each of the tap's frames."""
     import time
 
     from exo_rt.loop.config import load_config
     from exo_rt.loop.replay import replay
 
     t0 = time.perf_counter()
-    res = replay(load_config(daemon_cfg), [logs[b] for b in sorted(logs)], max_report=5)
+    reads = ((stats or {}).get("bus") or {}).get("reads")
+    res = replay(load_config(daemon_cfg), [logs[b] for b in sorted(logs)], max_report=5, reads=reads)
     return {"cycles": res.cycles, "frames": res.frames_compared, "mismatches": res.frames_mismatched,
-            "regrouped_frames": res.regrouped,
+            "regrouped_frames": res.regrouped, "split_by_daemon_reads": res.split_by_reads,
             "mismatch_cycles": res.mismatch_cycles, "first_mismatches": [str(m) for m in res.mismatches],
             "seconds": round(time.perf_counter() - t0, 1)}
 
@@ -365,7 +367,7 @@ def build(rec: Any, opts: Any, *, offline: bool = True, figures: bool = True) ->
         bus["daemon_missing_per_slot_since_alive"] = (stats.get("bus") or {}).get(
             "missing_per_slot_since_alive")
         bus["daemon_late_frames"] = (stats.get("bus") or {}).get("late_frames")
-    replayed = _guard(errors, "replay", replay_logs, rec.configs.daemon, logs) if logs else None
+    replayed = _guard(errors, "replay", replay_logs, rec.configs.daemon, logs, stats) if logs else None
     if figures and rec.mcap is not None and rec.mcap.is_file():
         from exo_rt.telemetry.plot import plot_recording
         _guard(errors, "figures", plot_recording, rec.mcap, out / "figures")

@@ -313,6 +313,15 @@ class CanHardware:
 
         sync = desc.sync
         self._sync = frames(sync) if sync is not None else []
+        # what the loop read, per executed cycle and port (``read_record``): the port's count of
+        # frames read since open before the cycle's start, before its collect, after it. Exact
+        # replay of a recording made outside the daemon (exo_rt.loop.replay), which cannot tell
+        # from bus order alone which cycle read a frame. A ring of ``stats_window`` cycles.
+        cap = max(1, int(self.cfg.loop.stats_window))
+        self.read_cycle = np.full(cap, -1, dtype=np.int64)
+        self.read_pos = np.zeros((cap, len(self.ports), 3), dtype=np.int64)
+        self._n_read = [0] * len(self.ports)
+        self._first_read: list[tuple[int, bytes] | None] = [None] * len(self.ports)
         self._sync_sent = [False] * len(self._sync)
         # per port its recorder, if the run records (start_cycle logs SYNC after the late frames)
         self._recs = [p.recorder for p in self.ports] if any(p.recorder for p in self.ports) else []
@@ -395,14 +404,24 @@ class CanHardware:
                 p.recorder = r
         self.n_reads += 1
         self.health.e2e_errors.fill(0)  # this cycle's count starts with the late frames
+        i = (self.n_reads - 1) % len(self.read_cycle)
+        self.read_cycle[i] = k
+        row = self.read_pos[i]
+        nr = self._n_read
         n = 0
-        for pi, p in enumerate(self.ports):
+        for pi, p in enumerate(ports):
+            row[pi, 0] = c = nr[pi]
             while True:
                 msg = p.recv(0.0)
                 if msg is None:
                     break
+                if c == 0 and self._first_read[pi] is None:
+                    self._first_read[pi] = (msg.arbitration_id, bytes(msg.data))
+                c += 1
                 if self._on_frame(msg, k - 1, pi, late=True) >= 0:
                     n += 1
+            nr[pi] = c
+            row[pi, 1] = c
         self.late_frames += n
         if recs:
             self._sync_recorded()
@@ -425,12 +444,16 @@ class CanHardware:
         need = self.n_expected
         ports = self.ports
         np_ = len(ports)
+        nr = self._n_read
         while True:
             for pi, p in enumerate(ports):
                 while True:
                     msg = p.recv(0.0)
                     if msg is None:
                         break
+                    if nr[pi] == 0 and self._first_read[pi] is None:
+                        self._first_read[pi] = (msg.arbitration_id, bytes(msg.data))
+                    nr[pi] += 1
                     got += self._on_frame(msg, k, pi) > 0
             if got >= need:
                 break
@@ -443,10 +466,16 @@ class CanHardware:
             elif np_ == 1:
                 msg = ports[0].recv(left * 1e-9)
                 if msg is not None:
+                    if nr[0] == 0 and self._first_read[0] is None:
+                        self._first_read[0] = (msg.arbitration_id, bytes(msg.data))
+                    nr[0] += 1
                     got += self._on_frame(msg, k, 0) > 0
             else:
                 time.sleep(min(left * 1e-9, 100e-6))
         ms.complete = got >= need
+        row = self.read_pos[(self.n_reads - 1) % len(self.read_cycle)]
+        for pi in range(np_):
+            row[pi, 2] = nr[pi]
         self.frames_hist[min(got, len(self.frames_hist) - 1)] += 1
         if not ms.complete:
             self.slot_missing += self._seen != k
@@ -460,6 +489,29 @@ class CanHardware:
         if self._msg_last.size:
             np.subtract(self.n_reads, self._msg_last, out=h.unprotected_age)
         return ms
+
+    def read_record(self) -> dict[str, Any]:
+        """What the loop read (off the loop; ``--stats-json`` ``reads``): per port its name, the
+        first frame it read (id, data hex: where the count starts in a recording of that bus),
+        whether its receive filter held back frames the daemon has no use for, and per executed
+        cycle (oldest first, the last ``stats_window``) the cycle number and per port how many
+        frames its start took in (late) and its collect; ``start``: per port the frames read
+        before the oldest of those cycles (exo_rt.loop.replay)."""
+        n = min(self.n_reads, len(self.read_cycle))
+        idx = np.arange(self.n_reads - n, self.n_reads, dtype=np.int64) % len(self.read_cycle)
+        pos = self.read_pos[idx]
+        return {
+            "ports": [{"bus": p.config.name, "filtered": bool(f),
+                       "first": None if fr is None else [fr[0], fr[1].hex()]}
+                      for p, f, fr in zip(self.ports, self.filtered, self._first_read)],
+            "start": pos[0, :, 0].tolist() if n else [0] * len(self.ports),
+            "cycles": self.read_cycle[idx].tolist(),
+            "counts": np.stack([pos[:, :, 1] - pos[:, :, 0], pos[:, :, 2] - pos[:, :, 1]], axis=2).tolist(),
+        }
+
+    def accepted_ids(self) -> frozenset[int]:
+        """The ids this hardware reads (its receive filter's)."""
+        return frozenset(self._rx)
 
     def per_cycle_ids(self) -> frozenset[int]:
         """The frames expected every cycle: when all have come, ``collect`` stops reading (a
@@ -591,6 +643,7 @@ class CanHardware:
                 self.slot_names, (self.slot_missing - self.slot_missing_at_alive).tolist())),
             "late_per_slot": dict(zip(self.slot_names, self.slot_late.tolist())),
             "kernel_filter": self.filtered,
+            "reads": self.read_record(),
             "rx_accounting": {"recv_failed": {p.config.name: p.stats.recv_failed for p in self.ports},
                               "e2e_nodes": {str(n): vars(c) for n, c in self.checker.counters.items()}},
             "ports": {p.config.name: {"sent": p.stats.sent, "received": p.stats.received,

@@ -93,6 +93,7 @@ class ReplayResult:
     mismatch_cycles: int = 0
     frames_mismatched: int = 0  # every one, not only the reported
     regrouped: int = 0  # frames a separate recorder showed before the loop read them (regroup_as_read)
+    split_by_reads: bool = False  # a separate recorder's frames placed by the daemon's read counts
     shutdown_cycle: int | None = None
     transitions: list[tuple[int, str, str, str]] = field(default_factory=list)
 
@@ -255,6 +256,49 @@ def regroup_as_read(cycles: Mapping[int, dict[str, CycleFrames]], per_cycle: fro
     return moved
 
 
+def split_as_read(cycles: Mapping[int, dict[str, CycleFrames]], reads: Mapping[str, Any],
+                  accepted: frozenset[int], tx_ids: frozenset[int]) -> bool:
+    """Put every frame of a recording made outside the daemon where the loop read it, exactly:
+    by the daemon's own read counts (``CanHardware.read_record``, its ``--stats-json``
+    ``bus.reads``). Per port the frames its receive filter passes (ids in ``accepted``) arrive
+    in the order a recorder of that bus saw them (a port without a receive filter: every frame
+    but the daemon's own, ``tx_ids``); the count starts at the first frame the port read, found
+    by its id and bytes; then per executed cycle the frames its start took in (late, fed before
+    SYNC k) and those its collect took in. Frames of no recorded cycle are dropped. False
+    (nothing changed) if the counts do not fit the recording: the first frame not in it, fewer
+    frames than the daemon read (a recorder that lost frames)."""
+    ports = reads.get("ports") or []
+    rc, counts, start = reads.get("cycles") or [], reads.get("counts") or [], reads.get("start") or []
+    if not rc or not ports or len(counts) != len(rc):
+        return False
+    plans: list[tuple[str, list[can.Message], int]] = []
+    for pi, port in enumerate(ports):
+        bus, first = port.get("bus"), port.get("first")
+        if first is None:
+            return False
+        filtered = bool(port.get("filtered"))
+        stream = [m for per in cycles.values() if bus in per for m in (*per[bus].early, *per[bus].rx)
+                  if not m.is_error_frame and ((m.arbitration_id in accepted) if filtered
+                                               else (m.arbitration_id not in tx_ids))]
+        fid, data = int(first[0]), str(first[1])
+        i0 = next((i for i, m in enumerate(stream) if m.arbitration_id == fid and bytes(m.data).hex() == data), None)
+        if i0 is None or i0 + start[pi] + sum(c[pi][0] + c[pi][1] for c in counts) > len(stream):
+            return False
+        plans.append((bus, stream, i0 + start[pi]))
+    for pi, (bus, stream, pos) in enumerate(plans):
+        for per in cycles.values():
+            if bus in per:
+                per[bus].early, per[bus].rx = [], []
+        for k, c in zip(rc, counts):
+            n_late, n_collect = c[pi]
+            cf = cycles.get(k, {}).get(bus)
+            if cf is not None:
+                cf.early = stream[pos:pos + n_late]
+                cf.rx = stream[pos + n_late:pos + n_late + n_collect]
+            pos += n_late + n_collect
+    return True
+
+
 # ---- running the daemon offline ---------------------------------------------------------------
 
 def offline_config(cfg: DaemonConfig, tag: str) -> DaemonConfig:
@@ -355,8 +399,12 @@ class _ReplayHardware:
         return self.hw.collect(k, time.monotonic_ns())  # everything is queued already: no waiting
 
 
-def replay(cfg: DaemonConfig, logs: Sequence[Path], max_report: int = 100) -> ReplayResult:
-    """Replay the logs through ``Daemon.step`` built from ``cfg``; see the module docstring."""
+def replay(cfg: DaemonConfig, logs: Sequence[Path], max_report: int = 100,
+           reads: Mapping[str, Any] | None = None) -> ReplayResult:
+    """Replay the logs through ``Daemon.step`` built from ``cfg``; see the module docstring.
+    ``reads``: the daemon's read counts of the run (its ``--stats-json`` ``bus.reads``), which
+    place a separate recorder's frames exactly (``split_as_read``); without them, or if they do
+    not fit, ``regroup_as_read`` estimates it from the recorder's stamps."""
     from exo_rt.loop.daemon import STOP_DISABLED_CYCLES, Daemon
     from exo_rt.loop.hardware import CanHardware
     from exo_rt.loop.lifecycle import Fault, State
@@ -392,8 +440,11 @@ def replay(cfg: DaemonConfig, logs: Sequence[Path], max_report: int = 100) -> Re
     daemon.open()
     tx_ids = daemon_tx_ids(offline.bus)
     if not any(recorded_by_daemon(p, tx_ids) for p in files.values()):
-        result.regrouped = regroup_as_read(cycles, can_hw.per_cycle_ids(), 1.0 / cfg.loop.rate_hz,
-                                           cfg.loop.collect_fraction / cfg.loop.rate_hz)
+        if reads is not None and split_as_read(cycles, reads, can_hw.accepted_ids(), tx_ids):
+            result.split_by_reads = True
+        else:
+            result.regrouped = regroup_as_read(cycles, can_hw.per_cycle_ids(), 1.0 / cfg.loop.rate_hz,
+                                               cfg.loop.collect_fraction / cfg.loop.rate_hz)
     try:
         for k, frames in cycles.items():
             hw.frames = frames
