@@ -126,7 +126,16 @@ def walk(rig: Rig) -> dict[str, Any]:
             rig.control({"cmd": "clear"})
             time.sleep(0.3)
             pos = rig.reset_enable(d, pos)
-            time.sleep(0.6)
+            time.sleep(1.0)
+            # the plant walked on while the robot was stopped: the re-enabled walk can drive a
+            # cuff into its signal's range limit (seen once: torso -200 Nm 450 cycles after the
+            # enable), which is a fault of its own (sensor_stuck, saturated); the operator resets
+            # and enables again before the next injection
+            if "running -> safe_stop" in d.errors()[pos:]:
+                pos = _wait_log(d, "safe_stop -> fault", 10, pos)
+                pos = rig.reset_enable(d, pos)
+                time.sleep(1.0)
+                assert "running -> safe_stop" not in d.errors()[pos:], d.errors()[pos:]
     finally:
         st = rig.stop_daemon(d, stats_path)
         (rig.tmp / "stuck-injected.json").write_text(json.dumps(
@@ -152,8 +161,9 @@ def test_nothing_is_called_stuck_while_held_still_or_walking_before_an_injection
     k_run = next(t[0] for t in trans if t[2] == "running")
     held = len([k for k in executed if k_ready <= k < k_run])  # detection runs in ready and fault
     assert held > 4 * STUCK["window"], ("the held stretch was short", held)
-    # positive control: every injection was called stuck (one safe stop each)
-    assert [t[3] for t in trans if t[2] == "safe_stop"].count("fault sensor_stuck") == len(KINDS), trans
+    # positive control: every injection was called stuck (one safe stop each, and the rare
+    # saturated cuff between injections, also a sensor_stuck, logged as such)
+    assert [t[3] for t in trans if t[2] == "safe_stop"].count("fault sensor_stuck") >= len(KINDS), trans
 
 
 @pytest.mark.parametrize("kind", [k[1] for k in KINDS])

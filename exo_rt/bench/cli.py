@@ -127,7 +127,9 @@ def _summary(rep: dict[str, Any]) -> str:
                      f"lost {b.get('frames_lost')}, late feedback slots {b.get('feedback_late_slots')}, "
                      f"e2e errors {b.get('e2e_errors')}, load {b.get('load')}")
     rp = rep.get("replay")
-    if rp:
+    if rp and "unsupported" in rp:
+        lines.append(f"  replay of the CAN log: not possible: {rp['unsupported']}")
+    elif rp:
         lines.append(f"  replay of the CAN log: {rp['cycles']} cycles, {rp['frames']} frames compared, "
                      f"{rp['mismatches']} differ ("
                      + ("frames placed by the daemon's read counts, " if rp.get("split_by_daemon_reads")

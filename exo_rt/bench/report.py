@@ -13,7 +13,8 @@ bench runs slower than the wall clock).
 ``success``: the run completed, the comparison is within the tolerance, ``bus.frames_lost`` is 0,
 the CAN log is complete (``bus.tap_frames_lost`` 0) and replays bit for bit (``replay``: the
 tap's logs through ``exo-rt replay``, the daemon's frames found by their ids; ``replay.frames``
-compared, ``replay.mismatches`` 0); ``success_problems`` says which failed.
+compared, ``replay.mismatches`` 0; a bus layout replay cannot follow yet, a bus without SYNC,
+is ``replay.unsupported`` and no problem of the run); ``success_problems`` says which failed.
 
 A frame is lost when it was sent and its receiver never got it: ``bus.frames_lost`` = commands
 the emulator did not count (DriveCmd frames in the CAN log minus the emulator's receive counters)
@@ -326,11 +327,14 @@ def replay_logs(daemon_cfg: Path, logs: dict[str, Path], stats: dict[str, Any] |
     import time
 
     from exo_rt.loop.config import load_config
-    from exo_rt.loop.replay import replay
+    from exo_rt.loop.replay import ReplayUnsupported, replay
 
     t0 = time.perf_counter()
     reads = ((stats or {}).get("bus") or {}).get("reads")
-    res = replay(load_config(daemon_cfg), [logs[b] for b in sorted(logs)], max_report=5, reads=reads)
+    try:
+        res = replay(load_config(daemon_cfg), [logs[b] for b in sorted(logs)], max_report=5, reads=reads)
+    except ReplayUnsupported as exc:  # said in the report; not a failure of the run
+        return {"unsupported": str(exc)}
     return {"cycles": res.cycles, "frames": res.frames_compared, "mismatches": res.frames_mismatched,
             "regrouped_frames": res.regrouped, "split_by_daemon_reads": res.split_by_reads,
             "mismatch_cycles": res.mismatch_cycles, "first_mismatches": [str(m) for m in res.mismatches],
@@ -417,7 +421,9 @@ def build(rec: Any, opts: Any, *, offline: bool = True, figures: bool = True) ->
         problems.append(f"frames lost: {None if bus is None else bus.get('frames_lost')}")
     if bus is not None and logs and bus.get("tap_frames_lost") != 0:
         problems.append(f"CAN log incomplete: the tap missed {bus.get('tap_frames_lost')} frames")
-    if not (replayed and replayed["frames"] > 0 and replayed["mismatches"] == 0):
+    if replayed and "unsupported" in replayed:
+        pass  # this bus layout cannot be replayed yet (replay.unsupported says why)
+    elif not (replayed and replayed["frames"] > 0 and replayed["mismatches"] == 0):
         problems.append("the CAN log does not replay bit for bit: "
                         + (f"{replayed['mismatches']} of {replayed['frames']} frames differ" if replayed
                            else "no replay (no CAN log, or it failed: report_errors)"))

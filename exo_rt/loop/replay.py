@@ -48,8 +48,9 @@ from exo_rt.can.codec import Codec
 from exo_rt.can.recording import RecordingError, read_log
 from exo_rt.loop.config import DaemonConfig
 
-__all__ = ["CycleFrames", "Mismatch", "ReplayError", "ReplayResult", "daemon_tx_ids", "load_cycles",
-           "offline_config", "recorded_by_daemon", "regroup_as_read", "replay", "resolve_logs"]
+__all__ = ["CycleFrames", "Mismatch", "ReplayError", "ReplayResult", "ReplayUnsupported", "daemon_tx_ids",
+           "load_cycles", "offline_config", "recorded_by_daemon", "regroup_as_read", "replay", "resolve_logs",
+           "split_as_read"]
 
 log = logging.getLogger("exo_rt.replay")
 SYNC_MESSAGE = "SYNC"
@@ -57,6 +58,10 @@ SYNC_MESSAGE = "SYNC"
 
 class ReplayError(ValueError):
     """A log that cannot be replayed (missing file, no SYNC, buses that do not match the config)."""
+
+
+class ReplayUnsupported(ReplayError):
+    """The recording is of a bus layout replay cannot follow yet (a bus without SYNC)."""
 
 
 @dataclass
@@ -179,12 +184,18 @@ def _sync_cycles(frames: Iterator[can.Message], sync_id: int, sync_codec: Codec,
 
 
 def load_cycles(files: Mapping[str, Path], sync_message: Any, cycle_signal: str = "Cycle",
-                tx_ids: frozenset[int] | None = None) -> dict[int, dict[str, CycleFrames]]:
+                tx_ids: frozenset[int] | None = None, sync_buses: Sequence[str] | None = None
+                ) -> dict[int, dict[str, CycleFrames]]:
     """cycle -> bus -> frames, for every cycle some bus has a SYNC for; the daemon's frames are
-    those with ``tx_ids`` (default: SYNC alone, which only suits a log of SYNCs)."""
+    those with ``tx_ids`` (default: SYNC alone, which only suits a log of SYNCs). ``sync_buses``:
+    the buses that carry SYNC (default: all); a log of another bus is ``ReplayUnsupported``."""
     tx_ids = frozenset({sync_message.frame_id}) if tx_ids is None else tx_ids | {sync_message.frame_id}
     sync_codec = Codec(sync_message)
     out: dict[int, dict[str, CycleFrames]] = {}
+    without = [b for b in files if sync_buses is not None and b not in sync_buses]
+    if without:
+        raise ReplayUnsupported(f"bus(es) {without} carry no SYNC (the bus description sends it on "
+                                f"{list(sync_buses or ())}): replay tells cycles by the SYNC on every bus")
     for bus, path in files.items():
         n = 0
         try:
@@ -277,12 +288,31 @@ def split_as_read(cycles: Mapping[int, dict[str, CycleFrames]], reads: Mapping[s
         if first is None:
             return False
         filtered = bool(port.get("filtered"))
-        stream = [m for per in cycles.values() if bus in per for m in (*per[bus].early, *per[bus].rx)
-                  if not m.is_error_frame and ((m.arbitration_id in accepted) if filtered
-                                               else (m.arbitration_id not in tx_ids))]
+        def takes(m: can.Message) -> bool:
+            return not m.is_error_frame and ((m.arbitration_id in accepted) if filtered
+                                             else (m.arbitration_id not in tx_ids))
+
+        stream: list[can.Message] = []
+        at_sync = None  # where the first counted cycle's SYNC falls in the stream
+        for k, per in cycles.items():
+            if bus in per:
+                stream.extend(m for m in per[bus].early if takes(m))
+                if at_sync is None and k >= rc[0]:
+                    at_sync = len(stream)
+                stream.extend(m for m in per[bus].rx if takes(m))
+        if at_sync is None:
+            return False
+        # The first frame the port read starts the count. A held plant repeats its frames (same
+        # values, the E2E counter wrapping), so it is taken where the counts put it: the first
+        # counted cycle's start read its late frames right after sending SYNC, which the recorder
+        # shows after (nearly) all of them.
         fid, data = int(first[0]), str(first[1])
-        i0 = next((i for i, m in enumerate(stream) if m.arbitration_id == fid and bytes(m.data).hex() == data), None)
-        if i0 is None or i0 + start[pi] + sum(c[pi][0] + c[pi][1] for c in counts) > len(stream):
+        target = at_sync - counts[0][pi][0] - start[pi]
+        found = [i for i, m in enumerate(stream) if m.arbitration_id == fid and bytes(m.data).hex() == data]
+        if not found:
+            return False
+        i0 = min(found, key=lambda i: abs(i - target))
+        if i0 + start[pi] + sum(c[pi][0] + c[pi][1] for c in counts) > len(stream):
             return False
         plans.append((bus, stream, i0 + start[pi]))
     for pi, (bus, stream, pos) in enumerate(plans):
@@ -418,7 +448,9 @@ def replay(cfg: DaemonConfig, logs: Sequence[Path], max_report: int = 100,
     sync = cfg.bus.sync
     if sync is None:
         raise ReplayError(f"config {cfg.path}: the bus description has no sync frame to tell cycles by")
-    cycles = load_cycles(files, sync.message, sync.signal or "Cycle", daemon_tx_ids(offline.bus))
+    sync_bus = cfg.bus.smap.bus_of(sync)
+    sync_buses = [e.bus.name for e in cfg.buses if sync_bus is None or e.dbc_bus in (None, sync_bus)]
+    cycles = load_cycles(files, sync.message, sync.signal or "Cycle", daemon_tx_ids(offline.bus), sync_buses)
     if not cycles:
         raise ReplayError(f"{[str(p) for p in files.values()]}: no cycles")
     cmd = _Cmd(cfg.bus)
