@@ -48,8 +48,9 @@ from exo_rt.can.codec import Codec
 from exo_rt.can.recording import RecordingError, read_log
 from exo_rt.loop.config import DaemonConfig
 
-__all__ = ["CycleFrames", "Mismatch", "ReplayError", "ReplayResult", "daemon_tx_ids", "load_cycles",
-           "offline_config", "recorded_by_daemon", "regroup_as_read", "replay", "resolve_logs"]
+__all__ = ["CycleFrames", "Mismatch", "ReplayError", "ReplayResult", "ReplayUnsupported", "daemon_tx_ids",
+           "load_cycles", "offline_config", "recorded_by_daemon", "regroup_as_read", "replay", "resolve_logs",
+           "split_as_read"]
 
 log = logging.getLogger("exo_rt.replay")
 SYNC_MESSAGE = "SYNC"
@@ -57,6 +58,10 @@ SYNC_MESSAGE = "SYNC"
 
 class ReplayError(ValueError):
     """A log that cannot be replayed (missing file, no SYNC, buses that do not match the config)."""
+
+
+class ReplayUnsupported(ReplayError):
+    """The recording is of a bus layout replay cannot follow yet (a bus without SYNC)."""
 
 
 @dataclass
@@ -93,6 +98,7 @@ class ReplayResult:
     mismatch_cycles: int = 0
     frames_mismatched: int = 0  # every one, not only the reported
     regrouped: int = 0  # frames a separate recorder showed before the loop read them (regroup_as_read)
+    split_by_reads: bool = False  # a separate recorder's frames placed by the daemon's read counts
     shutdown_cycle: int | None = None
     transitions: list[tuple[int, str, str, str]] = field(default_factory=list)
 
@@ -178,12 +184,18 @@ def _sync_cycles(frames: Iterator[can.Message], sync_id: int, sync_codec: Codec,
 
 
 def load_cycles(files: Mapping[str, Path], sync_message: Any, cycle_signal: str = "Cycle",
-                tx_ids: frozenset[int] | None = None) -> dict[int, dict[str, CycleFrames]]:
+                tx_ids: frozenset[int] | None = None, sync_buses: Sequence[str] | None = None
+                ) -> dict[int, dict[str, CycleFrames]]:
     """cycle -> bus -> frames, for every cycle some bus has a SYNC for; the daemon's frames are
-    those with ``tx_ids`` (default: SYNC alone, which only suits a log of SYNCs)."""
+    those with ``tx_ids`` (default: SYNC alone, which only suits a log of SYNCs). ``sync_buses``:
+    the buses that carry SYNC (default: all); a log of another bus is ``ReplayUnsupported``."""
     tx_ids = frozenset({sync_message.frame_id}) if tx_ids is None else tx_ids | {sync_message.frame_id}
     sync_codec = Codec(sync_message)
     out: dict[int, dict[str, CycleFrames]] = {}
+    without = [b for b in files if sync_buses is not None and b not in sync_buses]
+    if without:
+        raise ReplayUnsupported(f"bus(es) {without} carry no SYNC (the bus description sends it on "
+                                f"{list(sync_buses or ())}): replay tells cycles by the SYNC on every bus")
     for bus, path in files.items():
         n = 0
         try:
@@ -253,6 +265,68 @@ def regroup_as_read(cycles: Mapping[int, dict[str, CycleFrames]], per_cycle: fro
                 nxt[b].early[:0] = late
             moved += len(late)
     return moved
+
+
+def split_as_read(cycles: Mapping[int, dict[str, CycleFrames]], reads: Mapping[str, Any],
+                  accepted: frozenset[int], tx_ids: frozenset[int]) -> bool:
+    """Put every frame of a recording made outside the daemon where the loop read it, exactly:
+    by the daemon's own read counts (``CanHardware.read_record``, its ``--stats-json``
+    ``bus.reads``). Per port the frames its receive filter passes (ids in ``accepted``) arrive
+    in the order a recorder of that bus saw them (a port without a receive filter: every frame
+    but the daemon's own, ``tx_ids``); the count starts at the first frame the port read, found
+    by its id and bytes; then per executed cycle the frames its start took in (late, fed before
+    SYNC k) and those its collect took in. Frames of no recorded cycle are dropped. False
+    (nothing changed) if the counts do not fit the recording: the first frame not in it, fewer
+    frames than the daemon read (a recorder that lost frames)."""
+    ports = reads.get("ports") or []
+    rc, counts, start = reads.get("cycles") or [], reads.get("counts") or [], reads.get("start") or []
+    if not rc or not ports or len(counts) != len(rc):
+        return False
+    plans: list[tuple[str, list[can.Message], int]] = []
+    for pi, port in enumerate(ports):
+        bus, first = port.get("bus"), port.get("first")
+        if first is None:
+            return False
+        filtered = bool(port.get("filtered"))
+        def takes(m: can.Message) -> bool:
+            return not m.is_error_frame and ((m.arbitration_id in accepted) if filtered
+                                             else (m.arbitration_id not in tx_ids))
+
+        stream: list[can.Message] = []
+        at_sync = None  # where the first counted cycle's SYNC falls in the stream
+        for k, per in cycles.items():
+            if bus in per:
+                stream.extend(m for m in per[bus].early if takes(m))
+                if at_sync is None and k >= rc[0]:
+                    at_sync = len(stream)
+                stream.extend(m for m in per[bus].rx if takes(m))
+        if at_sync is None:
+            return False
+        # The first frame the port read starts the count. A held plant repeats its frames (same
+        # values, the E2E counter wrapping), so it is taken where the counts put it: the first
+        # counted cycle's start read its late frames right after sending SYNC, which the recorder
+        # shows after (nearly) all of them.
+        fid, data = int(first[0]), str(first[1])
+        target = at_sync - counts[0][pi][0] - start[pi]
+        found = [i for i, m in enumerate(stream) if m.arbitration_id == fid and bytes(m.data).hex() == data]
+        if not found:
+            return False
+        i0 = min(found, key=lambda i: abs(i - target))
+        if i0 + start[pi] + sum(c[pi][0] + c[pi][1] for c in counts) > len(stream):
+            return False
+        plans.append((bus, stream, i0 + start[pi]))
+    for pi, (bus, stream, pos) in enumerate(plans):
+        for per in cycles.values():
+            if bus in per:
+                per[bus].early, per[bus].rx = [], []
+        for k, c in zip(rc, counts):
+            n_late, n_collect = c[pi]
+            cf = cycles.get(k, {}).get(bus)
+            if cf is not None:
+                cf.early = stream[pos:pos + n_late]
+                cf.rx = stream[pos + n_late:pos + n_late + n_collect]
+            pos += n_late + n_collect
+    return True
 
 
 # ---- running the daemon offline ---------------------------------------------------------------
@@ -355,8 +429,12 @@ class _ReplayHardware:
         return self.hw.collect(k, time.monotonic_ns())  # everything is queued already: no waiting
 
 
-def replay(cfg: DaemonConfig, logs: Sequence[Path], max_report: int = 100) -> ReplayResult:
-    """Replay the logs through ``Daemon.step`` built from ``cfg``; see the module docstring."""
+def replay(cfg: DaemonConfig, logs: Sequence[Path], max_report: int = 100,
+           reads: Mapping[str, Any] | None = None) -> ReplayResult:
+    """Replay the logs through ``Daemon.step`` built from ``cfg``; see the module docstring.
+    ``reads``: the daemon's read counts of the run (its ``--stats-json`` ``bus.reads``), which
+    place a separate recorder's frames exactly (``split_as_read``); without them, or if they do
+    not fit, ``regroup_as_read`` estimates it from the recorder's stamps."""
     from exo_rt.loop.daemon import STOP_DISABLED_CYCLES, Daemon
     from exo_rt.loop.hardware import CanHardware
     from exo_rt.loop.lifecycle import Fault, State
@@ -370,7 +448,9 @@ def replay(cfg: DaemonConfig, logs: Sequence[Path], max_report: int = 100) -> Re
     sync = cfg.bus.sync
     if sync is None:
         raise ReplayError(f"config {cfg.path}: the bus description has no sync frame to tell cycles by")
-    cycles = load_cycles(files, sync.message, sync.signal or "Cycle", daemon_tx_ids(offline.bus))
+    sync_bus = cfg.bus.smap.bus_of(sync)
+    sync_buses = [e.bus.name for e in cfg.buses if sync_bus is None or e.dbc_bus in (None, sync_bus)]
+    cycles = load_cycles(files, sync.message, sync.signal or "Cycle", daemon_tx_ids(offline.bus), sync_buses)
     if not cycles:
         raise ReplayError(f"{[str(p) for p in files.values()]}: no cycles")
     cmd = _Cmd(cfg.bus)
@@ -392,8 +472,11 @@ def replay(cfg: DaemonConfig, logs: Sequence[Path], max_report: int = 100) -> Re
     daemon.open()
     tx_ids = daemon_tx_ids(offline.bus)
     if not any(recorded_by_daemon(p, tx_ids) for p in files.values()):
-        result.regrouped = regroup_as_read(cycles, can_hw.per_cycle_ids(), 1.0 / cfg.loop.rate_hz,
-                                           cfg.loop.collect_fraction / cfg.loop.rate_hz)
+        if reads is not None and split_as_read(cycles, reads, can_hw.accepted_ids(), tx_ids):
+            result.split_by_reads = True
+        else:
+            result.regrouped = regroup_as_read(cycles, can_hw.per_cycle_ids(), 1.0 / cfg.loop.rate_hz,
+                                               cfg.loop.collect_fraction / cfg.loop.rate_hz)
     try:
         for k, frames in cycles.items():
             hw.frames = frames
