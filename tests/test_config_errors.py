@@ -109,20 +109,42 @@ while True:
     time.sleep(0.005)
 """
 
-# Each config in its own interpreter, as the service manager would start it; two at a time (the
-# import cost dominates). A config that is (wrongly) accepted would run for ever: bounded, reported.
+# Each config in its own process running `exo-rt run`'s entry point (exo_rt.cli.main), forked from
+# one interpreter that has imported what `run` imports: a fresh interpreter per config cost ~1-3 s
+# of imports each, 29 times. A config that is (wrongly) accepted would run for ever: bounded,
+# killed, reported as RAN.
 RUNNER = """
-import json, subprocess, sys
-from concurrent.futures import ThreadPoolExecutor
+import json, os, select, signal, sys, time
+import exo_rt.cli, exo_rt.loop.cli_run, exo_rt.loop.daemon, exo_rt.can.bus  # what `run` imports
 def run(c):
-    try:
-        r = subprocess.run([sys.executable, "-m", "exo_rt.cli", "run", "--config", c],
-                           capture_output=True, text=True, timeout=300)
-        return {"config": c, "code": r.returncode, "stderr": r.stderr[-2000:]}
-    except subprocess.TimeoutExpired:
-        return {"config": c, "code": "RAN", "stderr": ""}
-with ThreadPoolExecutor(2) as pool:
-    print(json.dumps(list(pool.map(run, sys.argv[1:]))), flush=True)
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:
+        os.close(r)
+        os.dup2(w, 2)
+        try:
+            code = exo_rt.cli.main(["run", "--config", c])
+        except SystemExit as e:
+            code = e.code if isinstance(e.code, int) else 1
+        except BaseException:
+            import traceback; traceback.print_exc(); code = 1
+        sys.stderr.flush()
+        os._exit(code)
+    os.close(w)
+    err, deadline = b"", time.monotonic() + 120
+    while time.monotonic() < deadline:
+        if select.select([r], [], [], 0.5)[0]:
+            chunk = os.read(r, 65536)
+            if not chunk:
+                break
+            err += chunk
+    else:
+        os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+        return {"config": c, "code": "RAN", "stderr": err.decode()[-2000:]}
+    _, status = os.waitpid(pid, 0)
+    return {"config": c, "code": os.waitstatus_to_exitcode(status), "stderr": err.decode()[-2000:]}
+print(json.dumps([run(c) for c in sys.argv[1:]]), flush=True)
 """
 SYNC_ID = 0x001  # the daemon's SYNC, sent every cycle from the first (exo7_fd.dbc)
 
@@ -147,7 +169,7 @@ def _good_run(netns_session, cfg: Path, rx_file: Path) -> tuple[float, float, li
 
 
 @pytest.mark.netns
-@pytest.mark.timeout(900)  # 31 interpreters: ~1 s of CPU each, many more on a loaded machine
+@pytest.mark.timeout(600)
 def test_bad_configs_send_nothing(tmp_path: Path, netns_session) -> None:
     """Every malformed config through `exo-rt run`: exit 2, the error names the file and the key,
     and an independent listener on both buses receives no frame while they run; the same listener
