@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import functools
+from pathlib import Path
+import re
 import shutil
 from typing import Iterator
 
@@ -20,3 +23,24 @@ def netns_session() -> Iterator[NetnsSession]:
         yield session
     finally:
         session.close()
+
+
+# With pytest-xdist (`scripts/run-tests` uses `-n 2 --dist loadgroup`), every test that starts
+# processes, real-time loops, Ray, Zenoh or timed threads runs in one group, i.e. one after the
+# other on one worker: two SCHED_FIFO benches at once would share the 2 cores and miss their
+# deadlines. In-process computations run beside them on the other worker, a module at a time (its
+# module-scoped fixtures, often simulations, are then computed once).
+_PROCESS_WORDS = re.compile(
+    r"subprocess|spawn|netns|Popen|multiprocessing|import ray|ray\.|zenoh|sched_|SCHED|CycleClock|"
+    r"time\.sleep|threading|ProcessPool|another process")
+
+
+@functools.lru_cache(maxsize=None)
+def _starts_processes(path: str) -> bool:
+    return bool(_PROCESS_WORDS.search(Path(path).read_text()))
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        group = "processes" if _starts_processes(str(item.path)) else item.path.stem
+        item.add_marker(pytest.mark.xdist_group(group))
