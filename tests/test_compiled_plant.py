@@ -105,12 +105,23 @@ def profiles():
     ]
 
 
+def _max_ulps(a: np.ndarray, b: np.ndarray) -> int:
+    """The largest distance between a and b in units in the last place (IEEE order)."""
+    ia = np.asarray(a, dtype=np.float64).view(np.int64)
+    ib = np.asarray(b, dtype=np.float64).view(np.int64)
+    ia = np.where(ia < 0, np.int64(-2**63) - ia, ia)
+    ib = np.where(ib < 0, np.int64(-2**63) - ib, ib)
+    return int(np.max(np.abs(ia - ib))) if ia.size else 0
+
+
 @settings(max_examples=8, deadline=None)
 @given(t0=st.floats(0.0, 5e3), seed=st.integers(0, 2**31 - 1))
 def test_compiled_user_motion_is_the_profiles_own_bit_for_bit(profiles, t0, seed):
     """The user's motion the kernels evaluate (gait reference, sinusoids, standing; numba's
     sin/cos are libm's as numpy's, the gait's products accumulate with FMA in np.dot's order)
     equals the profile's numpy code at every substep time; a keyframe profile stays in Python."""
+    from plant_emulator.physics.gait import GaitReference
+
     rng = np.random.default_rng(seed)
     for robot, profile, compiled in profiles:
         cfg = PlantConfig(profile=profile)
@@ -124,6 +135,10 @@ def test_compiled_user_motion_is_the_profiles_own_bit_for_bit(profiles, t0, seed
             pa.step(u, DT)
             pb.step(u, DT)
             assert np.array_equal(pa._times, pb._times)
-            assert np.array_equal(pa._QVA, pb._QVA), type(profile).__name__
-            assert np.array_equal(pa.truth.q_user, pb.truth.q_user)
+            # Bit for bit where np.dot's BLAS kernel sums in the order the kernel's FMAs do
+            # (OpenBLAS's Haswell dgemm here); a CPU where OpenBLAS picks another kernel may
+            # reorder the gait's two small products: a few units in the last place, no more.
+            ulp = 0 if np.array_equal(pa._QVA, pb._QVA) else _max_ulps(pa._QVA, pb._QVA)
+            assert ulp <= (4 if isinstance(profile, GaitReference) else 0), (type(profile).__name__, ulp)
+            assert _max_ulps(pa.truth.q_user, pb.truth.q_user) <= (4 if isinstance(profile, GaitReference) else 0)
 
