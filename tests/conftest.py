@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import os
 from pathlib import Path
 import re
 import shutil
@@ -44,3 +45,14 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     for item in items:
         group = "processes" if _starts_processes(str(item.path)) else item.path.stem
         item.add_marker(pytest.mark.xdist_group(group))
+
+
+@pytest.fixture(autouse=True)
+def _in_process_tests_yield_the_cpu(request: pytest.FixtureRequest) -> Iterator[None]:
+    """Beside a process test on the other worker, an in-process test runs at nice 19, so it only
+    takes the CPU the processes leave idle (a real-time walk mostly waits); a process test at 0.
+    Only as root (lowering the nice value back needs it) and only under xdist."""
+    if "PYTEST_XDIST_WORKER" in os.environ and os.geteuid() == 0:
+        nice = 0 if _starts_processes(str(request.node.path)) else 19
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
+    yield
