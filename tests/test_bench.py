@@ -95,6 +95,27 @@ def test_derived_configs_keep_every_shipped_setting(tmp_path: Path, mode: str) -
     assert res.returncode == 0, res.stderr
 
 
+def test_a_rate_below_the_shipped_one_derives_the_bus_description(tmp_path: Path) -> None:
+    """--rate-hz 250: the per-period messages (SYNC, commands, feedback) get a 4 ms cycle in a
+    derived signal map that both the daemon and the emulator read; slower messages keep theirs;
+    `exo-rt check` accepts the daemon's config (its SYNC cycle matches the loop rate)."""
+    from exo_rt.bench.configs import write_run_configs
+    from exo_rt.bench.transport import netns_transport
+
+    rc = write_run_configs(tmp_path, netns_transport(), seed=0, state_hz=250, rate_hz=250.0)
+    d, p = (tomllib.loads(f.read_text()) for f in (rc.daemon, rc.plant))
+    derived = tomllib.loads((tmp_path / "bus.map.toml").read_text())
+    assert d["can"]["map"] == p["emulator"]["signal_map"] == str(tmp_path / "bus.map.toml")
+    assert d["loop"]["rate_hz"] == 250.0 and p["emulator"]["dt_ms"] == 4.0 and rc.rate_hz == 250.0
+    cycles = {name: m.get("cycle_ms") for name, m in derived["messages"].items()}
+    assert cycles["SYNC"] == 4.0 and cycles["DriveCmd_torso"] == 4.0
+    assert cycles.get("DriveDiag_torso") != 4.0  # a 10 ms message keeps its own cycle
+    res = subprocess.run([*EXO_RT, "check", "--config", str(rc.daemon)], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    same = write_run_configs(tmp_path / "same", netns_transport(), seed=0, state_hz=250, rate_hz=1000.0)
+    assert not (tmp_path / "same" / "bus.map.toml").exists() and same.rate_hz == 1000.0
+
+
 def test_vcan_detection_reads_the_links(tmp_path: Path) -> None:
     assert vcan_fd_ready(tmp_path)[1].startswith("no vcan0")
     for ch, mtu in (("vcan0", 72), ("vcan1", 16)):

@@ -123,6 +123,27 @@ def daemon_doc(base: dict[str, Any], base_dir: Path, t: Transport, can_log: Path
     return doc
 
 
+def rate_map(src: Path, base_rate_hz: float, rate_hz: float, dst: Path) -> Path:
+    """``src`` (a signal map) written to ``dst`` with its DBC paths absolute and ``cycle_ms`` of
+    every message whose cycle is the period at ``base_rate_hz`` set to the period at ``rate_hz``
+    (a message with its own slower cycle keeps it)."""
+    from exo_rt.can.dbcload import load_dbc
+
+    doc = _load(src)
+    dbc = doc.get("dbc", [])
+    files = [(src.parent / f).resolve() for f in ([dbc] if isinstance(dbc, str) else dbc)]
+    doc["dbc"] = [str(f) for f in files]
+    base_ms, ms = 1000.0 / base_rate_hz, 1000.0 / rate_hz
+    msgs = doc.setdefault("messages", {})
+    for f in files:
+        for m in load_dbc(f).messages:
+            own = msgs.get(m.name, {}).get("cycle_ms", m.cycle_time)
+            if own is not None and abs(float(own) - base_ms) < 1e-9:
+                msgs.setdefault(m.name, {})["cycle_ms"] = ms
+    dst.write_text(f"# written by exo-rt bench from {src} at {rate_hz:g} Hz\n" + tomli_w.dumps(doc))
+    return dst
+
+
 def plant_doc(base: dict[str, Any], t: Transport, seed: int, mode: str = "free",
               rate_hz: float | None = None) -> dict[str, Any]:
     doc = copy.deepcopy(base)
@@ -152,6 +173,14 @@ def write_run_configs(out: Path, t: Transport, seed: int, state_hz: int, can_log
     can_log.parent.mkdir(parents=True, exist_ok=True)
     ddoc = daemon_doc(base, daemon_base.parent, t, None, state_hz, mode, rate_hz)
     pdoc = plant_doc(_load(plant_base), t, seed, mode, rate_hz)
+    base_rate = float(base.get("loop", {}).get("rate_hz", 1000.0))
+    if rate_hz is not None and float(rate_hz) != base_rate and "map" in ddoc.get("can", {}):
+        # the bus description carries the cycle: every message sent once a control period at the
+        # shipped rate is sent once a period at the run's rate (a derived map beside the configs)
+        derived = rate_map(Path(ddoc["can"]["map"]), base_rate, float(rate_hz), out / "bus.map.toml")
+        ddoc["can"]["map"] = str(derived)
+        pdoc.setdefault("emulator", {}).pop("dbc", None)
+        pdoc["emulator"]["signal_map"] = str(derived)
     dpath, ppath = out / "daemon.toml", out / "plant.toml"
     dpath.write_text(f"# written by exo-rt bench from {daemon_base}\n" + tomli_w.dumps(ddoc))
     ppath.write_text(f"# written by exo-rt bench from {plant_base}\n" + tomli_w.dumps(pdoc))
