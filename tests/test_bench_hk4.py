@@ -102,3 +102,27 @@ def test_hk4_run_configs_carry_its_three_buses(tmp_path: Path) -> None:
         assert {b["name"]: b["fd"] for b in d["bus"]} == {b["name"]: b["fd"] for b in p["bus"]} == want
         assert len({(b["channel"], b["options"]["port"]) for b in d["bus"]}) == len(want)  # a group per bus
         assert all(b["interface"] == "exo_mcast" for b in d["bus"] + p["bus"])
+
+
+def test_check_and_busload_compute_the_hk4_daemon_config() -> None:
+    """The three buses at 1 kHz: two ODrive axes per classic 1 Mbit/s leg bus (a torque and an
+    estimate each every cycle: 4 x 135 bits = 54 %, plus the heartbeats), the sensor bus on FD."""
+    exo_rt = [sys.executable, "-m", "exo_rt.cli"]
+    res = subprocess.run([*exo_rt, "busload", "--config", "hk4-bench", "--json"], capture_output=True, text=True,
+                         timeout=60, cwd=ROOT)
+    assert res.returncode == 0, res.stderr
+    buses = {b["name"]: b for b in json.loads(res.stdout)["buses"]}
+    assert set(buses) == {"left", "right", "sensors"}
+    for leg in ("left", "right"):
+        assert buses[leg]["fd"] is False and 0.54 < buses[leg]["load"] < 0.545, buses[leg]
+        assert sorted(f["name"].split("_", 1)[1] for f in buses[leg]["frames"]) == sorted(
+            ["Set_Input_Torque", "Get_Encoder_Estimates", "Heartbeat"] * 2)
+    assert buses["sensors"]["fd"] is True and 0.1 < buses["sensors"]["load"] < buses["left"]["load"]
+    res = subprocess.run([*exo_rt, "check", "--config", "hk4-bench"], capture_output=True, text=True, timeout=60,
+                         cwd=ROOT)
+    assert res.returncode == 0, res.stderr
+    lines = res.stdout.splitlines()
+    assert "hk4-bench: ok" in lines[0] and "robot hk4" in lines[0]
+    odrive = [ln for ln in lines if "Axis" in ln]
+    assert len(odrive) == 4 * 5 and all(" none: " in ln for ln in odrive)  # 2 rx + 3 tx messages per axis
+    assert sum("crc8_counter" in ln for ln in lines) == 7  # Panel, 2 cuffs, 2 IMUs in; SYNC, CtrlState out
