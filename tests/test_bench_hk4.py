@@ -126,3 +126,50 @@ def test_check_and_busload_compute_the_hk4_daemon_config() -> None:
     odrive = [ln for ln in lines if "Axis" in ln]
     assert len(odrive) == 4 * 5 and all(" none: " in ln for ln in odrive)  # 2 rx + 3 tx messages per axis
     assert sum("crc8_counter" in ln for ln in lines) == 7  # Panel, 2 cuffs, 2 IMUs in; SYNC, CtrlState out
+
+
+def test_replay_splits_a_bus_without_sync_at_the_other_buses_sync(tmp_path: Path) -> None:
+    """hk4's leg buses carry no SYNC: a tap's log of one is split at the sensor bus's SYNC stamps;
+    the sensor bus carries no command, so its answers (after SYNC k, before the cycle's first
+    torque on a leg bus) belong to cycle k, not before SYNC k + 1."""
+    import can
+
+    from exo_rt.can.codec import Codec
+    from exo_rt.loop.config import load_config
+    from exo_rt.loop.replay import daemon_tx_ids, load_cycles, pull_back_before_commands
+
+    cfg = load_config("hk4-bench")
+    desc = cfg.bus
+    sync = desc.sync
+    tx_ids = daemon_tx_ids(desc)
+    sync_codec = Codec(sync.message)
+    est, tq = desc.raw_ref("position", "hip_l").frame_id, desc.raw_ref("command", "hip_l").frame_id
+    cuff = desc.raw_ref("cuff", "thigh_l").frame_id
+
+    def frame(fid: int, t: float, data: bytes = bytes(8), fd: bool = False) -> can.Message:
+        return can.Message(arbitration_id=fid, timestamp=t, data=data, is_extended_id=False, is_fd=fd, is_rx=True)
+
+    sensors, left = [], []
+    for k in range(10):
+        t = 100.0 + k * 1e-3
+        vals = {n: float(k) if n == sync.signal else 0.0 for n in sync_codec.names}
+        sensors.append(frame(sync.frame_id, t, sync_codec.encode(vals), fd=True))  # no E2E needed to split
+        sensors.append(frame(cuff, t + 2e-4, bytes(16), fd=True))
+        left.append(frame(est, t + 2e-4))
+        left.append(frame(tq, t + 5e-4))
+    paths = {}
+    for name, frames in (("sensors", sensors), ("left", left)):
+        paths[name] = tmp_path / f"bus-{name}.blf"
+        with can.BLFWriter(str(paths[name])) as w:
+            for m in frames:
+                w.on_message_received(m)
+    cycles = load_cycles(paths, sync.message, sync.signal, tx_ids)
+    assert list(cycles) == list(range(10))
+    for k in range(10):
+        assert [m.arbitration_id for m in cycles[k]["left"].rx] == [est], k
+        assert [m.arbitration_id for m in cycles[k]["left"].tx] == [tq], k
+    # positive control: by wire order alone the cuff answers open the next cycle
+    assert [m.arbitration_id for m in cycles[1]["sensors"].early] == [cuff]
+    assert pull_back_before_commands(cycles, sync.frame_id) == 9  # the last cycle's has no successor
+    for k in range(9):
+        assert [m.arbitration_id for m in cycles[k]["sensors"].rx] == [cuff] and not cycles[k + 1]["sensors"].early, k
