@@ -136,7 +136,7 @@ def test_replay_splits_a_bus_without_sync_at_the_other_buses_sync(tmp_path: Path
 
     from exo_rt.can.codec import Codec
     from exo_rt.loop.config import load_config
-    from exo_rt.loop.replay import daemon_tx_ids, load_cycles, pull_back_before_commands
+    from exo_rt.loop.replay import ReplayError, daemon_tx_ids, load_cycles, pull_back_before_commands
 
     cfg = load_config("hk4-bench")
     desc = cfg.bus
@@ -163,7 +163,7 @@ def test_replay_splits_a_bus_without_sync_at_the_other_buses_sync(tmp_path: Path
         with can.BLFWriter(str(paths[name])) as w:
             for m in frames:
                 w.on_message_received(m)
-    cycles = load_cycles(paths, sync.message, sync.signal, tx_ids)
+    cycles = load_cycles(paths, sync.message, sync.signal, tx_ids, sync_buses=frozenset({"sensors"}))
     assert list(cycles) == list(range(10))
     for k in range(10):
         assert [m.arbitration_id for m in cycles[k]["left"].rx] == [est], k
@@ -173,3 +173,5 @@ def test_replay_splits_a_bus_without_sync_at_the_other_buses_sync(tmp_path: Path
     assert pull_back_before_commands(cycles, sync.frame_id) == 9  # the last cycle's has no successor
     for k in range(9):
         assert [m.arbitration_id for m in cycles[k]["sensors"].rx] == [cuff] and not cycles[k + 1]["sensors"].early, k
+    with pytest.raises(ReplayError, match="bus-left.blf: no SYNC frame sent by the daemon"):
+        load_cycles(paths, sync.message, sync.signal, tx_ids)  # by default SYNC travels on every bus

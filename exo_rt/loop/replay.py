@@ -181,9 +181,12 @@ def _sync_cycles(frames: Iterator[can.Message], sync_id: int, sync_codec: Codec,
 
 
 def load_cycles(files: Mapping[str, Path], sync_message: Any, cycle_signal: str = "Cycle",
-                tx_ids: frozenset[int] | None = None) -> dict[int, dict[str, CycleFrames]]:
+                tx_ids: frozenset[int] | None = None,
+                sync_buses: frozenset[str] | None = None) -> dict[int, dict[str, CycleFrames]]:
     """cycle -> bus -> frames, for every cycle some bus has a SYNC for; the daemon's frames are
-    those with ``tx_ids`` (default: SYNC alone, which only suits a log of SYNCs)."""
+    those with ``tx_ids`` (default: SYNC alone, which only suits a log of SYNCs). ``sync_buses``:
+    the buses SYNC travels on (default: every bus); a log of one of them without SYNC is refused,
+    the others are split at their SYNC stamps."""
     tx_ids = frozenset({sync_message.frame_id}) if tx_ids is None else tx_ids | {sync_message.frame_id}
     sync_codec = Codec(sync_message)
     out: dict[int, dict[str, CycleFrames]] = {}
@@ -201,8 +204,9 @@ def load_cycles(files: Mapping[str, Path], sync_message: Any, cycle_signal: str 
             raise ReplayError(f"{path}: cannot read CAN log: {type(exc).__name__}: {exc}") from None
         if n == 0:
             syncless.append((bus, path))
-    if len(syncless) == len(files):
-        path = syncless[0][1]
+    refused = [p for b, p in syncless if sync_buses is None or b in sync_buses]
+    if refused or len(syncless) == len(files):
+        path = (refused or [p for _b, p in syncless])[0]
         raise ReplayError(f"{path}: no SYNC frame sent by the daemon (id 0x{sync_message.frame_id:x}); "
                           "is this a daemon recording?")
     if syncless:
@@ -491,7 +495,9 @@ def replay(cfg: DaemonConfig, logs: Sequence[Path], max_report: int = 100) -> Re
     sync = cfg.bus.sync
     if sync is None:
         raise ReplayError(f"config {cfg.path}: the bus description has no sync frame to tell cycles by")
-    cycles = load_cycles(files, sync.message, sync.signal or "Cycle", daemon_tx_ids(offline.bus))
+    sync_bus = cfg.bus.smap.bus_of(sync)  # None: SYNC on every bus
+    sync_buses = frozenset(e.bus.name for e in cfg.buses if sync_bus is None or e.dbc_bus in (None, sync_bus))
+    cycles = load_cycles(files, sync.message, sync.signal or "Cycle", daemon_tx_ids(offline.bus), sync_buses)
     if not cycles:
         raise ReplayError(f"{[str(p) for p in files.values()]}: no cycles")
     cmd = _Cmd(cfg.bus)
