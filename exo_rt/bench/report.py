@@ -13,9 +13,8 @@ bench runs slower than the wall clock).
 ``success``: the run completed, the comparison is within the tolerance, ``bus.frames_lost`` is 0,
 the CAN log is complete (``bus.tap_frames_lost`` 0) and replays bit for bit (``replay``: the
 tap's logs through ``exo-rt replay``, the daemon's frames found by their ids; ``replay.frames``
-compared, ``replay.mismatches`` 0; a bus without SYNC, such as hk4's ODrive leg buses, is split
-at the other buses' SYNC; a layout replay cannot follow is ``replay.unsupported`` and no problem
-of the run); ``success_problems`` says which failed.
+compared, ``replay.mismatches`` 0; a bus layout replay cannot follow yet, a bus without SYNC,
+is ``replay.unsupported`` and no problem of the run); ``success_problems`` says which failed.
 
 A frame is lost when it was sent and its receiver never got it: ``bus.frames_lost`` = commands
 the emulator did not count (DriveCmd frames in the CAN log minus the emulator's receive counters)

@@ -9,8 +9,7 @@ flag, which a separate recorder sets to "received" for every frame.
 Replay builds the same ``Daemon`` from the same config, with its own ``CanHardware`` on python-can
 ``virtual`` buses private to the replay, and calls the loop's own ``Daemon.step`` offline:
 
-    for each recorded cycle k (delimited by the daemon's SYNC k on every bus that carries it; a bus
-    without SYNC, such as an ODrive leg bus, is split at the SYNC stamps of the others):
+    for each recorded cycle k (delimited by the daemon's SYNC k on every bus):
         Daemon.step(k, now) with the hardware's read fed from the log (``_ReplayHardware``):
             the frames the daemon read before sending SYNC k (late answers), per bus
             SYNC k                        the daemon's SYNC encode path
@@ -26,15 +25,13 @@ collect deadline are recorded in the next cycle, which is where they were used.
 The only input that is not on the bus is the stop request (SIGTERM, ``--max-cycles``). It is
 inferred (``Daemon.step``'s ``stop_request`` hook, after the cycle's fault is known): (1) in
 RUNNING, the first cycle whose recorded DriveCmd frames start the safe ramp while no fault and no
-operator disable explains it (drives without a mode, ``odrive_cansimple``: the ramp's length before
-the last IDLE state request that follows a closed-loop one, ``_Cmd.ramp_start``); (2) outside RUNNING/SAFE_STOP, STOP_DISABLED_CYCLES before the end
+operator disable explains it; (2) outside RUNNING/SAFE_STOP, STOP_DISABLED_CYCLES before the end
 of the log (the loop exits that many cycles after reaching STOPPED; with cycles
 skipped by overruns the earliest cycle that fits is taken, ``_quiet_stop_cycle``).
 """
 
 from __future__ import annotations
 
-import bisect
 import dataclasses
 import logging
 import time
@@ -187,16 +184,18 @@ def _sync_cycles(frames: Iterator[can.Message], sync_id: int, sync_codec: Codec,
 
 
 def load_cycles(files: Mapping[str, Path], sync_message: Any, cycle_signal: str = "Cycle",
-                tx_ids: frozenset[int] | None = None,
-                sync_buses: Sequence[str] | frozenset[str] | None = None) -> dict[int, dict[str, CycleFrames]]:
+                tx_ids: frozenset[int] | None = None, sync_buses: Sequence[str] | None = None
+                ) -> dict[int, dict[str, CycleFrames]]:
     """cycle -> bus -> frames, for every cycle some bus has a SYNC for; the daemon's frames are
     those with ``tx_ids`` (default: SYNC alone, which only suits a log of SYNCs). ``sync_buses``:
-    the buses SYNC travels on (default: every bus); a log of one of them without SYNC is refused,
-    the others are split at their SYNC stamps."""
+    the buses that carry SYNC (default: all); a log of another bus is ``ReplayUnsupported``."""
     tx_ids = frozenset({sync_message.frame_id}) if tx_ids is None else tx_ids | {sync_message.frame_id}
     sync_codec = Codec(sync_message)
     out: dict[int, dict[str, CycleFrames]] = {}
-    syncless: list[tuple[str, Path]] = []
+    without = [b for b in files if sync_buses is not None and b not in sync_buses]
+    if without:
+        raise ReplayUnsupported(f"bus(es) {without} carry no SYNC (the bus description sends it on "
+                                f"{list(sync_buses or ())}): replay tells cycles by the SYNC on every bus")
     for bus, path in files.items():
         n = 0
         try:
@@ -209,85 +208,9 @@ def load_cycles(files: Mapping[str, Path], sync_message: Any, cycle_signal: str 
         except Exception as exc:  # python-can's readers raise various types on a damaged file
             raise ReplayError(f"{path}: cannot read CAN log: {type(exc).__name__}: {exc}") from None
         if n == 0:
-            syncless.append((bus, path))
-    refused = [p for b, p in syncless if sync_buses is None or b in sync_buses]
-    if refused or len(syncless) == len(files):
-        path = (refused or [p for _b, p in syncless])[0]
-        raise ReplayError(f"{path}: no SYNC frame sent by the daemon (id 0x{sync_message.frame_id:x}); "
-                          "is this a daemon recording?")
-    if syncless:
-        # a bus without SYNC (ODrive leg buses: SYNC travels on the sensor bus only) is split at
-        # the SYNC stamps of the others; one recorder wrote them all, on one clock
-        starts = sorted((cf.tx[0].timestamp, k) for k, per_bus in out.items() for cf in per_bus.values()
-                        if cf.tx and cf.tx[0].arbitration_id == sync_message.frame_id)
-        for bus, path in syncless:
-            try:
-                for k, frames in _timed_cycles(read_log(path), starts, tx_ids):
-                    out.setdefault(k, {})[bus] = frames
-            except RecordingError as exc:
-                raise ReplayError(str(exc)) from None
-            except Exception as exc:
-                raise ReplayError(f"{path}: cannot read CAN log: {type(exc).__name__}: {exc}") from None
+            raise ReplayError(f"{path}: no SYNC frame sent by the daemon (id 0x{sync_message.frame_id:x}); "
+                              "is this a daemon recording?")
     return dict(sorted(out.items()))
-
-
-def pull_back_before_commands(cycles: Mapping[int, dict[str, CycleFrames]], sync_id: int) -> int:
-    """A recording from outside the daemon (in wire order): the loop stops reading when it sends
-    its first command of the cycle, on whatever bus, so a frame a bus carried after its own last
-    daemon frame of cycle k (SYNC alone on a bus without commands: hk4's sensor bus) but before
-    the cycle's first command was read in cycle k, not before SYNC k + 1 (``regroup_as_read``
-    then moves what came after the loop's collect). Frames after the first command stay where
-    they are. Returns how many frames moved."""
-    moved = 0
-    ks = list(cycles)
-    for k, k_next in zip(ks, ks[1:]):
-        sent = [m.timestamp for cf in cycles[k].values() for m in cf.tx if m.arbitration_id != sync_id]
-        if not sent:
-            continue
-        cut = min(sent)
-        for bus, cf in cycles[k].items():
-            nxt = cycles[k_next].get(bus)
-            if nxt is None:
-                continue
-            n = 0
-            while n < len(nxt.early) and nxt.early[n].timestamp < cut:
-                n += 1
-            if n:
-                cf.rx.extend(nxt.early[:n])
-                del nxt.early[:n]
-                moved += n
-    return moved
-
-
-def _timed_cycles(frames: Iterator[can.Message], starts: Sequence[tuple[float, int]],
-                  tx_ids: frozenset[int]) -> Iterator[tuple[int, CycleFrames]]:
-    """One bus's log without SYNC, split at the cycles' SYNC times ``starts`` (stamp, cycle) of
-    the other buses, the daemon's frames told by their ids, as ``_sync_cycles`` does: frames read
-    after the bus's last sent frame of a cycle open the next one."""
-    times = [t for t, _k in starts]
-    cur: CycleFrames | None = None
-    after_tx: list[can.Message] = []
-    k: int | None = None
-    for msg in frames:
-        i = bisect.bisect_right(times, msg.timestamp) - 1
-        if i >= 0 and starts[i][1] != k:
-            if cur is not None:
-                yield k, cur  # type: ignore[misc]
-            k, cur = starts[i][1], CycleFrames(early=after_tx)
-            after_tx = []
-        sent = not msg.is_error_frame and not msg.is_extended_id and msg.arbitration_id in tx_ids
-        if cur is None:
-            if not sent:
-                after_tx.append(msg)
-        elif sent:
-            cur.rx.extend(after_tx)
-            after_tx = []
-            cur.tx.append(msg)
-        else:
-            after_tx.append(msg)
-    if cur is not None:
-        cur.rx.extend(after_tx)
-        yield k, cur  # type: ignore[misc]
 
 
 def recorded_by_daemon(path: Path, tx_ids: frozenset[int], look: int = 5000) -> bool:
@@ -440,48 +363,6 @@ class _Cmd:
                 sig = r.message.get_signal_by_name(r.signal)
                 self.safe_mode = next((int(v) for v, label in (sig.choices or {}).items()
                                        if str(label) == "safe_stop"), self.safe_mode)
-        # drives without a mode (odrive_cansimple): the state request, IDLE once the ramp is done
-        self.requests: dict[int, tuple[Codec, str, int]] = {}
-        for j in desc.joints:
-            r = desc.ref("drive_request", j)
-            if r is not None and r.signal:
-                sig = r.message.get_signal_by_name(r.signal)
-                idle = next((int(v) for v, label in (sig.choices or {}).items() if str(label) == "IDLE"), 1)
-                self.requests[r.frame_id] = (Codec(r.message), r.signal, idle)
-
-    def requested_idle(self, frames: Mapping[str, CycleFrames]) -> bool:
-        for cf in frames.values():
-            for m in cf.tx:
-                c = self.requests.get(m.arbitration_id)
-                if c is not None:
-                    try:
-                        return int(c[0].decode(bytes(m.data))[c[1]]) == c[2]
-                    except Exception:
-                        return False
-        return False
-
-    def ramp_start(self, cycles: Mapping[int, Mapping[str, CycleFrames]], ramp_cycles: int) -> int | None:
-        """Without a drive mode: the cycle the last safe ramp began, ``ramp_cycles`` periods
-        before the last IDLE request that follows a non-IDLE one (the drives released after the
-        ramp); None where the log has none."""
-        if self.codecs or not self.requests:
-            return None
-        armed, found = False, None
-        for k, frames in cycles.items():
-            for cf in frames.values():
-                for m in cf.tx:
-                    c = self.requests.get(m.arbitration_id)
-                    if c is None:
-                        continue
-                    try:
-                        idle = int(c[0].decode(bytes(m.data))[c[1]]) == c[2]
-                    except Exception:
-                        continue
-                    if not idle:
-                        armed = True
-                    elif armed:
-                        armed, found = False, k - ramp_cycles
-        return found
 
     def starts_safe_ramp(self, frames: Mapping[str, CycleFrames]) -> bool:
         for cf in frames.values():
@@ -567,15 +448,13 @@ def replay(cfg: DaemonConfig, logs: Sequence[Path], max_report: int = 100,
     sync = cfg.bus.sync
     if sync is None:
         raise ReplayError(f"config {cfg.path}: the bus description has no sync frame to tell cycles by")
-    sync_bus = cfg.bus.smap.bus_of(sync)  # None: SYNC on every bus
-    sync_buses = frozenset(e.bus.name for e in cfg.buses if sync_bus is None or e.dbc_bus in (None, sync_bus))
+    sync_bus = cfg.bus.smap.bus_of(sync)
+    sync_buses = [e.bus.name for e in cfg.buses if sync_bus is None or e.dbc_bus in (None, sync_bus)]
     cycles = load_cycles(files, sync.message, sync.signal or "Cycle", daemon_tx_ids(offline.bus), sync_buses)
     if not cycles:
         raise ReplayError(f"{[str(p) for p in files.values()]}: no cycles")
     cmd = _Cmd(cfg.bus)
     stop_k = _quiet_stop_cycle(list(cycles), STOP_DISABLED_CYCLES)
-    ramp_k = cmd.ramp_start(cycles, cfg.safe_state.ramp_cycles if cfg.safe_state.mode == "ramp"
-                            else cfg.safe_state.damping_cycles)
     result = ReplayResult()
     peers = {e.bus.name: can.Bus(interface="virtual", channel=e.bus.channel) for e in offline.buses}
     hw = _ReplayHardware(can_hw, peers)
@@ -587,7 +466,7 @@ def replay(cfg: DaemonConfig, logs: Sequence[Path], max_report: int = 100,
         state = daemon.lifecycle.state
         if state is State.RUNNING:
             return (not meas.disable_edge and fault is Fault.NONE
-                    and (cmd.starts_safe_ramp(frames) if ramp_k is None else k == ramp_k))
+                    and cmd.starts_safe_ramp(frames))
         return k == stop_k and state not in (State.SAFE_STOP, State.STOPPED)
 
     daemon.open()
@@ -596,9 +475,8 @@ def replay(cfg: DaemonConfig, logs: Sequence[Path], max_report: int = 100,
         if reads is not None and split_as_read(cycles, reads, can_hw.accepted_ids(), tx_ids):
             result.split_by_reads = True
         else:
-            result.regrouped = pull_back_before_commands(cycles, sync.frame_id)
-            result.regrouped += regroup_as_read(cycles, can_hw.per_cycle_ids(), 1.0 / cfg.loop.rate_hz,
-                                                cfg.loop.collect_fraction / cfg.loop.rate_hz)
+            result.regrouped = regroup_as_read(cycles, can_hw.per_cycle_ids(), 1.0 / cfg.loop.rate_hz,
+                                               cfg.loop.collect_fraction / cfg.loop.rate_hz)
     try:
         for k, frames in cycles.items():
             hw.frames = frames
