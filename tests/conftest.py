@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import functools
+import os
+from pathlib import Path
+import re
 import shutil
 from typing import Iterator
 
@@ -20,3 +24,35 @@ def netns_session() -> Iterator[NetnsSession]:
         yield session
     finally:
         session.close()
+
+
+# With pytest-xdist (`scripts/run-tests` uses `-n 2 --dist loadgroup`), every test that starts
+# processes, real-time loops, Ray, Zenoh or timed threads runs in one group, i.e. one after the
+# other on one worker: two SCHED_FIFO benches at once would share the 2 cores and miss their
+# deadlines. In-process computations run beside them on the other worker, a module at a time (its
+# module-scoped fixtures, often simulations, are then computed once).
+_PROCESS_WORDS = re.compile(
+    r"subprocess|spawn|netns|Popen|multiprocessing|import ray|ray\.|zenoh|sched_|SCHED|CycleClock|"
+    r"time\.sleep|threading|ProcessPool|another process")
+
+
+@functools.lru_cache(maxsize=None)
+def _starts_processes(path: str) -> bool:
+    return bool(_PROCESS_WORDS.search(Path(path).read_text()))
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        group = "processes" if _starts_processes(str(item.path)) else item.path.stem
+        item.add_marker(pytest.mark.xdist_group(group))
+
+
+@pytest.fixture(autouse=True)
+def _in_process_tests_yield_the_cpu(request: pytest.FixtureRequest) -> Iterator[None]:
+    """Beside a process test on the other worker, an in-process test runs at nice 19, so it only
+    takes the CPU the processes leave idle (a real-time walk mostly waits); a process test at 0.
+    Only as root (lowering the nice value back needs it) and only under xdist."""
+    if "PYTEST_XDIST_WORKER" in os.environ and os.geteuid() == 0:
+        nice = 0 if _starts_processes(str(request.node.path)) else 19
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
+    yield
