@@ -14,7 +14,18 @@ bench runs slower than the wall clock).
 the CAN log is complete (``bus.tap_frames_lost`` 0) and replays bit for bit (``replay``: the
 tap's logs through ``exo-rt replay``, the daemon's frames found by their ids; ``replay.frames``
 compared, ``replay.mismatches`` 0; a bus layout replay cannot follow yet, a bus without SYNC,
-is ``replay.unsupported`` and no problem of the run); ``success_problems`` says which failed.
+is ``replay.unsupported`` and no problem of the run), and, in the default free-running mode,
+the real-time criteria hold (``REALTIME_CRITERIA``, figures under ``timing``): plant seconds over
+walked seconds >= 0.99, executed cycles over deadlines >= 0.97, cycles with incomplete feedback
+<= 1 %, the daemon's overrun ratio <= 3 x the late (overrun) ratio of a bare SCHED_FIFO sleep
+loop at the same period and priority run beside it during the walk (exo_rt.bench.baseline), and
+the daemon's busy CPU per cycle (every phase but its waits) p50 <= 15 % and p99 <= 40 % of the
+period: 150 us and 400 us at the 1 kHz target, scaled with the period at a lower ``--rate-hz``
+(the CPU share of one core the loop leaves to the emulator, tap and monitor is what the bound
+keeps; ``timing.busy_limit_p50_us`` / ``busy_limit_p99_us`` say the bounds that applied).
+``timing.mode`` says which mode ran; with ``--lockstep`` the physics waits for the controller (a
+co-simulation): the real-time figures are reported but are not part of ``success`` then, and the
+report says it was not real time. ``success_problems`` says which criterion failed.
 
 A frame is lost when it was sent and its receiver never got it: ``bus.frames_lost`` = commands
 the emulator did not count (DriveCmd frames in the CAN log minus the emulator's receive counters)
@@ -38,6 +49,13 @@ from typing import Any
 
 import numpy as np
 
+# (key under timing, bound, "min" | "max"): the real-time part of success (free mode)
+REALTIME_CRITERIA = (("plant_wall_ratio", 0.99, "min"), ("executed_ratio", 0.97, "min"),
+                     ("incomplete_feedback_ratio", 0.01, "max"),
+                     ("overrun_vs_baseline", 3.0, "max"),
+                     ("busy_p50_us", "busy_limit_p50_us", "max"), ("busy_p99_us", "busy_limit_p99_us", "max"))
+# the busy CPU bounds as fractions of the period (issue 11: 150 / 400 us of the 1 ms period)
+BUSY_P50_SHARE, BUSY_P99_SHARE = 0.15, 0.40
 TIMING_KEYS = {"rate_hz": "rate_hz", "period_jitter_p99_us": "jitter_p99_us",
                "compute_p50_us": "compute_p50_us", "compute_p99_us": "compute_p99_us",
                "overrun_ratio": "overrun_rate"}
@@ -171,12 +189,20 @@ def metrics_from_files(truth_path: Path, mcap: Path, window: tuple[int, int | No
     return out
 
 
-def offline_metrics(scenario: str, law: str, seconds: float, seed: int) -> dict[str, Any]:
+def offline_metrics(scenario: str, law: str, seconds: float, seed: int,
+                    rate_hz: float | None = None) -> dict[str, Any]:
+    """The offline simulator's run of ``scenario``; at the bench's control rate if given (the
+    same discretisation as the bench's controller and plant)."""
+    import dataclasses
+
     from exo_rt.sim.metrics import compute
     from exo_rt.sim.scenarios import get
     from exo_rt.sim.simulator import run_law
 
-    res = run_law(get(scenario), law, seconds, seed, progress=None)
+    sc = get(scenario)
+    if rate_hz is not None and abs(sc.dt * rate_hz - 1.0) > 1e-9:
+        sc = dataclasses.replace(sc, dt=1.0 / rate_hz)
+    res = run_law(sc, law, seconds, seed, progress=None)
     out = compute(res.trace, res.robot, law, stopped_early=res.stopped_early)
     out["scenario"], out["seed"], out["wall_seconds"] = scenario, seed, res.wall_seconds
     return out
@@ -208,6 +234,96 @@ def timing_from_stats(stats: dict[str, Any] | None) -> dict[str, Any]:
     # every cycle with fewer than the expected frames in its window, nodes' start-up included
     out["cycles_feedback_incomplete"] = int(sum(hist[:need])) if hist and need else None
     return out
+
+
+def _ratio(a: Any, b: Any) -> float | None:
+    try:
+        return round(float(a) / float(b), 6) if b else None
+    except (TypeError, ValueError):
+        return None
+
+
+def plant_wall_from_truth(truth_path: Path | None, window: tuple[int, int | None] | None) -> float | None:
+    """Physics seconds over wall seconds across the truth rows of the running cycles (the
+    emulator's ``wall`` column: each step's start on the monotonic clock)."""
+    if truth_path is None or window is None or not Path(truth_path).is_file():
+        return None
+    from plant_emulator.truth import load_truth
+
+    truth = load_truth(truth_path)
+    if "wall" not in truth:
+        return None
+    cyc = unwrap_cycles(truth["sync"])
+    k0, k1 = window
+    sel = cyc >= k0 if k1 is None else (cyc >= k0) & (cyc < k1)
+    rows = np.flatnonzero(sel & np.isfinite(truth["wall"]))
+    if rows.size < 2:
+        return None
+    i, j = int(rows[0]), int(rows[-1])
+    wall = float(truth["wall"][j] - truth["wall"][i])
+    return round(float(truth["t"][j] - truth["t"][i]) / wall, 6) if wall > 0 else None
+
+
+def realtime_timing(stats: dict[str, Any] | None, plant_done: dict[str, Any] | None,
+                    baseline: dict[str, Any] | None, mode: str,
+                    plant_wall: float | None, target_rate_hz: float = 1000.0) -> dict[str, Any]:
+    """The real-time figures (module docstring) from the daemon's ``realtime`` stats (running
+    cycles: executed, deadlines, overruns, phase breakdown, feedback policy counts), the
+    emulator's DONE (its step breakdown, its own plant/wall ratio) and the baseline's DONE."""
+    rt = (stats or {}).get("realtime") or {}
+    run = rt.get("running") or {}
+    phases = rt.get("phases") or {}
+    fb = rt.get("feedback") or {}
+    busy = phases.get("busy") or {}
+    cpu = rt.get("cpu") or {}
+    executed = run.get("executed")
+    base_ratio = (baseline or {}).get("overrun_ratio")
+    overrun_ratio = _ratio(run.get("overruns"), executed)
+    if plant_wall is None:
+        plant_wall = (plant_done or {}).get("plant_wall_ratio")
+    out: dict[str, Any] = {
+        "mode": mode,
+        "real_time": mode == "free",
+        "plant_wall_ratio": plant_wall,
+        "executed": executed, "deadlines": run.get("deadlines"),
+        "executed_ratio": _ratio(executed, run.get("deadlines")),
+        "incomplete_feedback_cycles": fb.get("incomplete"),
+        "incomplete_feedback_ratio": _ratio(fb.get("incomplete"), fb.get("cycles")),
+        "running_overrun_ratio": overrun_ratio,
+        "baseline_late_ratio": base_ratio,
+        "baseline": baseline,
+        "overrun_vs_baseline": (None if overrun_ratio is None or base_ratio is None else
+                                (0.0 if overrun_ratio == 0 else
+                                 (round(overrun_ratio / base_ratio, 3) if base_ratio else float("inf")))),
+        # busy: the loop thread's CPU time per running cycle (its waits cost none); the wall
+        # time of the non-waiting phases beside it (includes waiting for a core or the GIL)
+        "busy_p50_us": cpu.get("p50_us"), "busy_p99_us": cpu.get("p99_us"),
+        "target_rate_hz": target_rate_hz,
+        "busy_limit_p50_us": round(BUSY_P50_SHARE * 1e6 / target_rate_hz, 3),
+        "busy_limit_p99_us": round(BUSY_P99_SHARE * 1e6 / target_rate_hz, 3),
+        "busy_wall_p50_us": busy.get("p50_us"), "busy_wall_p99_us": busy.get("p99_us"),
+        "daemon_cycle": phases or None,
+        "emulator_step": (plant_done or {}).get("phases"),
+        "feedback_policy": fb or None,
+    }
+    return out
+
+
+def realtime_problems(timing: dict[str, Any]) -> list[str]:
+    """The failed real-time criteria of ``timing`` (unknown figures fail: nothing is assumed)."""
+    problems = []
+    for key, bound, kind in REALTIME_CRITERIA:
+        v = timing.get(key)
+        if isinstance(bound, str):  # a bound computed for the run (the busy CPU's, from the period)
+            bound = timing.get(bound)
+            if bound is None:
+                problems.append(f"real time: timing.{key}'s bound unknown")
+                continue
+        if v is None:
+            problems.append(f"real time: timing.{key} unknown")
+        elif (kind == "min" and not v >= bound) or (kind == "max" and not v <= bound):
+            problems.append(f"real time: timing.{key} = {v} ({'>=' if kind == 'min' else '<='} {bound} needed)")
+    return problems
 
 
 def _e2e_checkers(dbc_paths: list[Path]) -> tuple[dict[int, Any], dict[int, str]]:
@@ -386,7 +502,7 @@ def build(rec: Any, opts: Any, *, offline: bool = True, figures: bool = True) ->
     plant_seconds = float(metrics["seconds_simulated"]) if metrics else walked
     if offline and walked > 0:
         off = _guard(errors, "offline", offline_metrics, opts.scenario, rec.configs.law,
-                     max(plant_seconds, 1.5), opts.seed)
+                     max(plant_seconds, 1.5), opts.seed, getattr(rec.configs, "rate_hz", None))
     logs = {p.stem.split("-", 1)[1]: p for p in sorted((out / "can").glob("bus-*.blf"))}
     from exo_rt.loop.cli_ctl import config_dbc_paths
     dbcs = list(config_dbc_paths(rec.configs.daemon))
@@ -427,9 +543,18 @@ def build(rec: Any, opts: Any, *, offline: bool = True, figures: bool = True) ->
         problems.append("the CAN log does not replay bit for bit: "
                         + (f"{replayed['mismatches']} of {replayed['frames']} frames differ" if replayed
                            else "no replay (no CAN log, or it failed: report_errors)"))
+    mode = getattr(rec.configs, "mode", "lockstep")
+    timing = timing_from_stats(stats)
+    plant_wall = _guard(errors, "plant/wall", plant_wall_from_truth, rec.truth, window)
+    timing.update(realtime_timing(stats, rec.plant_done, getattr(rec, "baseline_done", None), mode,
+                                  plant_wall, float(getattr(rec.configs, "rate_hz", 1000.0))))
+    rt_problems = realtime_problems(timing)
+    timing["realtime_criteria_met"] = not rt_problems
+    if mode == "free":
+        problems.extend(rt_problems)
     report: dict[str, Any] = {
         "transport": {**rec.transport.to_report(), **rec.launcher_identity,
-                      "sched_fifo": rec.priorities},
+                      "sched_fifo": rec.priorities, "cpus": getattr(rec, "cpus", None)},
         "success": not problems, "success_problems": problems,
         "seconds": {"requested": opts.seconds, "walked": walked, "plant": round(plant_seconds, 3)},
         "scenario": opts.scenario, "seed": opts.seed, "law": rec.configs.law,
@@ -437,13 +562,14 @@ def build(rec: Any, opts: Any, *, offline: bool = True, figures: bool = True) ->
         "phase_reached": rec.phase, "stopped_by": rec.stopped_by,
         "metrics": metrics, "offline": off,
         "comparison": comparison,
-        "timing": timing_from_stats(stats),
+        "timing": timing,
         "bus": bus,
         "replay": replayed,
         "faults": faults,
         "transitions": transitions,
         "failures": rec.failures, "report_errors": errors,
         "exit_codes": rec.exit_codes,
+        "cpu_share_during_walk": getattr(rec, "cpu_share", None),
         "emulator": rec.plant_done, "can_tap": rec.canlog_done, "telemetry": {k: v for k, v in (rec.monitor_done or {}).items()
                                                   if k != "transitions_seen"},
         "progress": rec.progress,

@@ -16,12 +16,17 @@ deadlines. The stated policy, per cycle ``k``:
 3. **Elapsed time.** The control step integrates over the periods since the previous control step
    (``elapsed_periods`` of ``ControlPipeline.step``: deadlines skipped by an overrun count), so
    the impedance model and the estimators advance with the wall clock, not with the cycle count.
+   ``elapsed = "steps"`` integrates one period per control step instead: for a co-simulated plant
+   that steps once per SYNC (the bench's ``--lockstep``), whose physics time is the step count;
+   a slot's age (items 1, 2, 5) is then counted in control steps too, not in deadlines.
 4. **No adaptation on stale data.** ``fresh`` is False whenever any slot is older than 0; the
    pipeline then computes the command with the held parameter estimate and does not step the
    adaptation (``ControlPipeline.step(..., fresh=False)``).
 5. **Fault when it persists.** A slot older than ``max_missing_cycles`` (consecutive cycles
    without a new sample) sets ``persisted``: the daemon faults (its feedback is no longer a
-   measurement of the robot). Slots never heard are reported but do not predict.
+   measurement of the robot). Slots never heard are reported but do not predict. In a daemon
+   config without ``[loop.feedback] max_missing_cycles`` the bound is the lifecycle's
+   ``heartbeat_timeout_cycles`` (exo_rt.loop.config), so both detectors agree on a silent node.
 
 Everything is counted (``FeedbackStats``): cycles, incomplete cycles, predicted and held values,
 cycles run with elapsed > 1, the largest age, the trips of the persistence bound.
@@ -34,6 +39,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
+from bisect import bisect_right
+
 import numpy as np
 
 __all__ = ["FeedbackPolicy", "FeedbackSettings", "FeedbackStats", "FeedbackVerdict", "SLOT_KINDS"]
@@ -42,6 +49,7 @@ __all__ = ["FeedbackPolicy", "FeedbackSettings", "FeedbackStats", "FeedbackVerdi
 SLOT_KINDS = ("q", "v", "f", "q0", "v0", "a0")
 _PAIRS = (("q", "v"), ("q0", "v0"))  # position predicted from the rate measured with it
 POLICIES = ("predict", "hold")
+ELAPSED = ("deadlines", "steps")  # wall-clock periods since the previous step | one per step
 NEVER = -(1 << 62)
 
 
@@ -54,18 +62,22 @@ class FeedbackSettings:
     policy: str = "predict"
     max_predict_periods: int = 5
     max_missing_cycles: int = 50
+    elapsed: str = "deadlines"
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any] | None, where: str = "loop.feedback") -> "FeedbackSettings":
         d = dict(d or {})
-        known = ("policy", "max_predict_periods", "max_missing_cycles")
+        known = ("policy", "max_predict_periods", "max_missing_cycles", "elapsed")
         unknown = sorted(set(d) - set(known))
         if unknown:
             raise FeedbackSettingsError(f"[{where}]: unknown key(s) {unknown}; known: {list(known)}")
         policy = d.get("policy", cls.policy)
         if policy not in POLICIES:
             raise FeedbackSettingsError(f"[{where}] policy: must be one of {list(POLICIES)}, got {policy!r}")
-        out = {"policy": policy}
+        elapsed = d.get("elapsed", cls.elapsed)
+        if elapsed not in ELAPSED:
+            raise FeedbackSettingsError(f"[{where}] elapsed: must be one of {list(ELAPSED)}, got {elapsed!r}")
+        out = {"policy": policy, "elapsed": elapsed}
         for key, lo in (("max_predict_periods", 0), ("max_missing_cycles", 1)):
             v = d.get(key, getattr(cls, key))
             if not isinstance(v, int) or isinstance(v, bool) or v < lo:
@@ -116,6 +128,9 @@ class FeedbackPolicy:
         self.stats = FeedbackStats(missing_per_slot=[0] * self.n_slots)
         self.verdict = FeedbackVerdict()
         self._k_prev: int | None = None
+        self._per_step = settings.elapsed == "steps"
+        self._steps: list[int] = []  # steps mode: the cycles of the latest control steps, ascending
+        self._steps_kept = settings.max_missing_cycles + 2
         where: dict[tuple[str, int], int] = {}
         for s, values in enumerate(slots):
             for kind, idx in values:
@@ -136,15 +151,18 @@ class FeedbackPolicy:
                 self._pred_per_slot[s] += 1
             else:
                 self._held_per_slot[s] += 1
-        self._ages = np.zeros(max(self.n_slots, 1), dtype=np.int64)
+        self._old = [0] * self.n_slots  # per slot: its age if older than 0, else 0 (apply's scratch)
+        self._held_list = self._held_per_slot.tolist()
+        self._pred_list = self._pred_per_slot.tolist()
 
     def reset(self) -> None:
         """Forget the previous control step (a re-arm): the next one integrates one period."""
         self._k_prev = None
+        self._steps.clear()
 
     def elapsed(self, k: int) -> int:
         """Periods since the previous control step (1 on the first), and remember ``k``."""
-        e = 1 if self._k_prev is None or k <= self._k_prev else k - self._k_prev
+        e = 1 if self._per_step or self._k_prev is None or k <= self._k_prev else k - self._k_prev
         self._k_prev = k
         return e
 
@@ -158,36 +176,59 @@ class FeedbackPolicy:
         v.elapsed_periods = self.elapsed(k)
         if v.elapsed_periods > 1:
             st.elapsed_over_one += 1
+        steps = self._steps
+        if self._per_step:
+            if steps and k <= steps[-1]:
+                steps.clear()
+            steps.append(k)
+            if len(steps) > self._steps_kept:
+                del steps[0]
         if self.n_slots == 0 or int(slot_cycle.min()) >= k:  # the usual cycle: all fresh
             v.fresh, v.missing, v.max_age, v.persisted = True, 0, 0, False
             return v
-        ages = self._ages
-        np.subtract(k, slot_cycle, out=ages)
-        never = slot_cycle <= NEVER // 2
-        old = (ages > 0) & ~never
-        v.missing = int(np.count_nonzero(ages > 0))
-        v.fresh = False
-        heard_ages = ages[~never]
-        v.max_age = int(heard_ages.max()) if heard_ages.size else 0
-        v.persisted = bool(v.max_age > self.settings.max_missing_cycles) or bool(np.any(never))
+        # a few slots: plain Python over ints beats numpy's per-call overhead here
         st.incomplete += 1
-        st.never_heard += int(np.count_nonzero(never))
-        st.max_age = max(st.max_age, v.max_age)
+        v.fresh = False
+        cyc = slot_cycle.tolist()
+        missing = max_age = 0
+        never_any = False
+        old = self._old
+        for s_, c in enumerate(cyc):
+            if c <= NEVER // 2:
+                never_any = True
+                st.never_heard += 1
+                missing += 1
+                st.missing_per_slot[s_] += 1
+                old[s_] = 0
+                continue
+            a = k - c
+            if a > 0 and self._per_step:  # control steps since the sample (older than kept: all)
+                a = len(steps) - bisect_right(steps, c) if c >= steps[0] else len(steps)
+            if a > 0:
+                missing += 1
+                st.missing_per_slot[s_] += 1
+                if a > max_age:
+                    max_age = a
+            old[s_] = a if a > 0 else 0
+        v.missing, v.max_age = missing, max_age
+        v.persisted = max_age > self.settings.max_missing_cycles or never_any
+        if max_age > st.max_age:
+            st.max_age = max_age
         if v.persisted:
             st.persisted += 1
-        for s in np.flatnonzero(ages > 0).tolist():
-            st.missing_per_slot[s] += 1
-        st.held += int(self._held_per_slot[old].sum())
-        if self.settings.policy == "predict" and self.settings.max_predict_periods > 0:
+        held, pred = self._held_list, self._pred_list
+        predict = self.settings.policy == "predict" and self.settings.max_predict_periods > 0
+        for s_, a in enumerate(old):
+            if a:
+                st.held += held[s_] if predict else held[s_] + pred[s_]
+        if predict:
             hmax = self.settings.max_predict_periods
             dt = self.dt
             for pos, rate, pairs in self._pred:
                 x, r = getattr(meas, pos), getattr(meas, rate)
-                for i, s in pairs:
-                    a = int(ages[s])
-                    if a > 0 and not never[s]:
-                        x[i] = x[i] + r[i] * (min(a, hmax) * dt)
+                for i, s_ in pairs:
+                    a = old[s_]
+                    if a:
+                        x[i] = x[i] + r[i] * ((a if a < hmax else hmax) * dt)
                         st.predicted += 1
-        else:
-            st.held += int(self._pred_per_slot[old].sum())
         return v
