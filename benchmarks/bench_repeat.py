@@ -52,6 +52,16 @@ def _row(i: int, rep: dict[str, Any] | None, rc: int, load0: tuple, load1: tuple
             "loadavg_before": load0, "loadavg_after": load1, "wall_s": round(wall, 1)}
 
 
+def _summary(a: argparse.Namespace, head: str, rows: list[dict[str, Any]], out: Path) -> dict[str, Any]:
+    ok = len(rows) == a.runs and all(r["success"] for r in rows)
+    summary = {"command": " ".join(["python", "benchmarks/bench_repeat.py", *sys.argv[1:]]),
+               "commit": head, "fresh_clone": a.clone, "runs_done": len(rows), "runs_asked": a.runs,
+               "runs": rows, "all_success": ok, "successes": sum(r["success"] for r in rows),
+               "cpus": os.cpu_count()}
+    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    return summary
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=10)
@@ -71,6 +81,7 @@ def main() -> int:
     out.mkdir(parents=True)
     tmp = Path(tempfile.mkdtemp(prefix="bench-repeat-"))
     rows = []
+    head = ""
     try:
         root = _clone(tmp) if a.clone else ROOT
         head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True).stdout.strip()
@@ -90,13 +101,11 @@ def main() -> int:
             rows.append(row)
             print(json.dumps(row), flush=True)
             shutil.rmtree(run_dir, ignore_errors=True)
+            summary = _summary(a, head, rows, out)  # after every run: an interrupted series keeps its rows
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    ok = len(rows) == a.runs and all(r["success"] for r in rows)
-    summary = {"command": " ".join(["python", "benchmarks/bench_repeat.py", *sys.argv[1:]]),
-               "commit": head, "fresh_clone": a.clone, "runs": rows, "all_success": ok,
-               "successes": sum(r["success"] for r in rows), "cpus": os.cpu_count()}
-    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    summary = _summary(a, head, rows, out)
+    ok = summary["all_success"]
     print(f"{summary['successes']}/{a.runs} successful; wrote {out}")
     return 0 if ok else 1
 

@@ -24,10 +24,10 @@ from typing import Any
 
 DEFAULT_SCENARIO = "exo7-adaptive"
 MODES = ("free", "lockstep")
-# lockstep until the free-running bench meets the real-time criteria here (issue 11; the
-# emulator's note in exo_rt.bench.configs: a free plant beside a loop that runs at a fraction of
-# its rate walks off the offline run); the report says which mode ran, and lockstep is never
-# reported as real time
+# lockstep until the free-running bench meets the real-time criteria here (issue 11): measured
+# free at 1000/500/250 Hz on this 2-core VM, none met them (the daemon's busy CPU is 0.7-1.1 ms a
+# cycle at every rate; docs/benchmarks.md, real-time bench); the report says which mode ran, and
+# lockstep is never reported as real time
 DEFAULT_MODE = "lockstep"
 DEFAULT_ROBOT = "exo7"
 MIN_SECONDS = 2.0  # the metrics skip the first second after the enable
