@@ -188,7 +188,10 @@ class FeedbackPolicy:
             return v
         # a few slots: plain Python over ints beats numpy's per-call overhead here
         st.incomplete += 1
-        v.fresh = False
+        # steps mode (a co-simulated plant that waited for SYNC): the values are held and the
+        # adaptation steps as before the policy; predicting and holding the adaptation there made
+        # 4 of 7 lockstep walks with 0.2-0.7 % incomplete cycles leave the offline run by 49-893 %
+        v.fresh = self._per_step
         cyc = slot_cycle.tolist()
         missing = max_age = 0
         never_any = False
@@ -217,7 +220,8 @@ class FeedbackPolicy:
         if v.persisted:
             st.persisted += 1
         held, pred = self._held_list, self._pred_list
-        predict = self.settings.policy == "predict" and self.settings.max_predict_periods > 0
+        predict = (self.settings.policy == "predict" and self.settings.max_predict_periods > 0
+                   and not self._per_step)
         for s_, a in enumerate(old):
             if a:
                 st.held += held[s_] if predict else held[s_] + pred[s_]
