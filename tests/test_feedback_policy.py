@@ -128,8 +128,8 @@ def test_steps_mode_counts_a_slot_age_in_control_steps() -> None:
         wall.apply(k, _cycles(k), Meas())
     m = Meas()
     v = pol.apply(20, _cycles(20, {DRIVE0: 9}), m)
-    assert v.max_age == 2 and not v.persisted and v.fresh  # co-simulation: adaptation steps
-    assert m.q[0] == 0.1 and pol.stats.held == 2 and pol.stats.predicted == 0  # held, not predicted
+    assert v.max_age == 2 and not v.persisted and not v.fresh
+    assert m.q[0] == pytest.approx(0.1 + 1.0 * 2 * DT)  # predicted over 2 periods
     w = wall.apply(20, _cycles(20, {DRIVE0: 9}), Meas())
     assert w.max_age == 9 and w.persisted
     for k in (21, 22):  # no new sample: 4 steps old at 22 > 3: persisted

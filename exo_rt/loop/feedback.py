@@ -188,10 +188,7 @@ class FeedbackPolicy:
             return v
         # a few slots: plain Python over ints beats numpy's per-call overhead here
         st.incomplete += 1
-        # steps mode (a co-simulated plant that waited for SYNC): the values are held and the
-        # adaptation steps as before the policy; predicting and holding the adaptation there made
-        # 4 of 7 lockstep walks with 0.2-0.7 % incomplete cycles leave the offline run by 49-893 %
-        v.fresh = self._per_step
+        v.fresh = False
         cyc = slot_cycle.tolist()
         missing = max_age = 0
         never_any = False
@@ -220,8 +217,7 @@ class FeedbackPolicy:
         if v.persisted:
             st.persisted += 1
         held, pred = self._held_list, self._pred_list
-        predict = (self.settings.policy == "predict" and self.settings.max_predict_periods > 0
-                   and not self._per_step)
+        predict = self.settings.policy == "predict" and self.settings.max_predict_periods > 0
         for s_, a in enumerate(old):
             if a:
                 st.held += held[s_] if predict else held[s_] + pred[s_]
