@@ -419,8 +419,9 @@ def test_the_fault_monitor_reports_a_stuck_sensor_in_its_place(walk) -> None:
         return FaultMonitor(LifecycleSettings(panel_required=False), 4, (lo, hi), lambda q: False, 3,
                             _detector(robot))
 
-    def feed(mon: FaultMonitor, c: int, state: State) -> Fault:
+    def feed(mon: FaultMonitor, c: int, state: State, complete: bool = True) -> Fault:
         meas = Measurement(n, m)
+        meas.complete = complete
         r = f[c]
         meas.q[:], meas.v[:], meas.f[:] = r[:n], r[n:2 * n], r[2 * n:2 * n + m]
         meas.q0[:], meas.v0[:], meas.a0[:] = r[2 * n + m:3 * n + m], r[3 * n + m:4 * n + m], r[4 * n + m:]
@@ -444,6 +445,45 @@ def test_the_fault_monitor_reports_a_stuck_sensor_in_its_place(walk) -> None:
     lo[_col(robot, "velocity hip_r")] = 1e9  # every sample out of range: SENSOR_FAULT first
     mon = monitor()
     assert feed(mon, want, State.RUNNING) is Fault.SENSOR_FAULT
+    lo[_col(robot, "velocity hip_r")] = -np.inf
+
+
+def test_incomplete_cycles_are_no_samples_of_a_frozen_run(walk) -> None:
+    """A cycle whose feedback did not all come holds the last values, and a stall of the nodes
+    longer than the window looked like a frozen sensor (seen: the emulator stopped for 100 ms,
+    sensor_stuck). Incomplete cycles are no samples: the knee encoder held for 200 cycles while
+    everything else moves is no fault when those cycles were incomplete, and is SENSOR_STUCK
+    (positive control) when they were complete."""
+    from exo_rt.loop.config import LifecycleSettings
+    from exo_rt.loop.faults import FaultMonitor
+    from exo_rt.loop.hardware import HardwareHealth, Measurement
+    from exo_rt.loop.lifecycle import Fault, State
+
+    rows, robot, _ = walk
+    n, m = 7, 7
+    col = _col(robot, "position knee_l")
+    f = _freeze(rows, col, 1000)
+    f[1200:, col] = rows[1200:, col]  # live again after the stall
+    z = np.zeros(4, dtype=np.int64)
+    health = HardwareHealth((1, 2, 3, 4), np.ones(4, dtype=np.int64), z.copy(), z.copy(), z.copy(), panel=0)
+    lo, hi = np.full(5 * n + m, -np.inf), np.full(5 * n + m, np.inf)
+
+    def run(stall_complete: bool) -> set:
+        mon = FaultMonitor(LifecycleSettings(panel_required=False), 4, (lo, hi), lambda q: False, 3,
+                           _detector(robot))
+        out = set()
+        for c in range(1400):
+            r = f[c]
+            meas = Measurement(n, m)
+            meas.complete = stall_complete or not 1000 <= c < 1200
+            meas.q[:], meas.v[:], meas.f[:] = r[:n], r[n:2 * n], r[2 * n:2 * n + m]
+            meas.q0[:], meas.v0[:], meas.a0[:] = r[2 * n + m:3 * n + m], r[3 * n + m:4 * n + m], r[4 * n + m:]
+            mon.observe(health)
+            out.add(mon.detect(meas, health, State.RUNNING))
+        return out
+
+    assert run(stall_complete=False) == {Fault.NONE}
+    assert Fault.SENSOR_STUCK in run(stall_complete=True)
 
 
 @pytest.mark.parametrize("line, match", [

@@ -86,7 +86,10 @@ class FaultMonitor:
                silent: int | None = None) -> Fault:
         """The first fault present in this cycle's inputs (module docstring), Fault.NONE if none."""
         self._pack(meas)
-        stuck = self.stuck.update(self._buf) if self.stuck is not None else -1
+        # only complete cycles are samples: a cycle whose feedback did not all come holds the
+        # last values, and a stall of the nodes would look like every sensor frozen while the
+        # references' last moves are still in the window (a silent node is the heartbeat's)
+        stuck = self.stuck.update(self._buf) if self.stuck is not None and meas.complete else -1
         if self._deferred is not Fault.NONE:
             f, self._deferred = self._deferred, Fault.NONE
             return f
