@@ -65,21 +65,32 @@ def test_forced_vcan_without_vcan_is_refused(tmp_path: Path) -> None:
 
 # ---- helpers ----------------------------------------------------------------------------------
 
-def test_derived_configs_keep_every_shipped_setting(tmp_path: Path) -> None:
+@pytest.mark.parametrize("mode", ["free", "lockstep"])
+def test_derived_configs_keep_every_shipped_setting(tmp_path: Path, mode: str) -> None:
     """The bench's daemon.toml and plant.toml (written with tomli-w) read back as the shipped
-    configs with only the keys the bench decides replaced, and `exo-rt check` accepts the daemon's."""
-    from exo_rt.bench.configs import DAEMON_BASE, PLANT_BASE, write_run_configs
+    configs with only the keys the bench decides replaced (the mode sets the emulator's clock and,
+    in lockstep, the daemon's collection window), and `exo-rt check` accepts the daemon's."""
+    from exo_rt.bench.configs import COLLECT_FRACTION, DAEMON_BASE, PLANT_BASE, write_run_configs
     from exo_rt.bench.transport import netns_transport
 
-    rc = write_run_configs(tmp_path, netns_transport(), seed=7, state_hz=100)
+    rc = write_run_configs(tmp_path, netns_transport(), seed=7, state_hz=100, mode=mode)
     shipped_d, shipped_p = (tomllib.loads(p.read_text()) for p in (DAEMON_BASE, PLANT_BASE))
     d, p = (tomllib.loads(f.read_text()) for f in (rc.daemon, rc.plant))
     for key in ("controller", "estimation", "limits", "safe_state", "lifecycle", "model", "rt"):
         assert d[key] == shipped_d[key], key
-    assert d["loop"] == {**shipped_d["loop"], "collect_fraction": 50.0}
-    assert all(Path(f).is_absolute() and Path(f).is_file() for f in d["can"]["dbc"])
+    window = {}
+    if mode == "lockstep":  # the co-simulation's window, one physics period per control step
+        window = {"collect_fraction": COLLECT_FRACTION,
+                  "feedback": {**shipped_d["loop"].get("feedback", {}), "elapsed": "steps"}}
+    assert d["loop"] == {**shipped_d["loop"], **window}
+    assert (d["loop"].get("collect_fraction") == COLLECT_FRACTION) == (mode == "lockstep")
+    can_files = [d["can"]["map"]] if "map" in d["can"] else d["can"]["dbc"]  # the map names its DBCs
+    assert can_files and all(Path(f).is_absolute() and Path(f).is_file() for f in can_files)
     assert d["telemetry"]["enabled"] is True and [b["name"] for b in d["bus"]] == ["left", "right"]
-    assert p["emulator"]["seed"] == 7 and p["scenario"] == shipped_p["scenario"]
+    assert p["emulator"]["seed"] == 7 and p["emulator"]["clock"] == mode and rc.mode == mode
+    shipped_emu = {k: v for k, v in shipped_p["emulator"].items() if k not in ("seed", "clock", "free_run_after_periods")}
+    assert {k: p["emulator"][k] for k in shipped_emu} == shipped_emu
+    assert p["scenario"] == shipped_p["scenario"]
     res = subprocess.run([*EXO_RT, "check", "--config", str(rc.daemon)], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
 
@@ -102,6 +113,29 @@ def test_cycle_unwrap_and_running_window() -> None:
     assert rp.running_window(tr) == (120, None)
     assert rp.running_window(tr[:5]) == (20, 90)
     assert rp.running_window(tr[:2]) is None
+
+
+def test_realtime_criteria_both_sides_and_the_busy_bound_scales_with_the_period() -> None:
+    """Item 4's criteria: each fails just past its bound and holds just inside; the busy CPU
+    bounds are 15 % / 40 % of the period (150 / 400 us at 1 kHz, 600 / 1600 us at 250 Hz)."""
+    def timing(rate: float, **kw: float) -> dict:
+        t = rp.realtime_timing({"realtime": {"running": {"executed": 990, "deadlines": 1000, "overruns": 10},
+                                             "feedback": {"cycles": 990, "incomplete": 5},
+                                             "cpu": {"p50_us": 100.0, "p99_us": 300.0}}},
+                               None, {"overrun_ratio": 0.01}, "free", 0.995, rate)
+        t.update(kw)
+        return t
+    assert rp.realtime_problems(timing(1000.0)) == []
+    assert (timing(1000.0)["busy_limit_p50_us"], timing(250.0)["busy_limit_p99_us"]) == (150.0, 1600.0)
+    for key, bad, good in (("plant_wall_ratio", 0.98, 0.99), ("executed_ratio", 0.96, 0.97),
+                           ("incomplete_feedback_ratio", 0.011, 0.01), ("overrun_vs_baseline", 3.1, 3.0),
+                           ("busy_p50_us", 151.0, 150.0), ("busy_p99_us", 401.0, 400.0)):
+        assert [p.split(" = ")[0] for p in rp.realtime_problems(timing(1000.0, **{key: bad}))] == [
+            f"real time: timing.{key}"], key
+        assert rp.realtime_problems(timing(1000.0, **{key: good})) == [], key
+    assert rp.realtime_problems(timing(250.0, busy_p50_us=600.0, busy_p99_us=1600.0)) == []
+    assert len(rp.realtime_problems(timing(250.0, busy_p50_us=601.0))) == 1
+    assert rp.realtime_problems(timing(1000.0, busy_p99_us=None)) == ["real time: timing.busy_p99_us unknown"]
 
 
 def test_compare_flags_a_link_outside_the_tolerance() -> None:

@@ -73,8 +73,13 @@ WALK_COLLECT_FRACTION = 50.0
 
 
 def daemon_config(tmp: Path, name: str, law: str, lifecycle: str = "",
-                  collect_fraction: float = BENCH_COLLECT_FRACTION) -> Path:
+                  collect_fraction: float = BENCH_COLLECT_FRACTION, elapsed: str = "steps") -> Path:
+    """``elapsed = "steps"``: the lockstep plant steps once per SYNC, so the controller integrates one
+    period per step, not the deadlines an overrun skipped (exo_rt.loop.feedback); "deadlines" for
+    a free-running plant."""
     text = DAEMON_CFG.read_text()
+    assert "[loop.feedback]" not in text
+    text += f'\n[loop.feedback]\nelapsed = "{elapsed}"\n'
     text = re.sub(r"(?m)^collect_fraction = .*$", f"collect_fraction = {collect_fraction}", text)
     text = text.replace('"../dbc/', f'"{ROOT}/exo_rt/data/dbc/')
     text = re.sub(r'(?m)^law = ".*"$', f'law = "{law}"', text)
@@ -367,6 +372,8 @@ EMULATOR_FAULTS = [
     ({"fault": "sensor_nan", "node": "cuffsensor_r", "duration_ms": 50}, "sensor_fault", 1),
     ({"fault": "crc_corrupt", "node": "imu_l", "duration_ms": 100}, "e2e", 11),  # > 10 in the window
     ({"fault": "counter_stuck", "node": "imu_r", "duration_ms": 100}, "e2e", 11),
+    # a silent per-cycle sensor: the heartbeat's 150 cycles, which is also the feedback policy's
+    # bound when [loop.feedback] max_missing_cycles is unset (control steps without a sample)
     ({"fault": "silent", "node": "cuffsensor_l", "duration_ms": 400}, "bus_timeout", 151),
     ({"fault": "counter_skip", "node": "cuffsensor_r", "duration_ms": 100, "skip": 2}, None, 0),
     ({"fault": "garbage_burst", "node": "drive_hip_l", "count": 20}, None, 0),

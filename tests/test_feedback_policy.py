@@ -1,7 +1,7 @@
 """The daemon's late/incomplete feedback policy (exo_rt.loop.feedback), one test per branch: fresh
 cycles untouched, positions predicted from their own velocity over the slot's age (bounded),
 everything else held, ``hold`` policy, persistence bound (both sides), never-heard slots, elapsed
-periods over skipped deadlines, config errors."""
+periods over skipped deadlines (or one per step for a lockstep plant), config errors."""
 
 from __future__ import annotations
 
@@ -112,12 +112,38 @@ def test_elapsed_periods_count_skipped_deadlines() -> None:
     assert pol.apply(40, _cycles(40), Meas()).elapsed_periods == 1
 
 
+def test_elapsed_steps_integrates_one_period_per_control_step() -> None:
+    """A co-simulated plant (lockstep) steps once per SYNC: skipped deadlines are no physics time."""
+    pol = _policy(elapsed="steps")
+    got = [pol.apply(k, _cycles(k), Meas()).elapsed_periods for k in (10, 11, 14, 15)]
+    assert got == [1, 1, 1, 1] and pol.stats.elapsed_over_one == 0
+
+
+def test_steps_mode_counts_a_slot_age_in_control_steps() -> None:
+    """Lockstep: a sample from cycle 11 is 2 control steps old at cycle 20 when the steps ran at
+    11, 14, 20 (a stall skipped deadlines, not physics); the deadline count would say 9."""
+    pol, wall = _policy(elapsed="steps", max_missing_cycles=3), _policy(max_missing_cycles=3)
+    for k in (11, 14):
+        pol.apply(k, _cycles(k), Meas())
+        wall.apply(k, _cycles(k), Meas())
+    m = Meas()
+    v = pol.apply(20, _cycles(20, {DRIVE0: 9}), m)
+    assert v.max_age == 2 and not v.persisted and not v.fresh
+    assert m.q[0] == pytest.approx(0.1 + 1.0 * 2 * DT)  # predicted over 2 periods
+    w = wall.apply(20, _cycles(20, {DRIVE0: 9}), Meas())
+    assert w.max_age == 9 and w.persisted
+    for k in (21, 22):  # no new sample: 4 steps old at 22 > 3: persisted
+        v = pol.apply(k, _cycles(k, {DRIVE0: k - 11}), Meas())
+    assert v.max_age == 4 and v.persisted
+
+
 @pytest.mark.parametrize("table, words", [
     ({"policy": "guess"}, ["policy", "predict"]),
     ({"max_predict_periods": -1}, ["max_predict_periods", ">= 0"]),
     ({"max_missing_cycles": 0}, ["max_missing_cycles", ">= 1"]),
     ({"max_missing_cycles": True}, ["max_missing_cycles"]),
     ({"maxmissing": 3}, ["unknown key", "maxmissing"]),
+    ({"elapsed": "wall"}, ["elapsed", "deadlines", "steps"]),
 ])
 def test_settings_errors_name_the_key(table: dict, words: list[str]) -> None:
     with pytest.raises(FeedbackSettingsError) as err:
@@ -126,3 +152,18 @@ def test_settings_errors_name_the_key(table: dict, words: list[str]) -> None:
         assert w in str(err.value)
     assert FeedbackSettings.from_dict({"policy": "hold", "max_missing_cycles": 3}) == FeedbackSettings(
         policy="hold", max_missing_cycles=3)
+
+
+def test_unset_bound_in_a_daemon_config_is_the_heartbeat_timeout(tmp_path) -> None:
+    """Without [loop.feedback] max_missing_cycles the policy faults where the heartbeat does; a
+    value given is kept."""
+    from exo_rt.loop.config import load_config
+    from exo_rt.resources import resolve_config
+
+    src = resolve_config("exo7-bench-fd")
+    cfg = load_config(src)
+    assert cfg.loop.feedback.max_missing_cycles == cfg.lifecycle.heartbeat_timeout_cycles == 150
+    own = tmp_path / "own.toml"
+    text = src.read_text().replace('"../dbc/', f'"{src.parent.parent}/dbc/')
+    own.write_text(text + "\n[loop.feedback]\nmax_missing_cycles = 7\n")
+    assert load_config(own).loop.feedback.max_missing_cycles == 7

@@ -23,6 +23,12 @@ from pathlib import Path
 from typing import Any
 
 DEFAULT_SCENARIO = "exo7-adaptive"
+MODES = ("free", "lockstep")
+# lockstep until the free-running bench meets the real-time criteria here (issue 11; the
+# emulator's note in exo_rt.bench.configs: a free plant beside a loop that runs at a fraction of
+# its rate walks off the offline run); the report says which mode ran, and lockstep is never
+# reported as real time
+DEFAULT_MODE = "lockstep"
 DEFAULT_ROBOT = "exo7"
 MIN_SECONDS = 2.0  # the metrics skip the first second after the enable
 
@@ -47,6 +53,26 @@ def _rate(text: str) -> int:
     return v
 
 
+def _loop_rate(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--rate-hz: {text!r} is not a number") from None
+    if not math.isfinite(v) or not 10.0 <= v <= 1000.0:
+        raise argparse.ArgumentTypeError(f"--rate-hz: must be in [10, 1000], got {text!r}")
+    return v
+
+
+def _port(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--dashboard: {text!r} is not a port number") from None
+    if not 0 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"--dashboard: port {v} outside 0..65535 (0: any free)")
+    return v
+
+
 def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seconds", type=_seconds, default=20.0, help="walking time after the enable (default 20)")
     p.add_argument("--out", type=Path, required=True, help="output folder (created; report.json goes here)")
@@ -64,6 +90,17 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help="telemetry rate of the state key recorded for the metrics (default 250)")
     p.add_argument("--no-can-log", action="store_true",
                    help="do not record the CAN logs (frames_lost is then unknown: the log counts the commands)")
+    p.add_argument("--mode", choices=MODES, default=DEFAULT_MODE,
+                   help=f"free: the emulator's physics runs on the wall clock (real time); lockstep: one "
+                        f"physics step per SYNC, the plant waits for the controller (a deterministic "
+                        f"co-simulation for debugging, NOT real time) (default {DEFAULT_MODE})")
+    p.add_argument("--lockstep", dest="mode", action="store_const", const="lockstep",
+                   help="the same as --mode lockstep")
+    p.add_argument("--rate-hz", type=_loop_rate, default=None, metavar="HZ",
+                   help="control loop and physics rate (default: the shipped config's)")
+    p.add_argument("--dashboard", type=_port, default=None, metavar="PORT",
+                   help="also serve the browser dashboard (exo-telemetry serve) on http://127.0.0.1:PORT/ "
+                        "during the run (relayed from the bench's private namespace)")
     p.add_argument("--no-offline", action="store_true", help="skip the offline simulator comparison")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
@@ -106,6 +143,10 @@ def _progress_line(doc: dict[str, Any], elapsed: float, total: float) -> str:
             f"e2e errors {doc.get('e2e_errors', 0)}  interface RMS {f_txt}")
 
 
+def _f(v: Any, digits: int = 4) -> str:
+    return "?" if v is None else f"{v:.{digits}f}"
+
+
 def _summary(rep: dict[str, Any]) -> str:
     lines = [f"transport {rep['transport']['kind']}; walked {rep['seconds']['walked']:.1f} s; "
              f"complete {rep['complete']}; success {rep['success']}"
@@ -118,6 +159,13 @@ def _summary(rep: dict[str, Any]) -> str:
         lines.append(f"  vs offline: interface max rel diff {c['interface_moment_rms_max_rel_diff']}, "
                      f"tracking {c['tracking_rms_deg_max_rel_diff']} (within {c['tolerance']:.0%}: "
                      f"{c['within_tolerance']})")
+    mode = t.get("mode")
+    if mode is not None:
+        what = "real time" if mode == "free" else "co-simulation: the physics waited for the controller, NOT real time"
+        lines.append(f"  mode {mode} ({what}): plant/wall {_f(t.get('plant_wall_ratio'))}, executed/deadlines "
+                     f"{_f(t.get('executed_ratio'))}, incomplete feedback {_f(t.get('incomplete_feedback_ratio'))}, "
+                     f"overruns {_f(t.get('running_overrun_ratio'))} (baseline {_f(t.get('baseline_late_ratio'))}), "
+                     f"busy p50/p99 {_f(t.get('busy_p50_us'), 0)}/{_f(t.get('busy_p99_us'), 0)} us")
     if t.get("rate_hz") is not None:
         lines.append(f"  timing: {t['rate_hz']:.1f} Hz, jitter p99 {t['period_jitter_p99_us']:.0f} us, "
                      f"compute p50/p99 {t['compute_p50_us']:.0f}/{t['compute_p99_us']:.0f} us, "
@@ -161,7 +209,9 @@ def run(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     opts = BenchOptions(seconds=args.seconds, out=args.out.resolve(), scenario=args.scenario,
                         seed=args.seed, transport=args.transport, state_hz=args.state_hz,
-                        can_log=not args.no_can_log, robot=args.robot)
+                        can_log=not args.no_can_log, lockstep=args.mode == "lockstep",
+                        dashboard_port=args.dashboard, rate_hz=args.rate_hz,
+                        robot=args.robot)
     bench = Bench(opts, stop)
     try:
         try:
