@@ -260,6 +260,7 @@ def run_daemon_stalls(rig: Rig, name: str) -> tuple[list[dict], dict[str, float]
     finally:
         st = rig.stop_daemon(d, stats_path)
         (rig.tmp / f"{name}-stalls.json").write_text(json.dumps(stalls))  # for a post-mortem
+        (rig.tmp / f"{name}-daemon.log").write_text(d.errors())
     truth = rig.stop_plant()
     rig.spawn_plant(f"plant-after-{name}")
     recs = wait_listener(rig, st)

@@ -435,12 +435,12 @@ def test_the_fault_monitor_reports_a_stuck_sensor_in_its_place(walk) -> None:
     mon = monitor()
     assert {feed(mon, c, State.WAITING) for c in range(want + 5)} == {Fault.NONE}
     assert feed(mon, want + 5, State.READY) is Fault.SENSOR_STUCK
-    # frozen at its signal's range limit: named as saturated
+    # frozen at its signal's range limit: saturated (the motion beyond the sensor's range, e.g.
+    # a cuff at 200 Nm after a stall of the free-running bench), not a stuck sensor
     col = _col(robot, "position knee_l")
     lo[col] = f[999, col]
     mon = monitor()
-    assert [feed(mon, c, State.RUNNING) for c in range(want + 1)][-1] is Fault.SENSOR_STUCK
-    assert "saturated" in mon.stuck_description()
+    assert Fault.SENSOR_STUCK not in {feed(mon, c, State.RUNNING) for c in range(want + 50)}  # (above: it was)
     lo[col] = -np.inf
     lo[_col(robot, "velocity hip_r")] = 1e9  # every sample out of range: SENSOR_FAULT first
     mon = monitor()

@@ -53,6 +53,13 @@ class FaultMonitor:
         self.stuck_channel = -1  # the detector's channel of the last SENSOR_STUCK
         self._lo, self._hi = ranges
         self._buf = np.zeros_like(self._lo)
+        # the stuck detector's copy: a value at its signal's range limit is saturated, not
+        # stuck (the plant's motion beyond the sensor's range, e.g. a cuff at 200 Nm after a
+        # stall); NaN there makes no frozen run and no reference motion
+        self._sbuf = np.zeros_like(self._lo)
+        self._sat = np.zeros(self._lo.shape, dtype=bool)
+        self._sat2 = np.zeros(self._lo.shape, dtype=bool)
+        self._nan = np.full(self._lo.shape, np.nan)
         self._limit = joint_limit_violated
         self.reset_hold = reset_hold
         self.resetting = 0  # cycles left of the drive reset hold
@@ -89,7 +96,14 @@ class FaultMonitor:
         # only complete cycles are samples: a cycle whose feedback did not all come holds the
         # last values, and a stall of the nodes would look like every sensor frozen while the
         # references' last moves are still in the window (a silent node is the heartbeat's)
-        stuck = self.stuck.update(self._buf) if self.stuck is not None and meas.complete else -1
+        stuck = -1
+        if self.stuck is not None and meas.complete:
+            np.equal(self._buf, self._lo, out=self._sat)
+            np.equal(self._buf, self._hi, out=self._sat2)
+            np.logical_or(self._sat, self._sat2, out=self._sat)
+            np.copyto(self._sbuf, self._buf)
+            np.copyto(self._sbuf, self._nan, where=self._sat)
+            stuck = self.stuck.update(self._sbuf)
         if self._deferred is not Fault.NONE:
             f, self._deferred = self._deferred, Fault.NONE
             return f
