@@ -27,13 +27,15 @@ MODES = ("free", "lockstep")
 # and runs its late/incomplete-feedback policy on what is missing (exo_rt.loop.feedback).
 # lockstep (--lockstep, a co-simulation for deterministic debugging): the physics waits for SYNC,
 # as tests/test_daemon_bench.py runs the comparison: this VM deschedules processes for 15-100 ms
-# several times a second (docs/daemon.md, bench), so the loop waits up to 50 periods for the
+# several times a second (docs/daemon.md, bench), so the loop waits up to 100 periods (the most [loop] collect_fraction allows) for the
 # cycle's complete feedback instead of computing on stale data (3 or 5 periods still left 5,050 /
-# 1,212 feedback slots missed), and the emulator follows SYNC through a stall instead of stepping
-# on its own after 3 periods.
+# 1,212 feedback slots missed; with 50, 0.2-0.7 % of cycles still ran incomplete in the lockstep
+# runs that walked off the offline run, benchmarks/results/bench_repeat/20261217-185004), and the
+# emulator follows SYNC through a stall instead of stepping on its own (after 200 periods, more
+# than the wait).
 # Both: the drives' watchdog outlasts one such stall (a real drive's would be 20 ms). The
 # emulator's start mode comes from configs/plant-bench.toml (start = "on_enable").
-COLLECT_FRACTION = 50.0  # lockstep: wait up to 50 periods for the cycle's complete feedback
+COLLECT_FRACTION = 100.0  # lockstep: wait up to 100 periods for the cycle's complete feedback
 PLANT_FREE_RUN_AFTER_PERIODS = 200.0  # lockstep: no SYNC for 200 periods = no controller
 DRIVE_WATCHDOG_MS = 250.0
 DAEMON_BASE = CONFIGS / "exo7-bench-fd.toml"
