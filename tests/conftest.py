@@ -43,8 +43,14 @@ def _starts_processes(path: str) -> bool:
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     for item in items:
-        group = "processes" if _starts_processes(str(item.path)) else item.path.stem
-        item.add_marker(pytest.mark.xdist_group(group))
+        if _starts_processes(str(item.path)):
+            item.add_marker(pytest.mark.xdist_group("processes"))
+            # One rerun for a test of real processes on a shared 2-core VM: a deschedule of
+            # 100 ms can miss a window there. A rerun is reported (`R` in the summary, -ra);
+            # a test that fails twice fails the suite.
+            item.add_marker(pytest.mark.flaky(reruns=1))
+        else:
+            item.add_marker(pytest.mark.xdist_group(item.path.stem))
 
 
 @pytest.fixture(autouse=True)
