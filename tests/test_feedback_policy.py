@@ -1,7 +1,8 @@
 """The daemon's late/incomplete feedback policy (exo_rt.loop.feedback), one test per branch: fresh
 cycles untouched, positions predicted from their own velocity over the slot's age (bounded),
 everything else held, ``hold`` policy, persistence bound (both sides), never-heard slots, elapsed
-periods over skipped deadlines (or one per step for a lockstep plant), config errors."""
+periods over skipped deadlines (or one per step for a lockstep plant), a lockstep answer taken in
+before the collection, config errors."""
 
 from __future__ import annotations
 
@@ -135,6 +136,45 @@ def test_steps_mode_counts_a_slot_age_in_control_steps() -> None:
     for k in (21, 22):  # no new sample: 4 steps old at 22 > 3: persisted
         v = pol.apply(k, _cycles(k, {DRIVE0: k - 11}), Meas())
     assert v.max_age == 4 and v.persisted
+
+
+def test_steps_mode_an_answer_taken_in_before_the_collection_is_this_cycles() -> None:
+    """Lockstep (one answer per SYNC): the daemon's start of cycle k sends SYNC k, then takes in
+    what is queued as late frames of k - 1; when the daemon was delayed in between, cycle k's
+    own answers are among them (the bench's incomplete cycles: 0.04-0.7 %). A slot that had its
+    answer at the previous step and got a late frame since is fresh; one that still owed the
+    previous step's answer is not, nor is a slot without a new frame, nor any in wall mode."""
+    pol, wall = _policy(elapsed="steps"), _policy()
+    late = np.zeros(len(SLOTS), dtype=np.int64)
+    for p in (pol, wall):
+        p.apply(10, _cycles(10), Meas(), late.copy())
+    late[[DRIVE0, IMU]] += 1  # cycle 13's answers of two slots came before its collection
+    m, ref = Meas(), Meas()
+    v = pol.apply(13, _cycles(13, {DRIVE0: 1, IMU: 1}), m, late)
+    assert v.fresh and v.missing == 0 and not v.persisted
+    assert np.array_equal(m.q, ref.q) and np.array_equal(m.q0, ref.q0)  # the sample is k's: as is
+    assert pol.stats.answered_early == 2 and pol.stats.incomplete == 0 and pol.stats.predicted == 0
+    w = wall.apply(13, _cycles(13, {DRIVE0: 1, IMU: 1}), Meas(), late)
+    assert not w.fresh and w.missing == 2  # the rule is the lockstep plant's: not in wall mode
+    # no new frame: the previous sample, one step old (predicted)
+    m = Meas()
+    v = pol.apply(14, _cycles(14, {DRIVE0: 1}), m, late)
+    assert not v.fresh and v.max_age == 1 and m.q[0] == ref.q[0] + ref.v[0] * DT
+    # a late frame now answers the step that owed it (14), not this one
+    late[DRIVE0] += 1
+    v = pol.apply(15, _cycles(15, {DRIVE0: 1}), Meas(), late)
+    assert not v.fresh and v.max_age == 1 and pol.stats.answered_early == 2
+    # back in step at 16; at 17 (consecutive: the label k - 1 is the previous step's) a late
+    # frame is 17's answer, which the label alone cannot tell
+    pol.apply(16, _cycles(16), Meas(), late)
+    late[CUFF] += 1
+    v = pol.apply(17, _cycles(17, {CUFF: 1}), Meas(), late)
+    assert v.fresh and pol.stats.answered_early == 3
+    # after a re-arm the previous step is unknown: the label decides
+    pol.reset()
+    late[CUFF] += 1
+    v = pol.apply(30, _cycles(30, {CUFF: 1}), Meas(), late)
+    assert not v.fresh and pol.stats.answered_early == 3
 
 
 @pytest.mark.parametrize("table, words", [

@@ -29,14 +29,16 @@ MODES = ("free", "lockstep")
 # as tests/test_daemon_bench.py runs the comparison: this VM deschedules processes for 15-100 ms
 # several times a second (docs/daemon.md, bench), so the loop waits up to 100 periods (the most [loop] collect_fraction allows) for the
 # cycle's complete feedback instead of computing on stale data (3 or 5 periods still left 5,050 /
-# 1,212 feedback slots missed; with 50, 0.2-0.7 % of cycles still ran incomplete in the lockstep
-# runs that walked off the offline run, benchmarks/results/bench_repeat/20261217-185004), and the
-# emulator follows SYNC through a stall instead of stepping on its own (after 200 periods, more
-# than the wait).
+# 1,212 feedback slots missed), and the emulator follows SYNC through any stall of the daemon:
+# it steps on its own clock only after 2,000 periods (2 s) without one (a controller that is
+# gone). With 200 periods, a SYNC gap of 200 ms (a daemon stall, or its 100-period wait for a
+# cycle whose answers its start had taken in as late, plus a stall) made the plant step without
+# the controller: 4 of 7 repeats walked 49-893 % off the offline run, a 250 ms SIGSTOP of the
+# daemon ran 326 free steps and faulted the drives (docs/benchmarks.md, issue 11 item 6).
 # Both: the drives' watchdog outlasts one such stall (a real drive's would be 20 ms). The
 # emulator's start mode comes from configs/plant-bench.toml (start = "on_enable").
 COLLECT_FRACTION = 100.0  # lockstep: wait up to 100 periods for the cycle's complete feedback
-PLANT_FREE_RUN_AFTER_PERIODS = 200.0  # lockstep: no SYNC for 200 periods = no controller
+PLANT_FREE_RUN_AFTER_PERIODS = 2000.0  # lockstep: no SYNC for 2 s = no controller
 DRIVE_WATCHDOG_MS = 250.0
 DAEMON_BASE = CONFIGS / "exo7-bench-fd.toml"
 PLANT_BASE = CONFIGS / "plant-bench.toml"

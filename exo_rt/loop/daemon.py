@@ -171,6 +171,7 @@ class Daemon:
         # late/incomplete feedback (exo_rt.loop.feedback): built with the hardware's slots at open
         self.feedback = FeedbackPolicy(cfg.loop.feedback, self.dt, [])
         self._slot_cycle = np.zeros(0, dtype=np.int64)
+        self._slot_late: np.ndarray | None = None
         self.phases = CyclePhases(DAEMON_PHASES, cfg.loop.stats_window)
         # the loop thread's CPU time per running cycle (the phases above are wall time: they
         # include waiting for a core or the GIL); one clock_gettime a cycle
@@ -228,6 +229,7 @@ class Daemon:
         slots = getattr(self.hw, "slot_values", None) or []
         self.feedback = FeedbackPolicy(self.cfg.loop.feedback, self.dt, slots)
         self._slot_cycle = getattr(self.hw, "slot_cycle", np.zeros(0, dtype=np.int64))
+        self._slot_late = getattr(self.hw, "slot_late", None)  # frames taken in as late, per slot
 
     def close(self) -> None:
         try:
@@ -304,7 +306,7 @@ class Daemon:
                 self.feedback.reset()
             # late or incomplete feedback: positions predicted, the adaptation held, the model
             # integrated over the periods since the previous step (exo_rt.loop.feedback)
-            v = self.feedback.apply(k, self._slot_cycle, self.meas)
+            v = self.feedback.apply(k, self._slot_cycle, self.meas, self._slot_late)
             if v.persisted:
                 self.monitor.defer(Fault.BUS_TIMEOUT)
             out = self.pipeline.step(self.meas, v.elapsed_periods, v.fresh)

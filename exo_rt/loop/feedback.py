@@ -19,6 +19,12 @@ deadlines. The stated policy, per cycle ``k``:
    ``elapsed = "steps"`` integrates one period per control step instead: for a co-simulated plant
    that steps once per SYNC (the bench's ``--lockstep``), whose physics time is the step count;
    a slot's age (items 1, 2, 5) is then counted in control steps too, not in deadlines.
+   Such a plant answers every SYNC once, so in steps mode a slot that had this step's answer
+   at the previous control step and got a frame since, before this cycle's collection (the
+   hardware takes those in as late, ``slot_late``), holds the answer to this cycle's SYNC: age 0.
+   (The daemon's start of a cycle sends SYNC, then takes in what is queued: a daemon delayed
+   between the two finds the cycle's own answers there; measured on the lockstep bench, all
+   slots of a bus at once in 0.04-0.7 % of the cycles.)
 4. **No adaptation on stale data.** ``fresh`` is False whenever any slot is older than 0; the
    pipeline then computes the command with the held parameter estimate and does not step the
    adaptation (``ControlPipeline.step(..., fresh=False)``).
@@ -94,6 +100,7 @@ class FeedbackStats:
     predicted: int = 0  # position values extrapolated
     held: int = 0  # other values of old slots (velocities, moments, accelerations) held
     never_heard: int = 0  # slot-cycles of slots without any sample yet
+    answered_early: int = 0  # steps mode: slot-cycles whose answer came before the collection
     persisted: int = 0  # cycles with a slot older than max_missing_cycles
     max_age: int = 0
     missing_per_slot: list[int] = field(default_factory=list)
@@ -154,11 +161,18 @@ class FeedbackPolicy:
         self._old = [0] * self.n_slots  # per slot: its age if older than 0, else 0 (apply's scratch)
         self._held_list = self._held_per_slot.tolist()
         self._pred_list = self._pred_per_slot.tolist()
+        # steps mode: each slot's late-frame count and freshness at the previous control step
+        # (the hardware's slot arrays have one entry for no slots, too)
+        self._late_prev = np.zeros(max(self.n_slots, 1), dtype=np.int64)
+        self._fresh_prev = [False] * self.n_slots
+        self._all_fresh_prev = False
+        self._prev_valid = False
 
     def reset(self) -> None:
         """Forget the previous control step (a re-arm): the next one integrates one period."""
         self._k_prev = None
         self._steps.clear()
+        self._prev_valid = False
 
     def elapsed(self, k: int) -> int:
         """Periods since the previous control step (1 on the first), and remember ``k``."""
@@ -166,10 +180,21 @@ class FeedbackPolicy:
         self._k_prev = k
         return e
 
-    def apply(self, k: int, slot_cycle: np.ndarray, meas: Any) -> FeedbackVerdict:
+    def apply(self, k: int, slot_cycle: np.ndarray, meas: Any,
+              slot_late: np.ndarray | None = None) -> FeedbackVerdict:
         """Cycle ``k``: ``slot_cycle[s]`` is the cycle of slot s's held sample (<= NEVER // 2 if
         never heard). ``meas`` holds every value's last sample, refreshed each cycle (a copy: the
-        prediction is written into it in place, so it must not accumulate over cycles)."""
+        prediction is written into it in place, so it must not accumulate over cycles).
+        ``slot_late[s]``: frames of slot s taken in as late so far (a running count; steps mode
+        uses it, module docstring item 3)."""
+        v = self._apply(k, slot_cycle, meas, slot_late)
+        if self._per_step and slot_late is not None:
+            np.copyto(self._late_prev, slot_late)
+            self._prev_valid = True
+        return v
+
+    def _apply(self, k: int, slot_cycle: np.ndarray, meas: Any,
+               slot_late: np.ndarray | None) -> FeedbackVerdict:
         v = self.verdict
         st = self.stats
         st.cycles += 1
@@ -185,14 +210,20 @@ class FeedbackPolicy:
                 del steps[0]
         if self.n_slots == 0 or int(slot_cycle.min()) >= k:  # the usual cycle: all fresh
             v.fresh, v.missing, v.max_age, v.persisted = True, 0, 0, False
+            self._all_fresh_prev = True
             return v
         # a few slots: plain Python over ints beats numpy's per-call overhead here
-        st.incomplete += 1
-        v.fresh = False
         cyc = slot_cycle.tolist()
         missing = max_age = 0
         never_any = False
         old = self._old
+        fresh_prev = self._fresh_prev
+        # steps mode: one answer per SYNC, so a frame since a step that had its answer is this
+        # step's (module docstring item 3)
+        early = self._per_step and slot_late is not None and self._prev_valid
+        late = slot_late.tolist() if early else ()
+        late_prev = self._late_prev.tolist() if early else ()
+        all_prev = self._all_fresh_prev
         for s_, c in enumerate(cyc):
             if c <= NEVER // 2:
                 never_any = True
@@ -200,17 +231,28 @@ class FeedbackPolicy:
                 missing += 1
                 st.missing_per_slot[s_] += 1
                 old[s_] = 0
+                fresh_prev[s_] = False
                 continue
             a = k - c
-            if a > 0 and self._per_step:  # control steps since the sample (older than kept: all)
+            if a > 0 and early and (all_prev or fresh_prev[s_]) and late[s_] > late_prev[s_]:
+                a = 0
+                st.answered_early += 1
+            elif a > 0 and self._per_step:  # control steps since the sample (older than kept: all)
                 a = len(steps) - bisect_right(steps, c) if c >= steps[0] else len(steps)
+            fresh_prev[s_] = a <= 0
             if a > 0:
                 missing += 1
                 st.missing_per_slot[s_] += 1
                 if a > max_age:
                     max_age = a
             old[s_] = a if a > 0 else 0
+        self._all_fresh_prev = False
         v.missing, v.max_age = missing, max_age
+        v.fresh = missing == 0
+        if not missing:
+            v.persisted = False
+            return v
+        st.incomplete += 1
         v.persisted = max_age > self.settings.max_missing_cycles or never_any
         if max_age > st.max_age:
             st.max_age = max_age
