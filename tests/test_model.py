@@ -303,3 +303,28 @@ def test_robot_model_is_immutable():
         robot.p_true = np.zeros(4)
     with pytest.raises(ValueError):
         robot.p_true[0] = 1.0  # read-only array
+
+
+def test_mass_matrices_equal_mass_matrix_row_by_row():
+    # the simulator's sampled cond(M̂) after its loop: the same matrices, bit for bit, and the
+    # rows mass_matrix refuses (non-finite p, vanishing load mass) flagged instead of raising
+    robot = load_exo7()
+    rng = np.random.default_rng(4)
+    k = 6
+    qs = rng.uniform(-0.5, 0.5, (k, robot.nv))
+    ps = np.stack([robot.p_true * rng.uniform(0.5, 1.5, 4) for _ in range(k)])
+    ps[2] = ps[1]                          # a repeated p: the inertia is not set again
+    ps[3, 0] = np.nan
+    ps[4] = [-6.0, 0, 0, 0]                # cancels the 6 kg torso frame
+    out = np.full((k, robot.nv, robot.nv), -1.0)
+    ok = robot.mass_matrices(robot.create_data(), qs, ps, out)
+    assert ok.tolist() == [True, True, True, False, False, True]
+    ref = robot.create_data()
+    for i in (0, 1, 2, 5):
+        assert np.array_equal(out[i], robot.mass_matrix(ref, qs[i], ps[i]))
+    assert (out[3] == -1.0).all() and (out[4] == -1.0).all()
+    none = np.zeros((k, robot.nv, robot.nv))
+    assert robot.mass_matrices(robot.create_data(), qs, None, none).all()
+    assert np.array_equal(none[5], robot.mass_matrix(ref, qs[5], None))
+    with pytest.raises(ValueError, match="mass_matrices"):
+        robot.mass_matrices(robot.create_data(), qs[:, :3], ps, out)

@@ -193,6 +193,51 @@ class RobotModel:
             data.M[self._strict_lower] = data.M.T[self._strict_lower]
         return data.M
 
+    def mass_matrices(self, data: ModelData, qs: np.ndarray, ps: np.ndarray | None,
+                      out: np.ndarray) -> np.ndarray:
+        """out[i] = mass_matrix(data, qs[i], ps[i]) for every row (ps None: no load), the same
+        calls in the same order without the per-call checks (qs (k, n), ps (k, n_p) float64,
+        validated once here). Returns a bool mask: False where ps[i] is not finite or gives
+        the load a vanishing mass (mass_matrix raises ValueError there; out[i] is not written).
+        For the simulator's sampled cond(M̂), computed after its loop."""
+        k = qs.shape[0]
+        if qs.shape != (k, self.nv) or out.shape[0] != k:
+            raise ValueError(f"{self.name}: mass_matrices wants qs ({k}, {self.nv}) and out ({k}, ...)")
+        ok = np.ones(k, dtype=bool)
+        if ps is None or self.load is None:
+            model, pdata = self._select(data, None if ps is None else ps[0])
+            for i in range(k):
+                out[i] = pin.crba(model, pdata, qs[i])
+        else:
+            if ps.shape != (k, 4) or ps.dtype != np.float64:
+                raise ValueError(f"{self.name}: mass_matrices wants ps ({k}, 4) float64")
+            model, pdata = data._model_p, data._data_p
+            inertias, jid, P, pik, pi = model.inertias, self.load_joint_id, self.load.P, self._pi_known, data.pi
+            from_dyn, crba = pin.Inertia.FromDynamicParameters, pin.crba
+            last = data._p_bytes
+            for i in range(k):
+                p = ps[i]
+                key = p.tobytes()
+                if key != last:     # _select / _load_inertia, operation for operation
+                    if not math.isfinite(sum(p.tolist())):
+                        ok[i] = False
+                        continue
+                    _dot(P, p, out=pi)
+                    pi += pik
+                    if abs(pi[0]) < 1e-12:
+                        ok[i] = False
+                        continue
+                    inertias[jid] = from_dyn(pi)
+                    last = key
+                out[i] = crba(model, pdata, qs[i])
+            data._p_bytes = last
+        if not self._crba_symmetric:
+            for i in range(k):
+                if ok[i]:
+                    M = out[i]
+                    M[self._strict_lower] = M.T[self._strict_lower]
+        return ok
+
     def nonlinear(self, data: ModelData, q: np.ndarray, v: np.ndarray,
                   p: np.ndarray | None) -> np.ndarray:
         """h(q, q̇, p) = C q̇ + G + passive (eq. 6), with load parameters p (None: no load)."""

@@ -98,6 +98,10 @@ class CompiledRecorder:
             return None
         return cls(trace, bufs, plan, flags, np.ascontiguousarray(np.stack([lo, hi]), dtype=np.float64))
 
+    @staticmethod
+    def kernel() -> object:
+        return record_row
+
     def record(self, k: int, t: float) -> int:
         tr = self.trace
         code = record_row(tr._block, k, self.b0, self.b1, self.b2, self.b3, self.plan,

@@ -135,13 +135,16 @@ def _loop_compiled(scenario: Scenario, law_name: str, plant: Any, pipe: ControlP
     dt = scenario.dt
     plant._check_dt(dt)
     pstep, read, cstep = plant._engine.step, plant._engine.read, pipe._engine.step
-    trace, record = rec.trace, rec.record
+    trace = rec.trace
     eps_norm, cond_M_hat = trace.eps_norm, trace.cond_M_hat
     out = pipe.out
     ctrl = out.control
     eps = ctrl.eps
     diag = ctrl.diagnostics
     q = plant.truth.q
+    samples = _CondSamples(robot, n_steps, every, ctrl.p_hat) if every else None
+    add_sample = samples.add if samples is not None else None
+    record = _entry_record(rec)
     ci = 0
     n_changes = len(changes)
     t_change = changes[0][0] if changes else math.inf
@@ -163,13 +166,93 @@ def _loop_compiled(scenario: Scenario, law_name: str, plant: Any, pipe: ControlP
             if cond is not None:
                 cond_M_hat[k] = cond
         if every and k % every == 0:
-            cond_M_hat[k] = _cond(robot, data, q, ctrl.p_hat)
+            add_sample(k, q)
         if code & 2:
-            return True
+            break
         if t >= next_report:
             progress.write(f"  {scenario.name} {law_name}: t = {t:5.1f} / {duration:.1f} s\n")
             next_report += 1.0
-    return False
+    else:
+        code = 0
+    if samples is not None:
+        samples.fill(robot, data, cond_M_hat)
+    return bool(code & 2)
+
+
+def _entry_record(rec: Any) -> Any:
+    """rec.record through the trace kernel's native entry (its arguments are the recorder's
+    own buffers, checked when it was built)."""
+    from exo_rt.control.compiled import entry
+
+    kernel = entry(type(rec).kernel())
+    tr = rec.trace
+    block, t_col, limited = tr._block, tr.t, tr.limited
+    args = (rec.b0, rec.b1, rec.b2, rec.b3, rec.plan, rec.flags, rec.lohi)
+
+    def record(k: int, t: float) -> int:
+        code = kernel(block, k, *args)
+        t_col[k] = t
+        limited[k] = code & 1
+        tr.k = k + 1
+        return code
+    return record
+
+
+class _CondSamples:
+    """cond(M(q, p̂)) of the sampled steps (`_cond`), computed after the loop: the loop keeps
+    copies of q and p̂; `fill` builds the mass matrices as `_cond` does (RobotModel.mass_matrices)
+    and takes every finite one's singular values in one call of the SVD gufunc, which hands
+    each matrix to the same LAPACK routine as the per-step call (bit for bit: tests/test_sim.py
+    pins the compiled loop's trace to the generic loop's)."""
+
+    def __init__(self, robot: Any, n_steps: int, every: int, p_hat: np.ndarray | None) -> None:
+        size = (n_steps + every - 1) // every
+        self.k = np.zeros(size, dtype=np.int64)
+        self.Q = np.zeros((size, robot.nv))
+        self.count = 0
+        # _cond's choice of p: none without a load, p̂ when the law has one, else p_true
+        self.p_hat = p_hat if robot.n_load_params else None
+        self.P = None
+        if robot.n_load_params:
+            self.P = np.zeros((size, robot.n_load_params))
+            if p_hat is None:
+                self.P[:] = robot.p_true
+
+    def add(self, k: int, q: np.ndarray) -> None:
+        i = self.count
+        self.k[i] = k
+        self.Q[i] = q
+        if self.p_hat is not None:
+            self.P[i] = self.p_hat
+        self.count = i + 1
+
+    def fill(self, robot: Any, data: Any, cond: np.ndarray) -> None:
+        c = self.count
+        if c == 0:
+            return
+        ks, Q = self.k[:c], self.Q[:c]
+        P = None if self.P is None else self.P[:c]
+        n = robot.nv
+        Ms = np.zeros((c, n, n))
+        ok = robot.mass_matrices(data, Q, P, Ms)
+        finite = ok & np.isfinite(Ms).all(axis=(1, 2))
+        sv = None
+        if n > 1 and _raw_svd is not None and finite.any():
+            with np.errstate(all="ignore"):
+                sv = _raw_svd(Ms[finite], signature="d->d")
+        j = 0
+        for i in range(c):
+            k = int(ks[i])
+            if not ok[i]:
+                cond[k] = math.inf
+                continue
+            if sv is not None and finite[i]:
+                s_max, s_min = float(sv[j, 0]), float(sv[j, -1])
+                j += 1
+                if math.isfinite(s_max) and math.isfinite(s_min) and s_min > 0.0:
+                    cond[k] = s_max / s_min
+                    continue
+            cond[k] = _cond_of(Ms[i])
 
 
 _dot = getattr(np.dot, "_implementation", np.dot)

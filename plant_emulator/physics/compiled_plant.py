@@ -15,12 +15,13 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from exo_rt.control.compiled import load_kernels
+from exo_rt.control.compiled import entry, load_kernels
 
 from .gait import GaitReference, SinusoidPath, StandingProfile
 from .sensors import Measurement
 
 K = load_kernels("plant_emulator.physics.compiled_kernels")
+_F64 = np.dtype(np.float64)
 
 
 def _gait_params(profile: Any, n: int) -> tuple[int, int, np.ndarray]:
@@ -117,6 +118,9 @@ class PlantEngine:
         self._meas = Measurement(0.0, P[K.M_Q], P[K.M_V], P[K.M_F], P[K.M_Q0], P[K.M_V0],
                                  P[K.M_A0])
         self._aba = pin.aba
+        self._begin, self._sub, self._end = entry(K.begin), entry(K.substep), entry(K.end)
+        self._substeps = range(S)
+        self._draw = self._rng.standard_normal if self._noise.size else None
         self._shape = (n,)
         self._S = S
         self._qvt = (P[K.Q], P[K.V], P[K.TAU])
@@ -139,22 +143,23 @@ class PlantEngine:
     def step(self, u: np.ndarray, dt: float) -> None:
         """Plant.step: the setpoints are checked and clamped inside the first kernel. The
         period of the last step with the same dt (a compiled profile, the actuators' lag
-        factors already set up) skips straight to the kernels."""
-        if (dt != self._ready_dt or type(u) is not np.ndarray or u.shape != self._shape
-                or u.dtype != np.float64):
+        factors already set up) skips straight to the kernels, through their native entries
+        (`entry`: u is an exact float64 (n,) ndarray here, the rest the engine's own)."""
+        if (dt != self._ready_dt or type(u) is not np.ndarray or u.dtype is not _F64
+                or u.shape != self._shape):
             self.advance(dt, True, u)
             return
         p, B, I = self.plant, self.B, self.I   # I_USE_ACT is 1 since that step
-        if K.begin(B, I, u, p.t):
+        if self._begin(B, I, u, p.t):
             p.actuators._check(u, "setpoint")   # raises, naming the actuator
-        model, data, aba, sub = p._model, p._data, self._aba, K.substep
+        model, data, aba, sub = p._model, p._data, self._aba, self._sub
         q, v, tau = self._qvt
-        for s in range(self._S):
+        for s in self._substeps:
             sub(B, I, aba(model, data, q, v, tau), s)
         p.t += dt
-        if self._noise.size:
-            self._rng.standard_normal(out=self._noise)
-        K.end(B, I)
+        if self._draw is not None:
+            self._draw(out=self._noise)
+        self._end(B, I)
 
     def advance(self, dt: float, use_actuators: bool, u: np.ndarray | None = None) -> None:
         p, P, I, SC, S3 = self.plant, self.P, self.I, self.SC, self.S3

@@ -78,6 +78,21 @@ def _drop_cache(module: str) -> None:
             return
 
 
+def entry(kernel: object) -> object:
+    """The native entry of a kernel compiled for one explicit signature: the same compiled
+    function without the dispatcher's per-call argument typing (about 0.3 us a call plus
+    0.1 us an array argument, measured: benchmarks/results/profiles/period-*.json). It does
+    not check types: only for arguments the caller owns and knows to match the signature
+    (preallocated float64/int64 buffers, Pinocchio's float64 results); anything else goes
+    through the dispatcher. Falls back to the dispatcher itself if it has not exactly one
+    overload."""
+    overloads = getattr(kernel, "overloads", None)
+    if not overloads or len(overloads) != 1:
+        return kernel
+    ep = getattr(next(iter(overloads.values())), "entry_point", None)
+    return kernel if ep is None else ep
+
+
 def warm_up() -> float:
     """Compile (first start) or load (cached start) every kernel; returns the seconds it took.
     A missing or stale cache only costs this time; an unreadable one is deleted and recompiled
@@ -90,4 +105,4 @@ def warm_up() -> float:
     return time.perf_counter() - t0
 
 
-__all__ = ["enabled", "load_kernels", "warm_up"]
+__all__ = ["enabled", "entry", "load_kernels", "warm_up"]

@@ -17,12 +17,13 @@ import pinocchio as pin
 
 from exo_rt.control.adaptation import LSAdaptation
 from exo_rt.control.baselines import LuMengAdaptation, LuMengLaw, _cond_and_solve
-from exo_rt.control.compiled import load_kernels
+from exo_rt.control.compiled import entry, load_kernels
 from exo_rt.control.laws import AdaptiveLaw, CommonLaw, FixedLoadLaw, NoControl, ProposedLaw
 from exo_rt.control.limits import LimitFlags
 from exo_rt.control.types import ControlInput, check_input
 
 K = load_kernels("exo_rt.control.compiled.kernels")
+_F64 = np.dtype(np.float64)
 
 _KINDS = {NoControl: K.KIND_NONE, ProposedLaw: K.KIND_PROPOSED, FixedLoadLaw: K.KIND_PROPOSED,
           CommonLaw: K.KIND_COMMON, AdaptiveLaw: K.KIND_ADAPTIVE, LuMengLaw: K.KIND_LUMENG}
@@ -150,6 +151,17 @@ class CompiledEngine:
         self._bind_outputs()
         self._diag = law.out.diagnostics
         self._synced: list[int] | None = None
+        # the per-period calls, looked up once: native kernel entries (arguments the engine
+        # owns or Pinocchio returns), Pinocchio's functions, the rows the model terms read
+        self._pre, self._post = entry(K.pre), entry(K.post)
+        self._vq = self._vv = self._vf = self._vq0 = self._vv0 = self._va0 = None
+        self._crba, self._nle = pin.crba, pin.nonLinearEffects
+        self._regressor = pin.computeJointTorqueRegressor
+        self._from_dyn = pin.Inertia.FromDynamicParameters
+        self._known_model = robot.model
+        self._inertias_p = law.data._model_p.inertias if np_ else None
+        self._xq, self._xv, self._xa = R[K.X_Q], R[K.X_V], R[K.X_A]
+        self._out = pipe.out
 
     # -- layout helpers ----------------------------------------------------------------------
     def _seg(self, key: int, size: int) -> np.ndarray:
@@ -261,20 +273,20 @@ class CompiledEngine:
 
     # -- one period ------------------------------------------------------------------------
     def step(self, meas: Any, k: int, fresh: bool) -> Any:
-        R, F, I, FL = self.R, self.F, self.I, self.FL
+        R, I = self.R, self.I
         inp = self.inp
-        inp.t = float(meas.t)
+        inp.t = t = float(meas.t)
         inp.elapsed_periods = k
         inp.fresh = fresh
-        v = meas.v if meas.v is not None else meas.q
-        try:
-            st = K.pre(R, F, I, FL, meas.q, v, meas.f, meas.q0, meas.v0, meas.a0, k, fresh)
-        except TypeError:
-            # not float64 vectors (lists, read-only or other dtypes): as the generic path would
-            # read them
-            a = [np.array(x, dtype=np.float64).reshape(-1) for x in
-                 (meas.q, v, meas.f, meas.q0, meas.v0, meas.a0)]
-            st = K.pre(R, F, I, FL, *a, k, fresh)
+        q, v, f, q0, v0, a0 = meas.q, meas.v, meas.f, meas.q0, meas.v0, meas.a0
+        if v is None:
+            v = q
+        if (q is self._vq and v is self._vv and f is self._vf and q0 is self._vq0
+                and v0 is self._vv0 and a0 is self._va0):
+            # the arrays `_remember` checked: the native entry, no per-argument typing
+            st = self._pre(R, self.F, I, self.FL, q, v, f, q0, v0, a0, k, fresh)
+        else:
+            st = self._pre_checked(q, v, f, q0, v0, a0, k, fresh)
         inp.adapt_hold = I[K.I_HOLD] != 0
         kind = self.kind
         if st == K.ST_BAD_INPUT:
@@ -282,24 +294,24 @@ class CompiledEngine:
             check_input(inp, law.n, law.m, f"{type(law).__name__}.step(t={inp.t})")
             raise ValueError(f"{type(law).__name__}.step(t={inp.t}): ControlInput is not finite")
         if st != K.ST_DONE:
-            q, vv = R[K.X_Q], R[K.X_V]
-            if kind in (K.KIND_ADAPTIVE, K.KIND_LUMENG):
+            q, vv = self._xq, self._xv
+            if kind == K.KIND_ADAPTIVE or kind == K.KIND_LUMENG:
                 data = self._data
                 if st == K.ST_MODEL_P:
                     if abs(self._pi[0]) < 1e-12:
                         return self._vanished_mass()
-                    data._model_p.inertias[self._load_jid] = pin.Inertia.FromDynamicParameters(self._pi)
+                    self._inertias_p[self._load_jid] = self._from_dyn(self._pi)
                     data._p_bytes = b""  # the generic selection must set p again
                 model, pdata = data._model_p, data._data_p
-                M = pin.crba(model, pdata, q)
-                h = pin.nonLinearEffects(model, pdata, q, vv)
-                reg = (pin.computeJointTorqueRegressor(self.pipe.robot.model, data.data, q, vv,
-                                                       R[K.X_A]) if fresh else self._dummy)
+                M = self._crba(model, pdata, q)
+                h = self._nle(model, pdata, q, vv)
+                reg = (self._regressor(self._known_model, data.data, q, vv, self._xa)
+                       if fresh else self._dummy)
             else:
-                M = pin.crba(self._model_p, self._data_p, q)
-                h = pin.nonLinearEffects(self._model_p, self._data_p, q, vv)
+                M = self._crba(self._model_p, self._data_p, q)
+                h = self._nle(self._model_p, self._data_p, q, vv)
                 reg = self._dummy
-            st2 = K.post(R, F, I, FL, M, h, reg)
+            st2 = self._post(R, self.F, I, self.FL, M, h, reg)
             if st2 == K.ST_SOLVE:
                 self._lumeng_solve(M)
             elif st2 < 0:
@@ -311,9 +323,27 @@ class CompiledEngine:
                 self._diag["diverged"] = True
                 if kind == K.KIND_LUMENG:
                     self._diag["cond_M_hat"] = float("nan")
-        o = self.pipe.out
-        o.t = inp.t
+        o = self._out
+        o.t = t
         return o
+
+    def _pre_checked(self, q: Any, v: Any, f: Any, q0: Any, v0: Any, a0: Any, k: int,
+                     fresh: bool) -> int:
+        """`pre` through the dispatcher (it types every argument); exact 1-D float64 ndarrays
+        are remembered so that the next period with the same objects takes the native entry."""
+        R, F, I, FL = self.R, self.F, self.I, self.FL
+        try:
+            st = K.pre(R, F, I, FL, q, v, f, q0, v0, a0, k, fresh)
+        except TypeError:
+            # not float64 vectors (lists, read-only or other dtypes): as the generic path would
+            # read them
+            a = [np.array(x, dtype=np.float64).reshape(-1) for x in (q, v, f, q0, v0, a0)]
+            return K.pre(R, F, I, FL, *a, k, fresh)
+        arrays = (q, v, f, q0, v0, a0)
+        if all(type(x) is np.ndarray and x.dtype is _F64 and x.ndim == 1 and x.flags.writeable
+               for x in arrays):
+            self._vq, self._vv, self._vf, self._vq0, self._vv0, self._va0 = arrays
+        return st
 
     def _lumeng_solve(self, M: np.ndarray) -> None:
         d = self._diag
