@@ -100,17 +100,18 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     assert rec is not None, "not a compiled plant and pipeline"
     dt = sc.dt
     pe, ce = plant._engine, pipe._engine
-    pstep, read, cstep = pe.step, pe.read, ce.step
-    record = S._entry_record(rec)
     out = pipe.out
+    read = pe.read
+    pstep, cstep = pe.bound_step(dt, out.u_applied), ce.bound_step(read(plant.t))
+    record = S._entry_record(rec)
     samples = S._CondSamples(robot, n_all, 10, out.control.p_hat)
     state = {"k": 0, "u": np.zeros(robot.nv)}
 
     def period() -> None:
         k = state["k"]
-        pstep(state["u"], dt)
+        pstep(state["u"])
         t = plant.t
-        cstep(read(t), 1, True)
+        cstep(t)
         state["u"] = out.u_applied
         record(k, t)
         if k % 10 == 0:
@@ -156,8 +157,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     a = pin.aba(model, pdata, q, v, tau)
     u = state["u"].copy()
     kern = [("plant begin", PK.begin, (pe.B, pe.I, u, plant.t), 1),
-            ("plant substep", PK.substep, (pe.B, pe.I, a, 0), plant._S),
-            ("plant end", PK.end, (pe.B, pe.I), 1)]
+            ("plant substep (the last one ends the period)", PK.substep, (pe.B, pe.I, a, 0), plant._S)]
     m = read(plant.t)
     pre_args = (ce.R, ce.F, ce.I, ce.FL, m.q, m.v, m.f, m.q0, m.v0, m.a0, 1, True)
     kern.append(("control pre", CK.pre, pre_args, 1))
@@ -200,8 +200,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     kern_entry_us = sum(c["entry_us"] * c["per_period"] for c in calls.values() if "entry_us" in c)
     kern_disp_us = sum(c["dispatcher_us"] * c["per_period"] for c in calls.values() if "dispatcher_us" in c)
     # the floor: Pinocchio + a do-nothing native entry per kernel call the period needs
-    null_map = {"plant begin": "plant begin (B, I, u, t)", "plant substep": "plant substep/end (B, I, a, s)",
-                "plant end": "2 arrays (B, I)", "control pre": "control pre (12 args)",
+    null_map = {"plant begin": "plant begin (B, I, u, t)",
+                "plant substep (the last one ends the period)": "plant substep/end (B, I, a, s)",
+                "control pre": "control pre (12 args)",
                 "control post": "control post (7 args)", "trace row": "trace row (9 args)"}
     null_total = sum(null_us[null_map[n]]["entry_us"] * calls[n]["per_period"]
                      for n in null_map if n in calls and null_map[n] in null_us)

@@ -142,3 +142,28 @@ def test_compiled_user_motion_is_the_profiles_own_bit_for_bit(profiles, t0, seed
             assert ulp <= (4 if isinstance(profile, GaitReference) else 0), (type(profile).__name__, ulp)
             assert _max_ulps(pa.truth.q_user, pb.truth.q_user) <= (4 if isinstance(profile, GaitReference) else 0)
 
+
+
+def test_bound_step_with_noise_blocks_equals_step_bit_for_bit(exo7):
+    # the simulator's closure: sensor noise drawn 3 periods at a time (refills inside the run),
+    # a period through `step` in the middle (another u), and the Generator released where
+    # per-period draws leave it
+    pa = Plant(exo7, PlantConfig(), seed=5, compiled=True)
+    pb = Plant(exo7, PlantConfig(), seed=5, compiled=True)
+    u_bound = np.array([20.0, 150.0, -100.0, 5.0, 150.0, -100.0, 5.0])
+    other = u_bound * 0.5
+    for p in (pa, pb):
+        p.reset(0.0)
+    run = pb._engine.bound_step(DT, u_bound, noise_block=3)
+    for k in range(12):
+        u = other if k in (0, 7) else u_bound
+        pa.step(u, DT)
+        run(u)
+        ma, mb = pa.sense(), pb.sense()
+        for name in ("q", "v", "f", "q0", "v0", "a0"):
+            assert np.array_equal(getattr(ma, name), getattr(mb, name)), (k, name)
+        assert np.array_equal(pa.truth.q, pb.truth.q) and pa.t == pb.t
+    assert pa.sensors.rng.bit_generator.state != pb.sensors.rng.bit_generator.state  # block ahead
+    run.release()
+    assert pa.sensors.rng.bit_generator.state == pb.sensors.rng.bit_generator.state
+    assert not np.array_equal(pa.sense().f, pa.truth.f_true)   # positive control: noisy cuffs

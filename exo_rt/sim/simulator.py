@@ -129,34 +129,56 @@ def _loop_compiled(scenario: Scenario, law_name: str, plant: Any, pipe: ControlP
                    rec: Any, robot: Any, data: Any, u: np.ndarray, changes: list, n_steps: int,
                    every: int, duration: float, progress: TextIO | None) -> bool:
     """`_loop` for a compiled plant and pipeline: the same calls in the same order, minus the
-    per-step Python around them (the engines' steps called directly, dt checked once, the
-    trace row, limiter flag and escape check in one kernel: compiled_trace). Pinned to `_loop`
-    bit for bit by tests/test_sim.py."""
+    per-step Python around them (the engines' steps as bound closures, dt checked once, the
+    trace row, limiter flag and escape check in one kernel: compiled_trace; the sensor noise
+    drawn in blocks, the sampled cond(M̂) after the loop). Pinned to `_loop` bit for bit by
+    tests/test_sim.py."""
     dt = scenario.dt
     plant._check_dt(dt)
-    pstep, read, cstep = plant._engine.step, plant._engine.read, pipe._engine.step
+    out = pipe.out
+    pe, ce = plant._engine, pipe._engine
+    # the engines' steps as closures with their lookups bound (pstep(u) is step(u, dt);
+    # cstep(t) is step(meas, 1, True) on the plant's measurement object, meas.t = t)
+    pstep, cstep = pe.bound_step(dt, out.u_applied), ce.bound_step(pe.read(plant.t))
     trace = rec.trace
     eps_norm, cond_M_hat = trace.eps_norm, trace.cond_M_hat
-    out = pipe.out
     ctrl = out.control
-    eps = ctrl.eps
-    diag = ctrl.diagnostics
     q = plant.truth.q
     samples = _CondSamples(robot, n_steps, every, ctrl.p_hat) if every else None
     add_sample = samples.add if samples is not None else None
     record = _entry_record(rec)
+    try:
+        code = _run_compiled(plant, pstep, cstep, record, out, u, changes, n_steps, every,
+                             eps_norm, cond_M_hat, ctrl, add_sample, q, scenario, law_name,
+                             duration, progress)
+    finally:
+        pstep.release()  # the sensors' Generator as per-period draws leave it
+    if samples is not None:
+        samples.fill(robot, data, cond_M_hat)
+    return bool(code & 2)
+
+
+def _run_compiled(plant: Any, pstep: Any, cstep: Any, record: Any, out: Any, u: np.ndarray,
+                  changes: list, n_steps: int, every: int, eps_norm: np.ndarray,
+                  cond_M_hat: np.ndarray, ctrl: Any, add_sample: Any, q: np.ndarray,
+                  scenario: Scenario, law_name: str, duration: float,
+                  progress: TextIO | None) -> int:
+    """The periods of `_loop_compiled`; returns the last trace code (2: escaped)."""
+    eps = ctrl.eps
+    diag = ctrl.diagnostics
     ci = 0
     n_changes = len(changes)
     t_change = changes[0][0] if changes else math.inf
     next_report = 1.0 if progress is not None else math.inf
+    code = 0
     for k in range(n_steps):
         if plant.t + 1e-12 >= t_change:
             plant.set_load(changes[ci][1])
             ci += 1
             t_change = changes[ci][0] if ci < n_changes else math.inf
-        pstep(u, dt)
+        pstep(u)
         t = plant.t
-        cstep(read(t), 1, True)
+        cstep(t)
         u = out.u_applied
         code = record(k, t)
         if eps is not None:
@@ -168,15 +190,11 @@ def _loop_compiled(scenario: Scenario, law_name: str, plant: Any, pipe: ControlP
         if every and k % every == 0:
             add_sample(k, q)
         if code & 2:
-            break
+            return code
         if t >= next_report:
             progress.write(f"  {scenario.name} {law_name}: t = {t:5.1f} / {duration:.1f} s\n")
             next_report += 1.0
-    else:
-        code = 0
-    if samples is not None:
-        samples.fill(robot, data, cond_M_hat)
-    return bool(code & 2)
+    return code & ~2
 
 
 def _entry_record(rec: Any) -> Any:

@@ -271,24 +271,6 @@ def begin(B, I, u_set, t0):  # noqa: ANN001, ANN201
     return 0
 
 
-@njit(_SIG_SUB, **_OPTS)
-def substep(B, I, a, s):  # noqa: ANN001, ANN201
-    """Semi-implicit Euler with the ABA result a of substep s (v⁺ = v + h a, q⁺ = q + h v⁺),
-    then τ of substep s + 1 if there is one."""
-    P, S3, MATS, SC, QVA, D, noise = _views(B, I)
-    n, h = I[I_N], SC[S_H]
-    q, v = P[Q], P[V]
-    for i in range(n):
-        v[i] += a[i] * h
-    for i in range(n):
-        q[i] += v[i] * h
-    for i in range(n):
-        P[A, i] = a[i]
-    if s + 1 < I[I_S]:
-        _substep_force(P, S3, MATS, I, SC, s + 1)
-    return 0
-
-
 @njit(**_OPTS)
 def _quantise(x: float, step: float) -> float:
     if step > 0.0:
@@ -382,4 +364,25 @@ def end(B, I):  # noqa: ANN001, ANN201
             b += CA[i, j] * v[j]
         f[i] = S3[S, 0, i] - (a + b)
     sample(B, I)
+    return 0
+
+
+@njit(_SIG_SUB, **_OPTS)
+def substep(B, I, a, s):  # noqa: ANN001, ANN201
+    """Semi-implicit Euler with the ABA result a of substep s (v⁺ = v + h a, q⁺ = q + h v⁺),
+    then τ of substep s + 1 if there is one, else the period's `end` (one call fewer per
+    period: the caller draws the sensor noise before the substeps)."""
+    P, S3, MATS, SC, QVA, D, noise = _views(B, I)
+    n, h = I[I_N], SC[S_H]
+    q, v = P[Q], P[V]
+    for i in range(n):
+        v[i] += a[i] * h
+    for i in range(n):
+        q[i] += v[i] * h
+    for i in range(n):
+        P[A, i] = a[i]
+    if s + 1 < I[I_S]:
+        _substep_force(P, S3, MATS, I, SC, s + 1)
+    else:
+        end(B, I)
     return 0

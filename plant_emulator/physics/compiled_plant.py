@@ -10,7 +10,7 @@ measurement stream is the generic one.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import pinocchio as pin
@@ -118,7 +118,7 @@ class PlantEngine:
         self._meas = Measurement(0.0, P[K.M_Q], P[K.M_V], P[K.M_F], P[K.M_Q0], P[K.M_V0],
                                  P[K.M_A0])
         self._aba = pin.aba
-        self._begin, self._sub, self._end = entry(K.begin), entry(K.substep), entry(K.end)
+        self._begin, self._sub = entry(K.begin), entry(K.substep)
         self._substeps = range(S)
         self._draw = self._rng.standard_normal if self._noise.size else None
         self._shape = (n,)
@@ -152,14 +152,72 @@ class PlantEngine:
         p, B, I = self.plant, self.B, self.I   # I_USE_ACT is 1 since that step
         if self._begin(B, I, u, p.t):
             p.actuators._check(u, "setpoint")   # raises, naming the actuator
+        if self._draw is not None:   # before the substeps: the last one ends the period
+            self._draw(out=self._noise)
         model, data, aba, sub = p._model, p._data, self._aba, self._sub
         q, v, tau = self._qvt
         for s in self._substeps:
             sub(B, I, aba(model, data, q, v, tau), s)
         p.t += dt
-        if self._draw is not None:
-            self._draw(out=self._noise)
-        self._end(B, I)
+
+    def bound_step(self, dt: float, u_bound: np.ndarray,
+                   noise_block: int = 256) -> Callable[[np.ndarray], None]:
+        """`step(u, dt)` as a closure for a loop that steps with one dt and, after its first
+        periods, always the same setpoint array `u_bound` (the simulator: the pipeline's
+        u_applied row): every lookup done here, once. Any other u, or a period `step` would
+        not take directly, goes through `step`. The true model is read per call (set_load).
+
+        The sensor noise of `noise_block` periods is drawn in one call (the Generator fills
+        an array in order, so the stream is the per-period one); the closure's `release()`
+        (also before any period through `step`) puts the Generator where per-period draws
+        would have left it: the state before the block, then the periods used drawn again.
+        Call it when the loop ends."""
+        p, B, I = self.plant, self.B, self.I
+        if not (type(u_bound) is np.ndarray and u_bound.dtype is _F64 and u_bound.shape == self._shape):
+            def plain(u: np.ndarray) -> None:
+                self.step(u, dt)
+            plain.release = lambda: None  # type: ignore[attr-defined]
+            return plain
+        begin, sub, aba, noise = self._begin, self._sub, self._aba, self._noise
+        q, v, tau = self._qvt
+        subs, check, step = self._substeps, p.actuators._check, self.step
+        rng = self._rng
+        nn = noise.size
+        block = np.zeros((max(1, noise_block), nn))
+        rows: list[np.ndarray] = []
+        used = 0                     # rows of `block` consumed; len(rows): rows drawn
+        saved: dict | None = None    # the Generator's state before the block
+
+        def release() -> None:
+            nonlocal used, saved, rows
+            if saved is not None:
+                rng.bit_generator.state = saved
+                if used:
+                    rng.standard_normal(out=block[:used].reshape(-1))
+                saved, rows, used = None, [], 0
+
+        def run(u: np.ndarray) -> None:
+            nonlocal used, saved, rows
+            if u is not u_bound or dt != self._ready_dt:
+                release()
+                step(u, dt)
+                return
+            if begin(B, I, u, p.t):
+                check(u, "setpoint")   # raises, naming the actuator
+            if nn:
+                if used == len(rows):
+                    release()
+                    saved = rng.bit_generator.state
+                    rng.standard_normal(out=block.reshape(-1))
+                    rows = list(block)
+                noise[:] = rows[used]
+                used += 1
+            model, data = p._model, p._data
+            for s in subs:
+                sub(B, I, aba(model, data, q, v, tau), s)
+            p.t += dt
+        run.release = release  # type: ignore[attr-defined]
+        return run
 
     def advance(self, dt: float, use_actuators: bool, u: np.ndarray | None = None) -> None:
         p, P, I, SC, S3 = self.plant, self.P, self.I, self.SC, self.S3
@@ -190,13 +248,12 @@ class PlantEngine:
             u = np.array(u, dtype=np.float64)
         if K.begin(B, I, u, p.t):
             act._check(u, "setpoint")   # raises, naming the actuator
+        if self._noise.size:            # before the substeps: the last one ends the period
+            self._rng.standard_normal(out=self._noise)
         q, v, tau = P[K.Q], P[K.V], P[K.TAU]
         model, data, aba, sub = p._model, p._data, self._aba, K.substep
         for s in range(S):
             sub(B, I, aba(model, data, q, v, tau), s)
         p.t += dt
-        if self._noise.size:
-            self._rng.standard_normal(out=self._noise)
-        K.end(B, I)
         self._ready_dt = dt if (use_actuators and self.gait_compiled and p._S == self._S
                                 and act._hS == (h, S)) else float("nan")

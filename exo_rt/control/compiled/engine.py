@@ -10,7 +10,7 @@ objects sees the compiled state without copies.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import pinocchio as pin
@@ -283,10 +283,17 @@ class CompiledEngine:
             v = q
         if (q is self._vq and v is self._vv and f is self._vf and q0 is self._vq0
                 and v0 is self._vv0 and a0 is self._va0):
-            # the arrays `_remember` checked: the native entry, no per-argument typing
+            # the arrays `_pre_checked` checked: the native entry, no per-argument typing
             st = self._pre(R, self.F, I, self.FL, q, v, f, q0, v0, a0, k, fresh)
         else:
             st = self._pre_checked(q, v, f, q0, v0, a0, k, fresh)
+        return self._after_pre(st, t, fresh)
+
+    def _after_pre(self, st: int, t: float, fresh: bool) -> Any:
+        """The period after `pre` returned st: Pinocchio's terms and `post`, or the status's
+        own path (bad input, vanished load mass, nothing more to do)."""
+        R, I = self.R, self.I
+        inp = self.inp
         inp.adapt_hold = I[K.I_HOLD] != 0
         kind = self.kind
         if st == K.ST_BAD_INPUT:
@@ -326,6 +333,62 @@ class CompiledEngine:
         o = self._out
         o.t = t
         return o
+
+    def bound_step(self, meas: Any) -> Callable[[float], Any]:
+        """`step(meas, 1, True)` after meas.t = t, as a closure for a measurement object whose
+        arrays stay the same objects (the simulator's plant measurement; checked here, once):
+        the common period (model terms, p̂'s load mass non-zero, `post` done) inline with every
+        lookup bound, any other status through `_after_pre` as `step` takes it. Lu-Meng (its
+        solve in numpy) and unchecked arrays get `step` itself."""
+        v0_ = meas.v if meas.v is not None else meas.q
+        arrays = (meas.q, v0_, meas.f, meas.q0, meas.v0, meas.a0)
+        kind = self.kind
+
+        def generic(t: float) -> Any:
+            meas.t = t
+            return self.step(meas, 1, True)
+        if kind == K.KIND_LUMENG or not all(
+                type(x) is np.ndarray and x.dtype is _F64 and x.ndim == 1 and x.flags.writeable
+                for x in arrays):
+            return generic
+        R, F, I, FL = self.R, self.F, self.I, self.FL
+        q, v, f, q0, v0, a0 = arrays
+        pre, post, after, inp, out = self._pre, self._post, self._after_pre, self.inp, self._out
+        crba, nle, regressor = self._crba, self._nle, self._regressor
+        xq, xv, xa, dummy = self._xq, self._xv, self._xa, self._dummy
+        adaptive = kind == K.KIND_ADAPTIVE
+        hold, st_model, st_model_p, st_done = K.I_HOLD, K.ST_MODEL, K.ST_MODEL_P, K.ST_DONE
+        if adaptive:
+            data = self._data
+            model_p, data_p, known, kdata = data._model_p, data._data_p, self._known_model, data.data
+            inertias, jid, pi, from_dyn = self._inertias_p, self._load_jid, self._pi, self._from_dyn
+            sync = self._sync_adaptation
+        else:
+            model_p, data_p = self._model_p, self._data_p
+
+        def run(t: float) -> Any:
+            meas.t = t
+            inp.t = t
+            inp.elapsed_periods = 1
+            inp.fresh = True
+            st = pre(R, F, I, FL, q, v, f, q0, v0, a0, 1, True)
+            if st == st_model_p and adaptive and abs(pi[0]) >= 1e-12:
+                inertias[jid] = from_dyn(pi)
+                data._p_bytes = b""  # the generic selection must set p again
+                st = st_model
+            if st != st_model:
+                return after(st, t, True)
+            inp.adapt_hold = I[hold] != 0
+            M = crba(model_p, data_p, xq)
+            h = nle(model_p, data_p, xq, xv)
+            st2 = post(R, F, I, FL, M, h, regressor(known, kdata, xq, xv, xa) if adaptive else dummy)
+            if st2 != st_done:
+                raise np.linalg.LinAlgError("Singular matrix")
+            if adaptive:
+                sync()
+            out.t = t
+            return out
+        return run
 
     def _pre_checked(self, q: Any, v: Any, f: Any, q0: Any, v0: Any, a0: Any, k: int,
                      fresh: bool) -> int:
