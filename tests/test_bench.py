@@ -116,6 +116,28 @@ def test_a_rate_below_the_shipped_one_derives_the_bus_description(tmp_path: Path
     assert not (tmp_path / "same" / "bus.map.toml").exists() and same.rate_hz == 1000.0
 
 
+def test_the_replay_of_a_run_below_1_khz_takes_its_rate(tmp_path: Path) -> None:
+    """The bench's replay (exo_rt.loop.replay.offline_config) of a 500 Hz run: the telemetry
+    publisher its daemon opens takes the config (off, rates within the control rate); the 1 kHz
+    defaults it used to take are refused at that rate (the positive control)."""
+    from exo_rt.bench.configs import write_run_configs
+    from exo_rt.bench.transport import netns_transport
+    from exo_rt.loop.config import load_config
+    from exo_rt.loop.replay import offline_config
+    from exo_rt.telemetry.config import TelemetryConfig, TelemetryConfigError
+    from exo_rt.telemetry.publisher import TelemetryPublisher
+    from exo_rt.telemetry.schema import Layout
+
+    rc = write_run_configs(tmp_path, netns_transport(), seed=0, state_hz=250, mode="free", rate_hz=500.0)
+    cfg = offline_config(load_config(rc.daemon), "rate")
+    assert cfg.loop.rate_hz == 500.0 and not cfg.telemetry.enabled
+    assert cfg.telemetry.rates["state"] == 500.0 and cfg.telemetry.rates["health"] == 2.0
+    lay = Layout(7, 7, n_params=4, n_combos=4, n_buses=2)
+    TelemetryPublisher(cfg.telemetry, cfg.device_id, lay, cfg.loop.rate_hz).close()  # as Daemon.open
+    with pytest.raises(TelemetryConfigError, match="exceeds the control rate"):
+        TelemetryPublisher(TelemetryConfig(enabled=False), cfg.device_id, lay, cfg.loop.rate_hz)
+
+
 def test_vcan_detection_reads_the_links(tmp_path: Path) -> None:
     assert vcan_fd_ready(tmp_path)[1].startswith("no vcan0")
     for ch, mtu in (("vcan0", 72), ("vcan1", 16)):

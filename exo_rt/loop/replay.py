@@ -332,14 +332,18 @@ def split_as_read(cycles: Mapping[int, dict[str, CycleFrames]], reads: Mapping[s
 # ---- running the daemon offline ---------------------------------------------------------------
 
 def offline_config(cfg: DaemonConfig, tag: str) -> DaemonConfig:
-    """The same config on private ``virtual`` buses, no recording, no telemetry."""
+    """The same config on private ``virtual`` buses, no recording, no telemetry (its rates
+    clamped to the control rate: the daemon checks them even when telemetry is off, and the
+    defaults' 1 kHz state refused every replay of a loop below 1 kHz)."""
     from exo_rt.telemetry.config import TelemetryConfig
 
     buses = tuple(dataclasses.replace(
         e, bus=BusConfig(e.bus.name, "virtual", f"exo-rt-replay-{tag}-{e.bus.name}", e.bus.bitrate,
                          e.bus.data_bitrate, e.bus.fd, {})) for e in cfg.buses)
+    rate = float(cfg.loop.rate_hz)
+    rates = {key: min(float(hz), rate) for key, hz in TelemetryConfig().rates.items()}
     return dataclasses.replace(cfg, buses=buses, recording=None,
-                               telemetry=TelemetryConfig(enabled=False))
+                               telemetry=TelemetryConfig(enabled=False, rates=rates))
 
 
 def _to_bus(msg: can.Message) -> can.Message:
