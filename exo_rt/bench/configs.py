@@ -22,10 +22,10 @@ from exo_rt.resources import data_dir
 
 CONFIGS = data_dir() / "configs"
 MODES = ("free", "lockstep")
-# free (the default, real time): the emulator's physics runs on its own wall clock ([emulator]
+# free (--mode free, real time): the emulator's physics runs on its own wall clock ([emulator]
 # clock = "free"); the daemon collects each cycle's feedback within the shipped collection window
 # and runs its late/incomplete-feedback policy on what is missing (exo_rt.loop.feedback).
-# lockstep (--lockstep, a co-simulation for deterministic debugging): the physics waits for SYNC,
+# lockstep (the default, a co-simulation for deterministic debugging): the physics waits for SYNC,
 # as tests/test_daemon_bench.py runs the comparison: this VM deschedules processes for 15-100 ms
 # several times a second (docs/daemon.md, bench), so the loop waits up to 100 periods (the most [loop] collect_fraction allows) for the
 # cycle's complete feedback instead of computing on stale data (3 or 5 periods still left 5,050 /
