@@ -41,10 +41,17 @@ def _starts_processes(path: str) -> bool:
     return bool(_PROCESS_WORDS.search(Path(path).read_text()))
 
 
+def _untimed(item: pytest.Item) -> bool:
+    return item.get_closest_marker("untimed") is not None
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     for item in items:
         if _starts_processes(str(item.path)):
-            item.add_marker(pytest.mark.xdist_group("processes"))
+            # Processes whose timing no assertion reads (pip, Ray trials, process pools, forked
+            # config checks) run beside the timed group, a module at a time, at nice 10.
+            group = item.path.stem if _untimed(item) else "processes"
+            item.add_marker(pytest.mark.xdist_group(group))
             # One rerun for a test of real processes on a shared 2-core VM: a deschedule of
             # 100 ms can miss a window there. A rerun is reported (`R` in the summary, -ra);
             # a test that fails twice fails the suite.
@@ -55,10 +62,14 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 
 @pytest.fixture(autouse=True)
 def _in_process_tests_yield_the_cpu(request: pytest.FixtureRequest) -> Iterator[None]:
-    """Beside a process test on the other worker, an in-process test runs at nice 19, so it only
-    takes the CPU the processes leave idle (a real-time walk mostly waits); a process test at 0.
-    Only as root (lowering the nice value back needs it) and only under xdist."""
+    """Beside a timed process test on the other worker, an in-process test runs at nice 19, so it
+    only takes the CPU the processes leave idle (a real-time walk mostly waits), an untimed process
+    test at 10, a timed one at 0. Only as root (lowering the nice value back needs it) and only
+    under xdist."""
     if "PYTEST_XDIST_WORKER" in os.environ and os.geteuid() == 0:
-        nice = 0 if _starts_processes(str(request.node.path)) else 19
+        if not _starts_processes(str(request.node.path)):
+            nice = 19
+        else:
+            nice = 10 if _untimed(request.node) else 0
         os.setpriority(os.PRIO_PROCESS, 0, nice)
     yield

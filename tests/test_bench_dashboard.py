@@ -80,7 +80,10 @@ def test_dashboard_in_chromium_shows_joint_values_changing_during_a_bench_walk(t
         assert second["q_hip_l_deg"] != first["q_hip_l_deg"], (first, second)  # the leg walks
         assert -90 < second["q_hip_l_deg"] < 90
         assert second["points"] > first["points"]
-        assert proc.wait(timeout=400) in (0, 1), "".join(lines.lines[-40:])
+        # seen: the rest of the walk would only cost suite time; SIGINT stops the bench, which
+        # still writes its (partial) report and stops every process it started
+        os.killpg(proc.pid, signal.SIGINT)
+        assert proc.wait(timeout=120) == 130, "".join(lines.lines[-40:])
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGINT)
@@ -90,4 +93,5 @@ def test_dashboard_in_chromium_shows_joint_values_changing_during_a_bench_walk(t
                 os.killpg(proc.pid, signal.SIGKILL)
                 proc.wait()
     rep = json.loads((out / "report.json").read_text())
-    assert rep["phase_reached"] == "done", rep["failures"]
+    assert rep["stopped_by"].startswith("SIGINT") and not rep["complete"], rep["failures"]
+    assert rep["exit_codes"]["daemon"] == 0 and rep["exit_codes"]["plant"] == 0, rep["exit_codes"]

@@ -13,6 +13,8 @@ import sys
 
 import pytest
 
+pytestmark = pytest.mark.untimed  # tests/conftest.py: beside the timed process tests
+
 ROOT = Path(__file__).resolve().parents[1]
 
 _PROBE = r"""

@@ -15,6 +15,8 @@ import pytest
 
 from exo_rt.loop.config import ConfigError, load_config
 
+pytestmark = pytest.mark.untimed  # tests/conftest.py: beside the timed process tests
+
 ROOT = Path(__file__).resolve().parents[1]
 GOOD = (ROOT / "exo_rt" / "data" / "configs" / "exo7-bench-fd.toml").read_text()
 

@@ -118,6 +118,30 @@ def _wait_log(handle: ChildHandle, text: str, timeout: float, start: int = 0) ->
         time.sleep(0.05)
 
 
+class JsonlTail:
+    """The listener's file, parsed once: each read parses only what was written since the last
+    (a long session's file is megabytes: parsing it whole costs seconds a time here). A line
+    still being written waits for its newline."""
+
+    def __init__(self, path: Path) -> None:
+        self.path, self.pos, self.partial = path, 0, b""
+        self.recs: list[dict] = []
+
+    def read(self) -> list[dict]:
+        with self.path.open("rb") as fh:
+            fh.seek(self.pos)
+            chunk = fh.read()
+        self.pos += len(chunk)
+        lines = (self.partial + chunk).split(b"\n")
+        self.partial = lines.pop()
+        for line in lines:
+            try:
+                self.recs.append(json.loads(line))
+            except json.JSONDecodeError:  # not expected from the peer, but not our subject
+                pass
+        return self.recs
+
+
 @dataclass
 class Bench:
     ns: NetnsSession
@@ -132,6 +156,7 @@ class Bench:
     t_start: int = 0
     presses_repeated: int = 0
     plants_started: int = 1
+    tail: JsonlTail | None = None
 
     def restart_plant(self) -> Path:
         """Power-cycle the emulator: SIGTERM (it saves its truth), then a fresh one, held at the
@@ -173,13 +198,9 @@ class Bench:
             time.sleep(0.05)
 
     def records(self, since: int = 0) -> list[dict]:
-        out = []
-        for line in self.listen.read_text().splitlines():
-            try:
-                out.append(json.loads(line))
-            except json.JSONDecodeError:  # the peer's last line may be half written
-                pass
-        return [r for r in out if r.get("t", 0) >= since]
+        if self.tail is None or self.tail.path != self.listen:
+            self.tail = JsonlTail(self.listen)
+        return [r for r in self.tail.read() if r.get("t", 0) >= since]
 
     def control(self, req: dict) -> dict:
         reply = send_control(self.sock, req)

@@ -208,6 +208,10 @@ class _Steps:
         self.env = {k: v for k, v in os.environ.items()
                     if k not in ("PYTHONPATH", "VIRTUAL_ENV", "PYTHONHOME", "PYTHONSTARTUP")}
         self.env["PATH"] = f"{self.bin}{os.pathsep}{os.environ.get('PATH', '')}"
+        # The installed sources are new to numba's cache, so the compiled path would compile its
+        # kernels here first (60-130 s); compiling, caching and a corrupted cache are
+        # tests/test_compiled_cache.py's. Here the generic path runs: the same shipped data.
+        self.env["EXO_RT_COMPILED"] = "0"
         self.times: dict[str, float] = {}
 
     def __call__(self, label: str, *argv: str, timeout: float = 120, ok: int = 0) -> str:
@@ -226,7 +230,8 @@ def test_wheel_in_a_fresh_venv_runs_from_an_empty_folder(tmp_path: Path) -> None
     """`pip install` of the built wheel (not editable) into a new virtual environment, from the
     wheel files scripts/bootstrap keeps (offline), then from an empty folder: exo-rt config
     list/copy, check of every shipped daemon config, every shipped emulator and bus-load config,
-    sim, paper (every scenario, 0.5 s each), and a 10 s bench that succeeds."""
+    sim, paper (every scenario, 0.5 s each), and a 10 s bench that succeeds, on the generic path
+    (the compiled kernels are shipped; compiling them is tests/test_compiled_cache.py's)."""
     if not any(WHEELHOUSE.glob("*.whl")):
         pytest.fail(f"no wheel files in {WHEELHOUSE}: run scripts/bootstrap (it keeps them there)")
     t_start = time.monotonic()
@@ -261,6 +266,11 @@ def test_wheel_in_a_fresh_venv_runs_from_an_empty_folder(tmp_path: Path) -> None
         "from dashboards.foxglove_layout import SHIPPED; "
         "assert (WEB_DIR / 'index.html').is_file() and SHIPPED.is_file() and plotly_js().is_file()")
     assert "exo-telemetry serve" in run("telemetry serve", "exo-telemetry", "serve", "--help")
+    shipped = run("kernels shipped", "python", "-c", "import importlib.util as u; "
+                  "from exo_rt.control.compiled import _KERNEL_MODULES as m, enabled; "
+                  "print(enabled(), len(m), *(u.find_spec(k).origin for k in m))").split()
+    assert shipped[0] == "False" and len(shipped) == 2 + int(shipped[1]) >= 6, shipped  # =0 honoured
+    assert all(Path(p).is_relative_to(venv_dir) and Path(p).is_file() for p in shipped[2:]), shipped
 
     kinds: dict[str, list[str]] = {}
     for n in names:

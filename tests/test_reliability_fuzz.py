@@ -457,20 +457,6 @@ def _limits() -> dict[str, float]:
     return {a.joint: a.limit for a in load_exo7().actuators}
 
 
-def _tail_records(path: Path, nbytes: int = 1 << 19) -> list[dict]:
-    with path.open("rb") as fh:
-        start = max(0, path.stat().st_size - nbytes)
-        fh.seek(start)
-        lines = fh.read().decode(errors="replace").splitlines()[1 if start else 0:]
-    out = []
-    for line in lines:
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
-            pass
-    return out
-
-
 def wait_listener(b: Bench, st: dict, timeout: float = 60.0) -> list[dict]:
     """The listener's records of this daemon, once it decoded the daemon's last cycle on every
     joint and, per joint, as many commands as the daemon executed cycles. It may lag the bus by
@@ -482,20 +468,18 @@ def wait_listener(b: Bench, st: dict, timeout: float = 60.0) -> list[dict]:
     cycles -= sum(p["send_failed"] for p in st["bus"]["ports"].values())  # never on the bus
     joints = set(_limits())
     end = time.monotonic() + timeout
-    while time.monotonic() < end:  # the tail first: parsing the whole file takes 0.5 s
-        tail = [r for r in _tail_records(b.listen) if "j" in r and r["t"] >= b.t_start]
-        if {r["j"] for r in tail if r["sync"] >= k_end} >= joints:
-            break
-        time.sleep(0.1)
-    while True:
+    while True:  # the file is parsed incrementally (Bench.records): a poll costs what was added
         recs = b.records(b.t_start)
         n = {j: 0 for j in joints}
+        ended: set[str] = set()
         for r in recs:
             if "j" in r:
                 n[r["j"]] += 1
-        if min(n.values()) >= cycles or time.monotonic() >= end:
+                if r["sync"] >= k_end:
+                    ended.add(r["j"])
+        if (ended >= joints and min(n.values()) >= cycles) or time.monotonic() >= end:
             return recs
-        time.sleep(0.2)
+        time.sleep(0.1)
 
 
 def check_commands(recs: list[dict], st: dict | None = None) -> int:

@@ -21,7 +21,7 @@ from typing import Iterator
 import pytest
 
 # Ray's start-up on a loaded 2-core machine took 30 s and more; a sweep process gets its time.
-pytestmark = pytest.mark.timeout(1200)
+pytestmark = [pytest.mark.timeout(1200), pytest.mark.untimed]
 
 TINY = """
 [sweep]
