@@ -156,6 +156,7 @@ VENDOR_K = "odrive or open_actuator or vendor or float32 or signalmap"
 
 
 @pytest.mark.slow
+@pytest.mark.untimed
 def test_suite_collects_without_shared(tmp_path: Path) -> None:
     """A copy of the checkout with no ../shared beside it: the whole suite collects, and the tests
     that read vendor DBCs skip with a reason that names the missing folder (the others pass)."""
