@@ -155,6 +155,8 @@ class CompiledEngine:
         # owns or Pinocchio returns), Pinocchio's functions, the rows the model terms read
         self._pre, self._post = entry(K.pre), entry(K.post)
         self._vq = self._vv = self._vf = self._vq0 = self._vv0 = self._va0 = None
+        self._run: Callable[[float], Any] | None = None
+        self._closure_ok = kind != K.KIND_LUMENG   # bound_step's own period (else: step's)
         self._crba, self._nle = pin.crba, pin.nonLinearEffects
         self._regressor = pin.computeJointTorqueRegressor
         self._from_dyn = pin.Inertia.FromDynamicParameters
@@ -162,6 +164,7 @@ class CompiledEngine:
         self._inertias_p = law.data._model_p.inertias if np_ else None
         self._xq, self._xv, self._xa = R[K.X_Q], R[K.X_V], R[K.X_A]
         self._out = pipe.out
+        self._sync_view = I[K.I_FROZEN:K.I_HELD + 1]
 
     # -- layout helpers ----------------------------------------------------------------------
     def _seg(self, key: int, size: int) -> np.ndarray:
@@ -284,6 +287,11 @@ class CompiledEngine:
         if (q is self._vq and v is self._vv and f is self._vf and q0 is self._vq0
                 and v0 is self._vv0 and a0 is self._va0):
             # the arrays `_pre_checked` checked: the native entry, no per-argument typing
+            if k == 1 and fresh is True and self._closure_ok:
+                run = self._run
+                if run is None:
+                    run = self._run = self.bound_step(meas, set_t=False)
+                return run(t)
             st = self._pre(R, self.F, I, self.FL, q, v, f, q0, v0, a0, k, fresh)
         else:
             st = self._pre_checked(q, v, f, q0, v0, a0, k, fresh)
@@ -334,9 +342,10 @@ class CompiledEngine:
         o.t = t
         return o
 
-    def bound_step(self, meas: Any) -> Callable[[float], Any]:
-        """`step(meas, 1, True)` after meas.t = t, as a closure for a measurement object whose
-        arrays stay the same objects (the simulator's plant measurement; checked here, once):
+    def bound_step(self, meas: Any, set_t: bool = True) -> Callable[[float], Any]:
+        """`step(meas, 1, True)` after meas.t = t (set_t), as a closure for a measurement whose
+        arrays stay the same objects (the simulator's plant measurement; checked here, once;
+        `step` takes it for the arrays it remembered, and checks their identity each call):
         the common period (model terms, p̂'s load mass non-zero, `post` done) inline with every
         lookup bound, any other status through `_after_pre` as `step` takes it. Lu-Meng (its
         solve in numpy) and unchecked arrays get `step` itself."""
@@ -345,7 +354,8 @@ class CompiledEngine:
         kind = self.kind
 
         def generic(t: float) -> Any:
-            meas.t = t
+            if set_t:
+                meas.t = t
             return self.step(meas, 1, True)
         if kind == K.KIND_LUMENG or not all(
                 type(x) is np.ndarray and x.dtype is _F64 and x.ndim == 1 and x.flags.writeable
@@ -367,7 +377,8 @@ class CompiledEngine:
             model_p, data_p = self._model_p, self._data_p
 
         def run(t: float) -> Any:
-            meas.t = t
+            if set_t:
+                meas.t = t
             inp.t = t
             inp.elapsed_periods = 1
             inp.fresh = True
@@ -406,6 +417,7 @@ class CompiledEngine:
         if all(type(x) is np.ndarray and x.dtype is _F64 and x.ndim == 1 and x.flags.writeable
                for x in arrays):
             self._vq, self._vv, self._vf, self._vq0, self._vv0, self._va0 = arrays
+            self._run = None   # the closure of the arrays remembered before
         return st
 
     def _lumeng_solve(self, M: np.ndarray) -> None:
@@ -442,7 +454,7 @@ class CompiledEngine:
         """The kernels' adaptation flags onto the generic object and the law's diagnostics;
         skipped while they are the ones last written (reset() forgets them)."""
         I = self.I
-        s = I[K.I_FROZEN:K.I_HELD + 1].tolist()
+        s = self._sync_view.tolist()
         if s == self._synced:
             return
         self._synced = s
