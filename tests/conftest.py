@@ -49,7 +49,7 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     for item in items:
         if _starts_processes(str(item.path)):
             # Processes whose timing no assertion reads (pip, Ray trials, process pools, forked
-            # config checks) run beside the timed group, a module at a time, at nice 10.
+            # config checks) run beside the timed group, a module at a time, at nice 19.
             group = item.path.stem if _untimed(item) else "processes"
             item.add_marker(pytest.mark.xdist_group(group))
             # One rerun for a test of real processes on a shared 2-core VM: a deschedule of
@@ -63,13 +63,12 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 @pytest.fixture(autouse=True)
 def _in_process_tests_yield_the_cpu(request: pytest.FixtureRequest) -> Iterator[None]:
     """Beside a timed process test on the other worker, an in-process test runs at nice 19, so it
-    only takes the CPU the processes leave idle (a real-time walk mostly waits), an untimed process
-    test at 10, a timed one at 0. Only as root (lowering the nice value back needs it) and only
-    under xdist."""
+    only takes the CPU the processes leave idle (a real-time walk mostly waits), and so does an
+    untimed process test (Ray and process pools start many threads: at nice 10 together they
+    outweighed a process of the timed group); a timed one at 0. Only as root (lowering the nice
+    value back needs it) and only under xdist."""
     if "PYTEST_XDIST_WORKER" in os.environ and os.geteuid() == 0:
-        if not _starts_processes(str(request.node.path)):
-            nice = 19
-        else:
-            nice = 10 if _untimed(request.node) else 0
+        timed = _starts_processes(str(request.node.path)) and not _untimed(request.node)
+        nice = 0 if timed else 19
         os.setpriority(os.PRIO_PROCESS, 0, nice)
     yield

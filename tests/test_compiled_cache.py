@@ -4,6 +4,8 @@ the generic path's result). Real processes with their own NUMBA_CACHE_DIR."""
 
 from __future__ import annotations
 
+import ast
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -62,6 +64,17 @@ def _session_cache() -> Path | None:
     return Path(d) if any(Path(d).rglob("*.nbi")) else None
 
 
+def _plant_kernels() -> set[str]:
+    """``name-firstline`` of every function in the plant's kernel module, as numba's cache files
+    name them (the first line of a decorated function is its first decorator's)."""
+    path = ROOT / "plant_emulator" / "physics" / "compiled_kernels.py"
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.FunctionDef):
+            out.add(f"{node.name}-{min([node.lineno, *(d.lineno for d in node.decorator_list)])}")
+    return out
+
+
 @pytest.mark.slow
 def test_fresh_then_cached_then_corrupted_cache(tmp_path):
     """Fresh: the suite's own first compile (or this test's, without a session cache) fills a
@@ -77,10 +90,14 @@ def test_fresh_then_cached_then_corrupted_cache(tmp_path):
     assert first["u"]["True"] == first["u"]["False"]          # 1 DOF: bit for bit
     second = _run(cache)
     assert second["u"] == first["u"]
-    blobs = [f for f in cache.rglob("compiled_kernels.*.nbc")]
+    # numba keeps a folder per source folder (named after its path) and names a blob after its
+    # function and first line: a cache shared with other checkouts or older sources also holds
+    # blobs this one never reads (so never repairs); only this checkout's current ones count
+    here = cache / f"physics_{hashlib.sha1(str(ROOT / 'plant_emulator' / 'physics').encode()).hexdigest()}"
+    blobs = [f for f in here.glob("compiled_kernels.*.nbc") if f.name.split(".")[1] in _plant_kernels()]
     assert blobs, "the plant's kernels left no cache blob"
     for f in blobs:                                             # corrupt the plant's blobs
         f.write_bytes(b"not a numba cache")
     third = _run(cache)
     assert third["compiled"] and third["u"] == first["u"]
-    assert all(f.read_bytes() != b"not a numba cache" for f in cache.rglob("compiled_kernels.*.nbc"))
+    assert all(f.read_bytes() != b"not a numba cache" for f in blobs)
