@@ -33,10 +33,11 @@ OUT = ROOT / "benchmarks" / "results" / "profiles"
 # loop components: substrings of a frame "function (file:line)"; the outermost match below
 # run_law decides
 COMPONENTS: list[tuple[str, tuple[str, ...]]] = [
-    ("plant step", ("Plant.step ", "Plant.sense ", "PlantEngine.step ", "PlantEngine.read ")),
-    ("pipeline step", ("ControlPipeline.step ", "CompiledEngine.step ")),
-    ("trace record", ("Trace.record ", "CompiledRecorder.record ")),
-    ("cond(M̂) sampling", ("_cond (exo_rt/sim/simulator.py", "_cond_of ")),
+    ("plant step", ("Plant.step ", "Plant.sense ", "PlantEngine.step ", "PlantEngine.read ",
+                    "PlantEngine.bound_step")),
+    ("pipeline step", ("ControlPipeline.step ", "CompiledEngine.step ", "CompiledEngine.bound_step")),
+    ("trace record", ("Trace.record ", "CompiledRecorder.record ", "_entry_record")),
+    ("cond(M̂) sampling", ("_cond (exo_rt/sim/simulator.py", "_cond_of ", "_CondSamples")),
     ("load change", ("Plant.set_load ",)),
 ]
 # innermost frames (what the time is spent in)
@@ -73,7 +74,7 @@ def summarise(raw: Path) -> dict[str, Any]:
         if idx is None or "simulator.py" not in frames[idx]:
             continue
         below = frames[idx + 1:]
-        if below and below[0].startswith(("_loop ", "_loop_compiled ")):
+        while below and below[0].startswith(("_loop ", "_loop_compiled ", "_run_compiled ")):
             below = below[1:]   # the loop itself (simulator.py) is "rest of the loop"
         # construction (make_plant/make_law/make_pipeline, reset, warm start) is not the loop
         if below and any(below[0].startswith(x) for x in ("Scenario.make_", "Plant.reset ",
