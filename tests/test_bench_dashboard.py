@@ -62,18 +62,23 @@ def test_dashboard_in_chromium_shows_joint_values_changing_during_a_bench_walk(t
     port = free_port()
     out = tmp_path / "bench"
     proc = subprocess.Popen([sys.executable, "-m", "exo_rt.cli", "bench", "--seconds", "30", "--out", str(out),
-                             "--dashboard", str(port), "--no-offline", "--no-figures"],
+                             "--dashboard", str(port), "--no-offline", "--no-figures", "--no-can-log"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
     lines = _Lines(proc)
+    t0 = time.monotonic()
+    times: dict[str, float] = {}
     try:
         lines.wait_for(f"dashboard on http://127.0.0.1:{port}/", 300, proc)
         lines.wait_for("controller enabled", 180, proc)
+        times["enabled"] = time.monotonic() - t0
         with Chromium() as browser:
+            times["browser"] = time.monotonic() - t0
             browser.navigate(f"http://127.0.0.1:{port}/")
             browser.wait_for("document.getElementById('q-hip_l') !== null "
                              "&& Number(document.getElementById('plot-tracking').dataset.points) > 3",
                              timeout=30)
             first = browser.evaluate(READ)
+            times["page"] = time.monotonic() - t0
             time.sleep(1.5)
             second = browser.evaluate(READ)
         assert first["seq"] is not None and second["seq"] > first["seq"], (first, second)
@@ -84,6 +89,8 @@ def test_dashboard_in_chromium_shows_joint_values_changing_during_a_bench_walk(t
         # still writes its (partial) report and stops every process it started
         os.killpg(proc.pid, signal.SIGINT)
         assert proc.wait(timeout=120) == 130, "".join(lines.lines[-40:])
+        times["stopped"] = time.monotonic() - t0
+        print("dashboard test times (s):", {k: round(v, 1) for k, v in times.items()})
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGINT)
