@@ -52,7 +52,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 KNOWN_PER_100 = 3  # injected feedback-id frames per node per block of 100 SYNCs: at most 6 in
 # any 100 executed cycles (daemon threshold: > 10); a cumulative budget faulted (credit burst)
 MIXED_FRAMES = 100_000
-MIXED_RATE = 3000.0  # frames/s, sent 6 every 2 ms
+MIXED_RATE = 6000.0  # frames/s, sent 12 every 2 ms (3000/s took 33 s of the suite)
 ILLEGAL_FD = (65, 66, 70, 80)
 ILLEGAL_CLASSIC = (9, 10, 12, 15)
 FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
