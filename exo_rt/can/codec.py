@@ -514,6 +514,8 @@ class Codec:
         where = f"message {self.name} signal {s.name}"
         if not isinstance(value, (int, float)):
             raise SignalRangeError(f"{where}: value {value!r} is not a number")
+        if isinstance(value, float):
+            value = float(value)  # a numpy float64 reads as a plain number in the message
         if not math.isfinite(value):
             raise SignalRangeError(f"{where}: value {value!r} is not finite")
         if s.policy is Policy.REFUSE:

@@ -20,11 +20,22 @@ fault is the fault monitor's (``exo_rt.loop.faults``). Bus input never raises: a
 wrong length, an unknown id, a bad CRC or a repeated counter is counted, its data is not used.
 Drive fault reset is encoded as Mode = off with Enable = 1 (the DriveCmd layout has no spare bit
 on classic CAN; docs/daemon.md).
+
+Two paths through a cycle, pinned bit for bit to each other by tests/test_cycle_table.py: the
+generic one (per frame in Python: ``_on_frame``, ``E2EChecker.check``, ``Codec.decode_into``,
+``_store``; ``TxFrame.queue``) and, by default, the compiled cycle tables (``exo_rt.can.cycletable``):
+each port's queued frames go into a preallocated batch, and one numba call decodes, checks and
+stores the batch (``cycle_kernels.rx_batch``); one call encodes and protects the cycle's frames
+(``tx_encode``). Both read and send through ``CanPort`` on any python-can interface.
+``CanHardware(fast=False)`` or ``EXO_RT_FAST_CAN=0`` keeps the generic path; so does a bus
+description the tables cannot carry (``fast_refused`` says why).
 """
 
 from __future__ import annotations
 
+import array
 import enum
+import os
 import select
 import time
 from dataclasses import dataclass, field
@@ -35,7 +46,8 @@ import numpy as np
 
 from exo_rt.can.bus import CanPort, open_bus
 from exo_rt.can.codec import Codec, DecodeStatus, Policy
-from exo_rt.can.e2e import E2EChecker, E2EProfile, E2EStatus
+from exo_rt.can.cycletable import CRC_TABLE, MAX_DLC, RxEntry, RxTable, TxTable, Unsupported, kernels
+from exo_rt.can.e2e import E2EChecker, E2EProfile, E2EStatus, NodeCounters
 from exo_rt.can.recording import CanRecorder
 from exo_rt.loop.busdesc import BusDescription
 from exo_rt.loop.config import DaemonConfig
@@ -46,6 +58,16 @@ __all__ = ["CanHardware", "Command", "DriveMode", "Hardware", "HardwareHealth", 
            "PANEL_BUTTONS"]
 
 PANEL_BUTTONS = ("Enable", "Disable", "Reset", "EStop")  # Measurement.panel, in this order
+
+
+def _fast_default() -> bool:
+    """The compiled cycle tables are the default where the compiled path is (``EXO_RT_COMPILED``);
+    ``EXO_RT_FAST_CAN=0`` turns off only these."""
+    if os.environ.get("EXO_RT_FAST_CAN", "1").strip().lower() in ("0", "false", "no", "off"):
+        return False
+    from exo_rt.control.compiled import enabled
+
+    return enabled()
 
 
 class DriveMode(enum.IntEnum):
@@ -197,13 +219,19 @@ class CanHardware:
     """``Hardware`` on CAN (module docstring), built from the config's bus description
     (``exo_rt.loop.busdesc``). ``open()`` opens the buses; nothing is sent before it."""
 
-    def __init__(self, cfg: DaemonConfig, robot: Any, allow_multicast_outside_netns: bool = False) -> None:
+    def __init__(self, cfg: DaemonConfig, robot: Any, allow_multicast_outside_netns: bool = False,
+                 fast: bool | None = None) -> None:
         self.cfg = cfg
+        # the compiled cycle tables (exo_rt.can.cycletable) unless asked not to, or unavailable
+        self._want_fast = _fast_default() if fast is None else bool(fast)
+        self.fast = False  # set by open(): whether the tables carry this bus description
+        self.fast_refused = ""  # why not (the first message that the tables cannot carry)
         self.desc: BusDescription = cfg.bus
         self.joints: tuple[str, ...] = tuple(robot.joint_names)
         self.links: tuple[str, ...] = tuple(robot.link_names)
         self.n, self.m = len(self.joints), len(self.links)
         self.meas = Measurement(self.n, self.m)
+        self._meas_blocks()
         self.n_buses = len(cfg.buses)
         self._allow = allow_multicast_outside_netns
         self.ports: list[CanPort] = []
@@ -218,6 +246,27 @@ class CanHardware:
                                      np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
 
     # ---- set-up ---------------------------------------------------------------------------
+    def _meas_blocks(self) -> None:
+        """The measurement's arrays as views of two blocks (floats; the drives' int words), so
+        that the compiled receive path stores into them by one index (``_dest``)."""
+        n, m, ms = self.n, self.m, self.meas
+        self._fblock = np.zeros(6 * n + m + 4)
+        self._iblock = np.zeros(2 * n, dtype=np.int64)
+        fb, ib = self._fblock, self._iblock
+        ms.q, ms.v, ms.output = fb[0:n], fb[n:2 * n], fb[2 * n:3 * n]
+        ms.f = fb[3 * n:3 * n + m]
+        ms.q0, ms.v0, ms.a0 = (fb[3 * n + m + i * n:3 * n + m + (i + 1) * n] for i in range(3))
+        ms.panel = fb[6 * n + m:6 * n + m + 4]
+        ms.drive_status, ms.drive_fault = ib[0:n], ib[n:2 * n]
+        n0 = 3 * n + m
+        # array code (``_store``'s order) -> (into the int block, first position)
+        self._dest_base = ((False, 0), (False, n), (False, 2 * n), (True, 0), (True, n), (False, 3 * n),
+                           (False, n0), (False, n0 + n), (False, n0 + 2 * n), (False, 6 * n + m))
+
+    def _dest(self, code: int, idx: int) -> tuple[bool, int]:
+        is_int, base = self._dest_base[code]
+        return is_int, base + idx
+
     def _ports_for(self, bus: str | None) -> list[int]:
         """The ports that carry frames of ``bus`` (None: every port)."""
         return [i for i, e in enumerate(self.cfg.buses) if bus is None or e.dbc_bus in (None, bus)]
@@ -368,6 +417,92 @@ class CanHardware:
         # Like a CAN controller's acceptance filter: on udp_multicast every process would
         # otherwise receive (and pay Python time for) its own SYNC/commands too.
         self.filtered = [p.accept_only(self._rx) for p in self.ports]
+        self._state_block(profiles, budgets)
+        self.fast = False
+        if self._want_fast:
+            try:
+                self._build_fast(profiles, budgets)
+                self.fast = True
+            except Unsupported as exc:
+                self.fast_refused = str(exc)
+
+    def _state_block(self, profiles: list[E2EProfile], budgets: dict[int, int]) -> None:
+        """Every per-frame count and age as a view of one int64 block (the compiled path's
+        state: ``exo_rt.can.cycle_kernels`` offsets ``O_*``); the generic path uses the same views."""
+        from exo_rt.can import cycle_kernels as K
+
+        h = self.health
+        nm, nn, ns, npo = len(self._rx), len(self.node_ids), len(self._seen), len(self.ports)
+        self._e2e_nodes = list(dict.fromkeys(self.desc.smap.node_of(p.frame_id) for p in profiles))
+        parts = [("trk_ctr", nm, -1), ("trk_fresh", nm, 0), ("nodecnt", 6 * len(self._e2e_nodes), 0),
+                 ("node_last", nn, None), ("msg_last", len(self._msg_last), None), ("slot_cycle", ns, None),
+                 ("slot_late", ns, None), ("seen", ns, None), ("port_e2e", npo, 0), ("e2e_err", nn, None),
+                 ("e2e_tot", nn, None)]
+        self._st = np.zeros(sum(n for _, n, _ in parts), dtype=np.int64)
+        self._off = np.zeros(K.N_OFF, dtype=np.int64)
+        views = {}
+        pos = 0
+        for i, (name, n, init) in enumerate(parts):
+            self._off[i] = pos
+            views[name] = v = self._st[pos:pos + n]
+            if init is not None:
+                v.fill(init)
+            pos += n
+        olds = {"node_last": self._node_last, "msg_last": self._msg_last, "slot_cycle": self.slot_cycle,
+                "slot_late": self.slot_late, "seen": self._seen, "e2e_err": h.e2e_errors, "e2e_tot": h.e2e_total}
+        for name, old in olds.items():
+            np.copyto(views[name], old)
+        self._node_last, self._msg_last, self.slot_cycle = views["node_last"], views["msg_last"], views["slot_cycle"]
+        self.slot_late, self._seen = views["slot_late"], views["seen"]
+        h.e2e_errors, h.e2e_total = views["e2e_err"], views["e2e_tot"]
+        self._port_e2e = views["port_e2e"]
+        self._nodecnt = views["nodecnt"].reshape(-1, 6) if self._e2e_nodes else views["nodecnt"].reshape(0, 6)
+        self._wire = np.zeros(max(npo, 1))
+        for tx in self._tx_frames():
+            tx.acc = self._wire
+
+    def _tx_frames(self) -> list[TxFrame]:
+        """Every frame this hardware may send (SYNC, CtrlState, the drives' frames)."""
+        out = [*self._sync, *self._state_tx, *self._exo.frames]
+        if self._odrive is not None:
+            out += [*self._odrive.torque, *self._odrive.request, *self._odrive.clear]
+        return out
+
+    def _build_fast(self, profiles: list[E2EProfile], budgets: dict[int, int]) -> None:
+        """The compiled receive and transmit tables (``exo_rt.can.cycletable``); raises
+        ``Unsupported`` if the bus description has a message they cannot carry bit for bit."""
+        prof = {p.frame_id: p for p in profiles}
+        enode = {n: i for i, n in enumerate(self._e2e_nodes)}
+        fids = list(self._rx)
+        entries = [RxEntry(rx.codec, rx.targets, rx.scaled, rx.node_idx, rx.slot, rx.age_idx,
+                           prof.get(fid) if rx.e2e else None, budgets[fid],
+                           enode[self.desc.smap.node_of(fid)] if rx.e2e else -1, rx.wire)
+                   for fid, rx in self._rx.items()]
+        self._rxt = RxTable(entries, len(self.ports), self._dest)
+        txs = self._tx_frames()
+        self._txt = TxTable([(tx.codec, tx.prot.profile if tx.prot is not None else None) for tx in txs])
+        self._k = kernels()
+        cap = 256
+        self._fidx = {fid: i for i, fid in enumerate(fids)}
+        self._fext = [self._rx[f].codec.is_extended for f in fids]
+        self._cap = cap
+        self._b_mi, self._b_len, self._b_pi = (array.array("q", bytes(8 * cap)) for _ in range(3))
+        self._b_np = [np.frombuffer(a, dtype=np.int64) for a in (self._b_mi, self._b_len, self._b_pi)]
+        self._b_raw = bytearray(cap * MAX_DLC)
+        self._b_data = np.frombuffer(self._b_raw, dtype=np.uint8)
+        self._nb = 0
+        self._b_out = np.zeros(2, dtype=np.int64)
+        t = self._txt
+        self._tx_row = {id(tx): i for i, tx in enumerate(txs)}
+        for i, tx in enumerate(txs):
+            n = len(tx.codec.names)
+            tx.vals = t.vals[t.first[i]:t.first[i] + n]  # the drives write straight into the table
+            if tx.prot is not None:
+                t.counters[i] = tx.prot.counter
+        self._tx_rows = array.array("q", bytes(8 * max(len(txs), 1)))
+        self._tx_rows_np = np.frombuffer(self._tx_rows, dtype=np.int64)
+        self._tx_buf = memoryview(t.buf.data)
+        self._tx_len = [tx.codec.length for tx in txs]
 
     def _filenos(self) -> list[int] | None:
         fds = []
@@ -413,7 +548,18 @@ class CanHardware:
             for p in ports:
                 p.recorder = None
         sent = self._sync_sent
-        for i, tx in enumerate(self._sync):
+        if self.fast and self._sync:
+            rows, t = self._tx_rows, self._txt
+            for i, tx in enumerate(self._sync):
+                tx.vals[self._i_cycle] = k & 0xFFFF
+                r = rows[i] = self._tx_row[id(tx)]
+                if tx.prot is not None:
+                    t.counters[r] = k & tx.prot.profile.counter.mask  # the cycle is SYNC's counter
+            self._encode(len(self._sync))
+            for i, tx in enumerate(self._sync):
+                sent[i] = self._queue_fast(tx, rows[i])
+                ok = sent[i] and ok
+        for i, tx in enumerate(self._sync if not self.fast else ()):
             tx.vals[self._i_cycle] = k & 0xFFFF
             if tx.prot is not None:
                 tx.prot.counter = k & tx.prot.profile.counter.mask  # the cycle is SYNC's counter
@@ -431,6 +577,13 @@ class CanHardware:
         row = self.read_pos[i]
         nr = self._n_read
         n = 0
+        if self.fast:
+            for pi, p in enumerate(ports):
+                row[pi, 0] = nr[pi]
+                nr[pi] = self._take(p, pi, nr[pi], k - 1, 1)
+                row[pi, 1] = nr[pi]
+            self._run(k - 1, 1)  # counts its usable frames into late_frames
+            ports = ()  # taken in above
         for pi, p in enumerate(ports):
             row[pi, 0] = c = nr[pi]
             while True:
@@ -467,8 +620,13 @@ class CanHardware:
         ports = self.ports
         np_ = len(ports)
         nr = self._n_read
+        fast = self.fast
         while True:
-            for pi, p in enumerate(ports):
+            if fast:
+                for pi, p in enumerate(ports):
+                    nr[pi] = self._take(p, pi, nr[pi], k, 0)
+                got += self._run(k, 0)
+            for pi, p in enumerate(ports if not fast else ()):
                 while True:
                     msg = p.recv(0.0)
                     if msg is None:
@@ -492,7 +650,11 @@ class CanHardware:
                     if nr[0] == 0 and self._first_read[0] is None:
                         self._first_read[0] = (msg.arbitration_id, bytes(msg.data))
                     nr[0] += 1
-                    got += self._on_frame(msg, k, 0) > 0
+                    if fast:
+                        self._add(msg, 0, k, 0)
+                        got += self._run(k, 0)
+                    else:
+                        got += self._on_frame(msg, k, 0) > 0
             else:
                 time.sleep(min(left * 1e-9, 100e-6))
         ms.complete = got >= need
@@ -544,6 +706,75 @@ class CanHardware:
     def mark_nodes_alive(self) -> None:
         """Every node has been heard: feedback missing from now on counts as lost."""
         np.copyto(self.slot_missing_at_alive, self.slot_missing)
+
+    # ---- the compiled receive path (exo_rt.can.cycle_kernels.rx_batch) -------------------------
+    def _take(self, p: CanPort, pi: int, c: int, k: int, late: int) -> int:
+        """Every frame queued on port ``pi`` into the batch (what ``_on_frame`` ignores, an
+        unknown id or the wrong id type, is only counted as read); returns the port's read count."""
+        recv = p.recv
+        idx, ext = self._fidx, self._fext
+        while True:
+            msg = recv(0.0)
+            if msg is None:
+                return c
+            if c == 0 and self._first_read[pi] is None:
+                self._first_read[pi] = (msg.arbitration_id, bytes(msg.data))
+            c += 1
+            mi = idx.get(msg.arbitration_id, -1)
+            if mi < 0 or msg.is_extended_id != ext[mi]:
+                continue
+            b = self._nb
+            if b == self._cap:
+                self._run(k, late)  # a full batch goes through first, in order
+                b = 0
+            d = msg.data
+            ln = len(d)
+            self._b_mi[b], self._b_len[b], self._b_pi[b] = mi, ln, pi
+            o = b * MAX_DLC
+            if ln <= MAX_DLC:
+                self._b_raw[o:o + ln] = d
+            else:  # longer than any frame: the kernel rejects it on its length
+                self._b_raw[o:o + MAX_DLC] = d[:MAX_DLC]
+            self._nb = b + 1
+
+    def _add(self, msg: can.Message, pi: int, k: int, late: int) -> None:
+        """One frame into the batch (the blocking single-port receive)."""
+        mi = self._fidx.get(msg.arbitration_id, -1)
+        if mi < 0 or msg.is_extended_id != self._fext[mi]:
+            return
+        if self._nb == self._cap:
+            self._run(k, late)
+        b = self._nb
+        d = bytes(msg.data)[:MAX_DLC]
+        self._b_mi[b], self._b_len[b], self._b_pi[b] = mi, len(msg.data), pi
+        self._b_raw[b * MAX_DLC:b * MAX_DLC + len(d)] = d
+        self._nb = b + 1
+
+    def _run(self, k: int, late: int) -> int:
+        """The batch through the kernel (decode, E2E, store, counts); the slots it completed."""
+        n = self._nb
+        if n == 0:
+            self._b_out[:] = 0
+            return 0
+        self._nb = 0
+        t = self._rxt
+        mi, ln, pi = self._b_np
+        self._k.rx_batch(n, mi, ln, pi, self._b_data, k, late, self.n_reads, t.mt, t.sig_i, t.sig_f,
+                         t.tgt_i, t.tgt_f, t.keep, t.wire, self._st, self._off, self._fblock, self._iblock,
+                         self._wire, CRC_TABLE, self._b_out)
+        out = self._b_out
+        if late:
+            self.late_frames += int(out[1])
+        else:
+            self.meas.frames += int(out[1])
+        return int(out[0])
+
+    def _e2e_counters(self) -> dict[int, NodeCounters]:
+        """Per E2E node its receive counts (the generic path's ``E2EChecker.counters``)."""
+        if not self.fast:
+            return self.checker.counters
+        return {node: NodeCounters(*(int(x) for x in self._nodecnt[i]))
+                for i, node in enumerate(self._e2e_nodes)}
 
     def _on_frame(self, msg: can.Message, k: int, pi: int, late: bool = False) -> int:
         """1 if the frame completes one more per-cycle slot of cycle ``k``, 0 if usable otherwise,
@@ -633,10 +864,54 @@ class CanHardware:
                 v[self._i_jen] = mask
                 out[tx.pi].append(tx)
         failed = 0
+        if self.fast:
+            rows, row_of = self._tx_rows, self._tx_row
+            n = 0
+            for frames in out:
+                for tx in frames:
+                    rows[n] = row_of[id(tx)]
+                    n += 1
+            self._encode(n)
+            n = 0
+            for pi, frames in enumerate(out):
+                if frames:
+                    for tx in frames:
+                        if not self._queue_fast(tx, rows[n]):
+                            failed += 1
+                        n += 1
+                    failed += self.ports[pi].flush()
+            return failed
         for pi, frames in enumerate(out):
             if frames:
                 failed += self._flush(pi, frames)
         return failed
+
+    def _encode(self, n: int) -> None:
+        """Frames ``_tx_rows[:n]`` encoded and protected into the tx table's buffer (one call)."""
+        t = self._txt
+        self._k.tx_encode(self._tx_rows_np[:n], t.tm, t.sig_i, t.sig_f, t.vals, t.buf, t.counters, t.keep,
+                          CRC_TABLE, t.status)
+
+    def _queue_fast(self, tx: TxFrame, r: int) -> bool:
+        """``TxFrame.queue`` with the payload the kernel encoded; a frame it did not encode (a
+        value out of range or not finite) takes the generic path, which clamps or refuses it."""
+        t = self._txt
+        if t.status[r]:
+            if tx.prot is not None:
+                tx.prot.counter = int(t.counters[r])
+                try:
+                    return tx.queue()
+                finally:
+                    t.counters[r] = tx.prot.counter
+            return tx.queue()
+        o = r * MAX_DLC
+        msg = tx.msg
+        msg.data = bytes(self._tx_buf[o:o + self._tx_len[r]])
+        msg.timestamp = time.time()
+        if tx.port.queue(msg):
+            self._wire[tx.pi] += tx.wire
+            return True
+        return False
 
     def _flush(self, pi: int, frames: list[TxFrame]) -> int:
         """One port's frames of the cycle, in order, then the port's flush (one datagram on a
@@ -670,7 +945,7 @@ class CanHardware:
             "kernel_filter": self.filtered,
             "reads": self.read_record(),
             "rx_accounting": {"recv_failed": {p.config.name: p.stats.recv_failed for p in self.ports},
-                              "e2e_nodes": {str(n): vars(c) for n, c in self.checker.counters.items()}},
+                              "e2e_nodes": {str(n): vars(c) for n, c in self._e2e_counters().items()}},
             "ports": {p.config.name: {"sent": p.stats.sent, "received": p.stats.received,
                                       "send_failed": p.stats.send_failed,
                                       "error_frames": p.stats.error_frames,
