@@ -1,17 +1,22 @@
 """The daemon's per-cycle bus work in one process: receive + decode + E2E (``CanHardware.read``)
-and encode + send (``CanHardware.write``), on python-can's in-process ``virtual`` bus.
+and encode + send (``CanHardware.write``), generic path against the compiled cycle tables.
 
     .venv/bin/python benchmarks/bench_hw_cycle.py [--cycles 3000] [--config exo7-virtual]
-        [--profile OUT.txt]
+        [--transport exo_mcast|virtual] [--profile OUT.txt] [--out OUT.json]
 
-A peer on the same virtual channels sends each cycle's feedback the way the emulator does
-(every per-cycle frame of the bus description, E2E counters advancing, the panel every 10 ms),
-then the daemon's ``CanHardware`` reads cycle k (SYNC k out, the cycle's frames in, decoded,
-checked and stored) and writes its commands. Per path (``generic``: the per-frame Python path;
-``fast``: the compiled cycle tables, exo_rt.can.cycletable) the median and p90 of the thread
-CPU time per cycle and per received frame; the ratio generic / fast is measured in the same run
-(this is a shared 2-core machine: compare paths within a run). ``--profile`` also writes a
-cProfile summary of the generic path (the top functions by own time).
+``exo_mcast`` (default; the benchmark re-runs itself inside a private network namespace,
+``exo_rt.can.netns``): per bus a send-only peer answers each SYNC with one datagram of the
+cycle's feedback, as the emulator does (every per-cycle frame of the bus description, E2E
+counters advancing, the panel every 10 ms), and two listeners per bus read what the daemon sends
+(the emulator and the CAN tap: the kernel copies each datagram to them inside the daemon's send).
+``virtual``: python-can's in-process bus (its send deep-copies each message: dominated by that).
+The daemon's ``CanHardware`` starts cycle k (SYNC k out, what is queued in), the peer answers,
+the hardware collects (the cycle's frames in, checked, decoded, stored) and writes its commands.
+Per path (``generic``: per frame in Python; ``fast``: the compiled cycle tables,
+exo_rt.can.cycletable) the median and p90 of the thread CPU time per cycle (the peer's send
+excluded) and per received frame; the ratio generic / fast is measured in the same run (this is a
+shared 2-core machine: compare paths within a run). ``--profile`` also writes a cProfile summary
+of each path (the top functions by own time).
 
 Results: benchmarks/results/hw_cycle.json (with the load average before and after).
 """
@@ -39,13 +44,27 @@ RESULTS = ROOT / "benchmarks" / "results" / "hw_cycle.json"
 
 
 class Peer:
-    """The nodes' side: per bus a virtual bus, per rx message its codec and E2E protector."""
+    """The nodes' side: per bus a bus of the same transport (on exo_mcast send-only, plus
+    ``listeners`` receive-only buses that read what the daemon sends, as the emulator and the CAN
+    tap do: the kernel copies each datagram to them inside the daemon's send), per rx message its
+    codec and E2E protector."""
 
-    def __init__(self, hw: Any, cfg: Any) -> None:
+    def __init__(self, hw: Any, cfg: Any, transport: str = "virtual", listeners: int = 2) -> None:
+        from exo_rt.can.bus import BusConfig, open_bus
         from exo_rt.can.codec import Codec
         from exo_rt.can.e2e import E2EProfile, E2EProtector
 
-        self.buses = {e.bus.name: can.Bus(interface="virtual", channel=e.bus.channel, fd=True) for e in cfg.buses}
+        self.transport = transport
+        self.listeners = []
+        if transport == "virtual":
+            self.buses = {e.bus.name: can.Bus(interface="virtual", channel=e.bus.channel, fd=True)
+                          for e in cfg.buses}
+        else:
+            self.buses = {e.bus.name: open_bus(BusConfig("peer", "exo_mcast", e.bus.channel, fd=True, options={
+                "port": e.bus.options["port"], "receive": False})) for e in cfg.buses}
+            self.listeners = [open_bus(BusConfig("listen", "exo_mcast", e.bus.channel, fd=True,
+                                                 options={"port": e.bus.options["port"]}))
+                              for e in cfg.buses for _ in range(listeners)]
         names = {e.dbc_bus: e.bus.name for e in cfg.buses}
         rng = np.random.default_rng(0)
         self.frames = []
@@ -68,22 +87,33 @@ class Peer:
             if k % period:
                 continue
             data = prot.protect(payload) if prot is not None else payload
-            bus.send(can.Message(arbitration_id=fid, data=data, is_fd=codec.is_fd, is_extended_id=False,
-                                 bitrate_switch=codec.is_fd))
+            msg = can.Message(arbitration_id=fid, data=data, is_fd=codec.is_fd, is_extended_id=False,
+                              bitrate_switch=codec.is_fd)
+            if self.transport == "virtual":
+                bus.send(msg)
+            else:
+                bus.queue(msg)
             n += 1
+        if self.transport != "virtual":
+            for b in self.buses.values():
+                b.flush()  # one datagram a bus, as the emulator sends a cycle's answers
+            time.sleep(0.0002)  # delivered (loopback) before the daemon looks
         return n
 
     def drain(self) -> None:
-        for b in self.buses.values():
-            while b.recv(0.0) is not None:
-                pass
+        if self.transport == "virtual":
+            for b in self.buses.values():
+                while b.recv(0.0) is not None:
+                    pass
+        for b in self.listeners:
+            b.drain()
 
     def close(self) -> None:
-        for b in self.buses.values():
+        for b in (*self.buses.values(), *self.listeners):
             b.shutdown()
 
 
-def _open(config: str, fast: bool) -> tuple[Any, Any, Any]:
+def _open(config: str, fast: bool, transport: str = "virtual") -> tuple[Any, Any, Any]:
     from exo_rt.loop.config import parse_config
     from exo_rt.loop.hardware import CanHardware
     from exo_rt.model import load_exo7
@@ -92,19 +122,24 @@ def _open(config: str, fast: bool) -> tuple[Any, Any, Any]:
     path = resolve_config(config)
     doc = tomllib.loads(Path(path).read_text())
     tag = uuid.uuid4().hex[:8]
-    for b in doc["bus"]:
-        b["interface"] = "virtual"
-        b["channel"] = f"{b.get('channel', b['name'])}-{tag}"
+    for i, b in enumerate(doc["bus"]):
+        if transport == "virtual":
+            b["interface"] = "virtual"
+            b["channel"] = f"{b.get('channel', b['name'])}-{tag}"
+        else:
+            b.update(interface="exo_mcast", channel=f"239.74.171.{i + 1 + (10 if fast else 0)}",
+                     options={"port": 43310})
     cfg = parse_config(doc, Path(path).parent)
     hw = CanHardware(cfg, load_exo7(), fast=fast)
     hw.open()
-    return cfg, hw, Peer(hw, cfg)
+    return cfg, hw, Peer(hw, cfg, transport)
 
 
-def run_path(config: str, fast: bool, cycles: int, prof: cProfile.Profile | None = None) -> dict[str, Any]:
+def run_path(config: str, fast: bool, cycles: int, prof: cProfile.Profile | None = None,
+             transport: str = "virtual") -> dict[str, Any]:
     from exo_rt.loop.hardware import Command, DriveMode
 
-    cfg, hw, peer = _open(config, fast)
+    cfg, hw, peer = _open(config, fast, transport)
     cmd = Command(hw.n)
     cmd.mode, cmd.enable = DriveMode.FORCE, True
     rx = np.zeros(cycles, dtype=np.int64)
@@ -149,16 +184,28 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", default="exo7-virtual")
     ap.add_argument("--paths", nargs="+", default=["generic", "fast"], choices=["generic", "fast"])
     ap.add_argument("--profile", type=Path, help="cProfile summary of the generic path to this file")
+    ap.add_argument("--transport", choices=["virtual", "exo_mcast"], default="exo_mcast",
+                    help="exo_mcast (the bench's transport; the benchmark runs itself inside a private "
+                         "network namespace) or python-can's in-process virtual bus")
     ap.add_argument("--out", type=Path, default=RESULTS)
     a = ap.parse_args(argv)
+    from exo_rt.can.netns import in_private_netns, run_in_netns
+
+    if a.transport == "exo_mcast" and not in_private_netns():
+        res = run_in_netns([sys.executable, __file__, *(argv if argv is not None else sys.argv[1:])],
+                           timeout=600)
+        sys.stdout.write(res.stdout)
+        sys.stderr.write(res.stderr)
+        return res.returncode
     from exo_rt.control.compiled import warm_up
 
     warm_up()
     doc: dict[str, Any] = {"command": "python benchmarks/bench_hw_cycle.py " + " ".join(argv or sys.argv[1:]),
                            "loadavg_start": list(os.getloadavg()), "config": a.config, "cycles": a.cycles,
+                           "transport": a.transport,
                            "paths": {}}
     for p in a.paths:
-        doc["paths"][p] = run_path(a.config, p == "fast", a.cycles)
+        doc["paths"][p] = run_path(a.config, p == "fast", a.cycles, transport=a.transport)
         print(p, json.dumps(doc["paths"][p]))
     if len(a.paths) == 2:
         g, f = doc["paths"]["generic"], doc["paths"]["fast"]
@@ -166,10 +213,13 @@ def main(argv: list[str] | None = None) -> int:
                                           for k in ("rx_us", "tx_us")}
         print("generic / fast:", doc["ratio_generic_over_fast"])
     if a.profile is not None:
-        prof = cProfile.Profile()
-        run_path(a.config, False, min(a.cycles, 1000), prof)
         s = io.StringIO()
-        pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(25)
+        for p in a.paths:
+            prof = cProfile.Profile()
+            run_path(a.config, p == "fast", min(a.cycles, 1000), prof, transport=a.transport)
+            s.write(f"==== {p} path, {a.transport}, {min(a.cycles, 1000)} cycles (cProfile; "
+                    f"load average {os.getloadavg()})\n")
+            pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(22)
         a.profile.parent.mkdir(parents=True, exist_ok=True)
         a.profile.write_text(s.getvalue())
     doc["loadavg_end"] = list(os.getloadavg())

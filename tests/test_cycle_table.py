@@ -283,3 +283,113 @@ def test_hardware_fast_path_equals_generic_on_a_random_stream(config: str) -> No
             hw.close()
             for b in peer.values():
                 b.shutdown()
+
+
+# ---- the same on exo_mcast (datagrams parsed by the kernel), inside a private namespace -------
+
+def _mcast_child() -> None:
+    """Inside the namespace: fast (datagram kernel) and generic hardware on their own groups,
+    one peer each sending the same datagrams; prints the comparison as one JSON line."""
+    import json
+    import socket
+
+    from exo_rt.can.bus import BusConfig, open_bus
+    from exo_rt.can.mcast import encode_datagram
+
+    path = Path(resolve_config("exo7-virtual"))
+    doc0 = tomllib.loads(path.read_text())
+    sides = []
+    for s, fast in enumerate((True, False)):
+        doc = tomllib.loads(path.read_text())
+        for i, b in enumerate(doc["bus"]):
+            b.update(interface="exo_mcast", channel=f"239.74.170.{10 * s + i + 1}", options={"port": 43300})
+        cfg = parse_config(doc, path.parent)
+        hw = CanHardware(cfg, load_robot(doc0["model"]["robot"]), fast=fast)
+        hw.open()
+        peer = {e.dbc_bus: open_bus(BusConfig("p", "exo_mcast", e.bus.channel, fd=True,
+                                              options={"port": 43300, "receive": False})) for e in cfg.buses}
+        sides.append((hw, peer, [e.bus.channel for e in cfg.buses]))
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    raw.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
+    raw.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("127.0.0.1"))
+    out = {"fast": sides[0][0].fast, "raw_ok": sides[0][0]._raw_ok, "cycles_equal": 0, "diff": None}
+    stream = _Stream(sides[0][0], seed=23)
+    rng = np.random.default_rng(3)
+    pending: list = []
+    try:
+        for k in range(100):
+            frames = stream.cycle()
+            for hw, peer, groups in sides:
+                for bus, msg in pending:
+                    peer[bus].queue(msg)
+                for p in peer.values():
+                    p.flush()
+                time.sleep(0.0002)
+                hw.start_cycle(k)
+            pending = [(b, m) for b, m, early in frames if early]
+            extra = []
+            if k % 17 == 5:  # an error frame (bus-off) in the cycle's datagram
+                extra.append(can.Message(arbitration_id=0x40, is_error_frame=True, is_extended_id=False,
+                                         data=bytes(8)))
+            deadline = time.monotonic_ns() + 4_000_000
+            for hw, peer, groups in sides:
+                for bus, msg, early in frames:
+                    if not early:
+                        peer[bus].queue(msg)
+                for m in extra:
+                    peer["left"].queue(m)
+                for p in peer.values():
+                    p.flush()
+                if k % 23 == 7:  # a truncated datagram and one with a malformed frame
+                    raw.sendto(b"\x02\x00\x09\x00\x01\xff", (groups[0], 43300))
+                    good = encode_datagram([frames[0][1]] if frames else [], 0)
+                    raw.sendto(good[:3] + b"\x00\x02" + good[5:] + b"\x00\x00\x00\x49\x4f", (groups[0], 43300))
+                time.sleep(0.0003)
+                hw.collect(k, deadline)
+            a, b = _state(sides[0][0]), _state(sides[1][0])
+            try:
+                _assert_same(a, b)
+            except AssertionError as exc:
+                out["diff"] = f"cycle {k}: {exc!r}"
+                break
+            out["cycles_equal"] += 1
+        fast, gen = sides[0][0], sides[1][0]
+        rf, rg = fast.report(), gen.report()
+        out["report_equal"] = rf == rg
+        if not out["report_equal"]:
+            out["report_fast"], out["report_gen"] = rf, rg
+        out["ports"] = [vars(p.stats) for p in fast.ports] == [vars(p.stats) for p in gen.ports]
+        out["bus_stats"] = [p.bus.stats.as_dict() for p in fast.ports] == [p.bus.stats.as_dict() for p in gen.ports]
+        out["error_frames"] = sum(p.stats.error_frames for p in fast.ports)
+        out["frames_bad"] = sum(p.bus.stats.frames_bad for p in fast.ports)
+        out["late"] = fast.late_frames
+        out["e2e_total"] = int(fast.health.e2e_total.sum())
+    finally:
+        raw.close()
+        for hw, peer, _ in sides:
+            hw.close()
+            for p in peer.values():
+                p.shutdown()
+    print(json.dumps(out, default=str))
+
+
+@pytest.mark.netns
+def test_hardware_fast_path_equals_generic_on_exo_mcast_datagrams() -> None:
+    import json
+    import sys
+
+    from exo_rt.can.netns import run_in_netns
+
+    res = run_in_netns([sys.executable, __file__], timeout=120)
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout.splitlines()[-1])
+    assert out["fast"] and all(out["raw_ok"])
+    assert out["diff"] is None and out["cycles_equal"] == 100
+    assert out["report_equal"], (out.get("report_fast"), out.get("report_gen"))
+    assert out["ports"] and out["bus_stats"]
+    # the stream did exercise every branch: late frames, rejected frames, error and malformed frames
+    assert out["late"] > 0 and out["e2e_total"] > 10 and out["error_frames"] > 0 and out["frames_bad"] > 0
+
+
+if __name__ == "__main__":
+    _mcast_child()

@@ -263,3 +263,86 @@ def tx_encode(frames, tm, sig_i, sig_f, vals, buf, counters, keep, crc_table, st
             _put(buf, base, nb, sig_i[rrow, S_SHIFT], sig_i[rrow, S_LEN], sig_i[rrow, S_BIG] != 0,
                  np.uint64(c ^ 0xFF))
     return refused
+
+
+# results of ``parse_datagram`` (``res``)
+R_POS, R_READ, R_FILTERED, R_BAD, R_NERR = range(5)
+
+
+@njit("i8(u1[:], i8, i8[:], i8[:], i8[:], i8, i8, i8, i8, i8[:], i8[:], i8[:], u1[:], i8[:])",
+      cache=True, nogil=True)
+def parse_datagram(dg, pos, acc_ids, acc_mi, ext_of, fd_ok, pi, nb, cap, fmi, flen, fpi, fdata,
+                   res):  # pragma: no cover - compiled
+    """The frames of one Cannelloni v2 DATA datagram (``exo_rt.can.mcast``; header checked by
+    the caller) from byte ``pos`` on into the receive batch (``nb`` frames in it, room for
+    ``cap``), as ``McastBus.recv_batch`` + ``CanPort.recv`` + ``CanHardware._take`` hand them in:
+    ids not in ``acc_ids`` (sorted, the bus's ``accept_ids``; ``acc_mi`` their message rows,
+    ``ext_of`` the rows' 29-bit flag) are filtered, CAN FD frames dropped on a classic bus, every
+    other data frame counted as read and kept if its id and id type are a message's. A malformed
+    frame ends the datagram (counted). Error frames are only counted: the caller makes them bus
+    events. Returns the new ``nb``; ``res[R_POS]`` is where to resume when the batch filled
+    (-1: the datagram is done)."""
+    n = dg.shape[0]
+    count = (np.int64(dg[3]) << 8) | np.int64(dg[4])
+    for i in range(5):
+        res[i] = 0
+    res[R_POS] = -1
+    p = 5
+    for _ in range(count):
+        if p + 5 > n:
+            if p >= pos:
+                res[R_BAD] += 1
+            return nb
+        start = p
+        cid = (np.int64(dg[p]) << 24) | (np.int64(dg[p + 1]) << 16) | (np.int64(dg[p + 2]) << 8) | np.int64(dg[p + 3])
+        ln = np.int64(dg[p + 4])
+        p += 5
+        fd = False
+        if ln & 0x80:
+            fd = True
+            ln &= 0x7F
+            p += 1
+            bad = ln > 64
+        else:
+            bad = ln > 8
+        end = p + ln
+        if bad or end > n:
+            res[R_BAD] += 1
+            return nb
+        if start < pos:  # taken in by an earlier call (the batch was full)
+            p = end
+            continue
+        if cid & 0x20000000:  # an error frame (CAN_ERR_FLAG)
+            res[R_NERR] += 1
+            p = end
+            continue
+        j = np.searchsorted(acc_ids, cid & 0x1FFFFFFF)
+        if j >= acc_ids.shape[0] or acc_ids[j] != (cid & 0x1FFFFFFF):
+            res[R_FILTERED] += 1
+            p = end
+            continue
+        if fd and fd_ok == 0:
+            p = end
+            continue
+        if nb == cap:
+            res[R_POS] = start
+            return nb
+        res[R_READ] += 1
+        ext = (cid >> 31) & 1
+        arb = cid & 0x1FFFFFFF if ext else cid & 0x7FF
+        if arb != acc_ids[j]:
+            j = np.searchsorted(acc_ids, arb)
+            if j >= acc_ids.shape[0] or acc_ids[j] != arb:
+                p = end
+                continue
+        mi = acc_mi[j]
+        if ext == ext_of[mi]:
+            fmi[nb] = mi
+            flen[nb] = ln
+            fpi[nb] = pi
+            b = nb * MAX_DLC
+            for i in range(ln):
+                fdata[b + i] = dg[p + i]
+            nb += 1
+        p = end
+    return nb

@@ -390,6 +390,21 @@ class McastBus(BusABC):
         return n
 
     # ---- receive ------------------------------------------------------------------------------
+    @property
+    def accepted(self) -> frozenset[int] | None:
+        """The ids ``accept_ids`` keeps (None: all)."""
+        return self._accept
+
+    @property
+    def held(self) -> int:
+        """Frames already taken from the socket and not yet handed out (``recv``)."""
+        return len(self._pending)
+
+    @property
+    def fd_ok(self) -> bool:
+        """Whether the bus was opened for CAN FD (FD frames received otherwise are dropped)."""
+        return self._fd_ok
+
     def accept_ids(self, ids: Iterable[int] | None) -> None:
         """Keep only these ids (None: all); applied while decoding, error frames always pass."""
         self._accept = None if ids is None else frozenset(int(i) for i in ids)

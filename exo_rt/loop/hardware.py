@@ -47,8 +47,10 @@ import numpy as np
 from exo_rt.can.bus import CanPort, open_bus
 from exo_rt.can.codec import Codec, DecodeStatus, Policy
 from exo_rt.can.cycletable import CRC_TABLE, MAX_DLC, RxEntry, RxTable, TxTable, Unsupported, kernels
+from exo_rt.can.mcast import HEADER as _MCAST_HEADER, decode_datagram
 from exo_rt.can.e2e import E2EChecker, E2EProfile, E2EStatus, NodeCounters
 from exo_rt.can.recording import CanRecorder
+from exo_rt.control.compiled import entry
 from exo_rt.loop.busdesc import BusDescription
 from exo_rt.loop.config import DaemonConfig
 from exo_rt.loop.drives import ExoRtDrives, OdriveDrives, TxFrame, wire_seconds
@@ -58,6 +60,7 @@ __all__ = ["CanHardware", "Command", "DriveMode", "Hardware", "HardwareHealth", 
            "PANEL_BUTTONS"]
 
 PANEL_BUTTONS = ("Enable", "Disable", "Reset", "EStop")  # Measurement.panel, in this order
+HEADER_SIZE = _MCAST_HEADER.size
 
 
 def _fast_default() -> bool:
@@ -481,7 +484,9 @@ class CanHardware:
         self._rxt = RxTable(entries, len(self.ports), self._dest)
         txs = self._tx_frames()
         self._txt = TxTable([(tx.codec, tx.prot.profile if tx.prot is not None else None) for tx in txs])
-        self._k = kernels()
+        k = kernels()
+        # the native entries: every argument is this object's own preallocated array or an int
+        self._rx_batch, self._tx_encode = entry(k.rx_batch), entry(k.tx_encode)
         cap = 256
         self._fidx = {fid: i for i, fid in enumerate(fids)}
         self._fext = [self._rx[f].codec.is_extended for f in fids]
@@ -503,6 +508,16 @@ class CanHardware:
         self._tx_rows_np = np.frombuffer(self._tx_rows, dtype=np.int64)
         self._tx_buf = memoryview(t.buf.data)
         self._tx_len = [tx.codec.length for tx in txs]
+        # exo_mcast ports: the datagrams themselves into the batch (no can.Message per frame)
+        from exo_rt.can.mcast import McastBus
+
+        order = sorted(range(len(fids)), key=lambda i: fids[i])
+        self._acc_ids = np.array([fids[i] for i in order], dtype=np.int64)
+        self._acc_mi = np.array(order, dtype=np.int64)
+        self._ext_of = np.array(self._fext, dtype=np.int64)
+        self._raw_ok = [isinstance(p.bus, McastBus) and p.bus.accepted == frozenset(fids) for p in self.ports]
+        self._parse = entry(k.parse_datagram)
+        self._p_res = np.zeros(5, dtype=np.int64)
 
     def _filenos(self) -> list[int] | None:
         fds = []
@@ -580,7 +595,8 @@ class CanHardware:
         if self.fast:
             for pi, p in enumerate(ports):
                 row[pi, 0] = nr[pi]
-                nr[pi] = self._take(p, pi, nr[pi], k - 1, 1)
+                take = self._take_datagrams if self._raw_ok[pi] else self._take
+                nr[pi] = take(p, pi, nr[pi], k - 1, 1)
                 row[pi, 1] = nr[pi]
             self._run(k - 1, 1)  # counts its usable frames into late_frames
             ports = ()  # taken in above
@@ -624,7 +640,8 @@ class CanHardware:
         while True:
             if fast:
                 for pi, p in enumerate(ports):
-                    nr[pi] = self._take(p, pi, nr[pi], k, 0)
+                    take = self._take_datagrams if self._raw_ok[pi] else self._take
+                    nr[pi] = take(p, pi, nr[pi], k, 0)
                 got += self._run(k, 0)
             for pi, p in enumerate(ports if not fast else ()):
                 while True:
@@ -737,6 +754,46 @@ class CanHardware:
                 self._b_raw[o:o + MAX_DLC] = d[:MAX_DLC]
             self._nb = b + 1
 
+    def _take_datagrams(self, p: CanPort, pi: int, c: int, k: int, late: int) -> int:
+        """``_take`` on an exo_mcast port: its queued datagrams parsed into the batch by
+        ``cycle_kernels.parse_datagram``, with the accounting ``CanPort.recv`` does (frames
+        received, datagram sequence, error frames as bus events). Where that path could differ
+        (a recorder, frames the port already holds, python-can filters, the port's first frame
+        still to note) the generic ``_take`` runs instead."""
+        bus = p.bus
+        if (p.recorder is not None or getattr(p, "_rxq", None) or bus.filters is not None
+                or bus.held or self._first_read[pi] is None):
+            return self._take(p, pi, c, k, late)
+        got = bus.recv_datagrams(0.0)
+        if got:
+            res = self._p_res
+            fd_ok = 1 if bus.fd_ok else 0
+            bst = bus.stats
+            for data, ts in got:
+                if len(data) < HEADER_SIZE or data[0] != 2 or data[1] != 0:
+                    continue  # counted bad by recv_datagrams, as recv_batch drops it
+                dg = np.frombuffer(data, dtype=np.uint8)
+                pos, errors = 0, 0
+                while True:
+                    self._nb = self._parse(dg, pos, self._acc_ids, self._acc_mi, self._ext_of, fd_ok, pi,
+                                           self._nb, self._cap, *self._b_np, self._b_data, res)
+                    c += int(res[1])
+                    p.stats.received += int(res[1])
+                    bst.frames_filtered += int(res[2])
+                    bst.frames_bad += int(res[3])
+                    errors += int(res[4])
+                    if res[0] < 0:
+                        break
+                    self._run(k, late)  # a full batch goes through first, in order
+                    pos = int(res[0])
+                if errors:
+                    for msg in decode_datagram(data, ts):
+                        if msg.is_error_frame:
+                            p._on_error_frame(msg)
+        p.stats.datagrams_received = bus.stats.datagrams_received
+        p.stats.datagrams_lost = bus.stats.datagrams_lost
+        return c
+
     def _add(self, msg: can.Message, pi: int, k: int, late: int) -> None:
         """One frame into the batch (the blocking single-port receive)."""
         mi = self._fidx.get(msg.arbitration_id, -1)
@@ -759,7 +816,7 @@ class CanHardware:
         self._nb = 0
         t = self._rxt
         mi, ln, pi = self._b_np
-        self._k.rx_batch(n, mi, ln, pi, self._b_data, k, late, self.n_reads, t.mt, t.sig_i, t.sig_f,
+        self._rx_batch(n, mi, ln, pi, self._b_data, k, late, self.n_reads, t.mt, t.sig_i, t.sig_f,
                          t.tgt_i, t.tgt_f, t.keep, t.wire, self._st, self._off, self._fblock, self._iblock,
                          self._wire, CRC_TABLE, self._b_out)
         out = self._b_out
@@ -889,7 +946,7 @@ class CanHardware:
     def _encode(self, n: int) -> None:
         """Frames ``_tx_rows[:n]`` encoded and protected into the tx table's buffer (one call)."""
         t = self._txt
-        self._k.tx_encode(self._tx_rows_np[:n], t.tm, t.sig_i, t.sig_f, t.vals, t.buf, t.counters, t.keep,
+        self._tx_encode(self._tx_rows_np[:n], t.tm, t.sig_i, t.sig_f, t.vals, t.buf, t.counters, t.keep,
                           CRC_TABLE, t.status)
 
     def _queue_fast(self, tx: TxFrame, r: int) -> bool:
