@@ -288,8 +288,9 @@ def test_hardware_fast_path_equals_generic_on_a_random_stream(config: str) -> No
 # ---- the same on exo_mcast (datagrams parsed by the kernel), inside a private namespace -------
 
 def _mcast_child() -> None:
-    """Inside the namespace: fast (datagram kernel) and generic hardware on their own groups,
-    one peer each sending the same datagrams; prints the comparison as one JSON line."""
+    """Inside the namespace: fast (datagram kernels) and generic hardware on their own groups,
+    one peer each sending the same datagrams, a listener each reading what they send; prints the
+    comparison as one JSON line."""
     import json
     import socket
 
@@ -308,18 +309,22 @@ def _mcast_child() -> None:
         hw.open()
         peer = {e.dbc_bus: open_bus(BusConfig("p", "exo_mcast", e.bus.channel, fd=True,
                                               options={"port": 43300, "receive": False})) for e in cfg.buses}
-        sides.append((hw, peer, [e.bus.channel for e in cfg.buses]))
+        listen = [open_bus(BusConfig("l", "exo_mcast", e.bus.channel, fd=True, options={"port": 43300}))
+                  for e in cfg.buses]
+        sides.append((hw, peer, [e.bus.channel for e in cfg.buses], listen))
     raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     raw.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
     raw.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("127.0.0.1"))
     out = {"fast": sides[0][0].fast, "raw_ok": sides[0][0]._raw_ok, "cycles_equal": 0, "diff": None}
     stream = _Stream(sides[0][0], seed=23)
     rng = np.random.default_rng(3)
+    cmd = Command(sides[0][0].n)
+    lim = np.array([a.limit for a in load_robot(doc0["model"]["robot"]).actuators])
     pending: list = []
     try:
         for k in range(100):
             frames = stream.cycle()
-            for hw, peer, groups in sides:
+            for hw, peer, groups, _ in sides:
                 for bus, msg in pending:
                     peer[bus].queue(msg)
                 for p in peer.values():
@@ -332,7 +337,7 @@ def _mcast_child() -> None:
                 extra.append(can.Message(arbitration_id=0x40, is_error_frame=True, is_extended_id=False,
                                          data=bytes(8)))
             deadline = time.monotonic_ns() + 4_000_000
-            for hw, peer, groups in sides:
+            for hw, peer, groups, _ in sides:
                 for bus, msg, early in frames:
                     if not early:
                         peer[bus].queue(msg)
@@ -352,6 +357,19 @@ def _mcast_child() -> None:
             except AssertionError as exc:
                 out["diff"] = f"cycle {k}: {exc!r}"
                 break
+            cmd.cycle, cmd.mode = k, DriveMode(int(rng.integers(4)))
+            cmd.enable, cmd.reset = bool(rng.random() < 0.8), bool(rng.random() < 0.05)
+            cmd.state, cmd.fault = int(rng.integers(6)), int(rng.integers(3))
+            cmd.u[:] = rng.uniform(-lim, lim)
+            sent = []
+            for hw, _, _, listen in sides:
+                fails = hw.write(cmd)
+                time.sleep(0.0003)
+                sent.append((fails, [[(m.arbitration_id, bytes(m.data), m.is_fd, m.bitrate_switch)
+                                      for m in lb.drain()] for lb in listen]))
+            if sent[0] != sent[1] or not any(sent[0][1]):
+                out["diff"] = f"cycle {k}: sent {sent}"
+                break
             out["cycles_equal"] += 1
         fast, gen = sides[0][0], sides[1][0]
         rf, rg = fast.report(), gen.report()
@@ -359,6 +377,7 @@ def _mcast_child() -> None:
         if not out["report_equal"]:
             out["report_fast"], out["report_gen"] = rf, rg
         out["ports"] = [vars(p.stats) for p in fast.ports] == [vars(p.stats) for p in gen.ports]
+        out["tx_records"] = sum(1 for r in fast._tx_raw if r)
         out["bus_stats"] = [p.bus.stats.as_dict() for p in fast.ports] == [p.bus.stats.as_dict() for p in gen.ports]
         out["error_frames"] = sum(p.stats.error_frames for p in fast.ports)
         out["frames_bad"] = sum(p.bus.stats.frames_bad for p in fast.ports)
@@ -366,9 +385,9 @@ def _mcast_child() -> None:
         out["e2e_total"] = int(fast.health.e2e_total.sum())
     finally:
         raw.close()
-        for hw, peer, _ in sides:
+        for hw, peer, _, listen in sides:
             hw.close()
-            for p in peer.values():
+            for p in (*peer.values(), *listen):
                 p.shutdown()
     print(json.dumps(out, default=str))
 
@@ -386,7 +405,7 @@ def test_hardware_fast_path_equals_generic_on_exo_mcast_datagrams() -> None:
     assert out["fast"] and all(out["raw_ok"])
     assert out["diff"] is None and out["cycles_equal"] == 100
     assert out["report_equal"], (out.get("report_fast"), out.get("report_gen"))
-    assert out["ports"] and out["bus_stats"]
+    assert out["ports"] and out["bus_stats"] and out["tx_records"] > 0
     # the stream did exercise every branch: late frames, rejected frames, error and malformed frames
     assert out["late"] > 0 and out["e2e_total"] > 10 and out["error_frames"] > 0 and out["frames_bad"] > 0
 

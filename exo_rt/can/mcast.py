@@ -167,6 +167,13 @@ def _append(buf: bytearray, msg: Message) -> None:
     buf += data
 
 
+def frame_header(msg: Message) -> bytes:
+    """The record header of ``msg`` in a datagram (its data follows), as ``stage`` writes it."""
+    buf = bytearray()
+    _append(buf, msg)
+    return bytes(buf[:len(buf) - len(msg.data)])
+
+
 def encode_datagram(msgs: Iterable[Message], seq: int = 0) -> bytes:
     """One Cannelloni v2 DATA datagram holding ``msgs`` (tests, tools)."""
     buf = bytearray(HEADER.size)
@@ -362,6 +369,19 @@ class McastBus(BusABC):
     @property
     def staged(self) -> int:
         return self._staged
+
+    def fits(self, n: int) -> bool:
+        """Whether a frame of ``n`` data bytes goes into the datagram being built (``stage``
+        would not send it first)."""
+        return not self._staged or self._max_payload - len(self._stage) >= 6 + n
+
+    def stage_record(self, head: bytes, data: bytes) -> None:
+        """``stage`` for a frame whose record header (``frame_header``: id, length, flags) was
+        built once; the caller checked ``fits(len(data))`` and that ``len(data)`` is the header's."""
+        st = self._stage
+        st += head
+        st += data
+        self._staged += 1
 
     def flush(self) -> int:
         """Send everything staged as one datagram; returns the number of frames sent. On a

@@ -47,7 +47,7 @@ import numpy as np
 from exo_rt.can.bus import CanPort, open_bus
 from exo_rt.can.codec import Codec, DecodeStatus, Policy
 from exo_rt.can.cycletable import CRC_TABLE, MAX_DLC, RxEntry, RxTable, TxTable, Unsupported, kernels
-from exo_rt.can.mcast import HEADER as _MCAST_HEADER, decode_datagram
+from exo_rt.can.mcast import HEADER as _MCAST_HEADER, decode_datagram, frame_header
 from exo_rt.can.e2e import E2EChecker, E2EProfile, E2EStatus, NodeCounters
 from exo_rt.can.recording import CanRecorder
 from exo_rt.control.compiled import entry
@@ -516,6 +516,14 @@ class CanHardware:
         self._acc_mi = np.array(order, dtype=np.int64)
         self._ext_of = np.array(self._fext, dtype=np.int64)
         self._raw_ok = [isinstance(p.bus, McastBus) and p.bus.accepted == frozenset(fids) for p in self.ports]
+        # per tx row: its record header, and whether it may be staged as a record (exo_mcast,
+        # and a frame the bus takes: an FD frame on a classic bus is the generic path's failure)
+        self._tx_head = []
+        self._tx_raw = []
+        for i, tx in enumerate(txs):
+            m = tx.msg  # its data is codec.length bytes from the start: the header's length
+            self._tx_head.append(frame_header(m))
+            self._tx_raw.append(isinstance(tx.port.bus, McastBus) and (not m.is_fd or tx.port.bus.fd_ok))
         self._parse = entry(k.parse_datagram)
         self._p_res = np.zeros(5, dtype=np.int64)
 
@@ -962,8 +970,16 @@ class CanHardware:
                     t.counters[r] = tx.prot.counter
             return tx.queue()
         o = r * MAX_DLC
+        n = self._tx_len[r]
+        data = bytes(self._tx_buf[o:o + n])
+        bus = tx.port.bus
+        if self._tx_raw[r] and tx.port.recorder is None and not self._recs and bus.fits(n):
+            # exo_mcast: the record straight into the datagram (what CanPort.queue -> stage does)
+            bus.stage_record(self._tx_head[r], data)
+            self._wire[tx.pi] += tx.wire
+            return True
         msg = tx.msg
-        msg.data = bytes(self._tx_buf[o:o + self._tx_len[r]])
+        msg.data = data
         msg.timestamp = time.time()
         if tx.port.queue(msg):
             self._wire[tx.pi] += tx.wire
