@@ -13,8 +13,8 @@ counters advancing, the panel every 10 ms), and two listeners per bus read what 
 The daemon's ``CanHardware`` starts cycle k (SYNC k out, what is queued in), the peer answers,
 the hardware collects (the cycle's frames in, checked, decoded, stored) and writes its commands.
 Per path (``generic``: per frame in Python; ``fast``: the compiled cycle tables,
-exo_rt.can.cycletable) the median and p90 of the thread CPU time per cycle (the peer's send
-excluded) and per received frame; the ratio generic / fast is measured in the same run (this is a
+exo_rt.can.cycletable; both open at once, their cycles interleaved) the median and p90 of the thread CPU time per cycle (the peer's send
+excluded; of it ``start_cycle``: SYNC out, late frames in) and per received frame; the ratio generic / fast is measured in the same run (this is a
 shared 2-core machine: compare paths within a run). ``--profile`` also writes a cProfile summary
 of each path (the top functions by own time).
 
@@ -135,47 +135,52 @@ def _open(config: str, fast: bool, transport: str = "virtual") -> tuple[Any, Any
     return cfg, hw, Peer(hw, cfg, transport)
 
 
-def run_path(config: str, fast: bool, cycles: int, prof: cProfile.Profile | None = None,
-             transport: str = "virtual") -> dict[str, Any]:
+def run_paths(config: str, paths: list[str], cycles: int, prof: cProfile.Profile | None = None,
+              transport: str = "virtual") -> dict[str, Any]:
+    """Every path's hardware open at once, their cycles interleaved (cycle k of each path in turn),
+    so that the machine's load is the same for all of them."""
     from exo_rt.loop.hardware import Command, DriveMode
 
-    cfg, hw, peer = _open(config, fast, transport)
-    cmd = Command(hw.n)
-    cmd.mode, cmd.enable = DriveMode.FORCE, True
-    rx = np.zeros(cycles, dtype=np.int64)
-    tx = np.zeros(cycles, dtype=np.int64)
-    frames = np.zeros(cycles, dtype=np.int64)
+    sides = {p: _open(config, p == "fast", transport) for p in paths}
+    rec = {p: np.zeros((4, cycles), dtype=np.int64) for p in paths}  # rx, tx, frames, start
     tt = time.thread_time_ns
     try:
         for k in range(-200, cycles):  # 200 warm-up cycles
-            cmd.cycle = k
-            cmd.u[:] = 0.01 * np.sin(0.01 * k + np.arange(hw.n))
-            if prof is not None and k >= 0:
-                prof.enable()
-            t0 = tt()
-            hw.start_cycle(k)  # SYNC k out, then what is queued (nothing: the peer answers SYNC)
-            ta = tt()
-            nf = peer.send(k)  # the nodes' answer to SYNC k
-            tb = tt()
-            hw.collect(k, time.monotonic_ns() + 50_000_000)
-            t1 = tt() - (tb - ta)
-            hw.write(cmd)
-            t2 = tt()
-            if prof is not None and k >= 0:
-                prof.disable()
-            if k >= 0:
-                rx[k], tx[k], frames[k] = t1 - t0, t2 - t1, nf
-            peer.drain()
-        complete = bool(hw.meas.complete)
-        errors = int(hw.health.e2e_total.sum())
+            for p, (cfg, hw, peer) in sides.items():
+                cmd = Command(hw.n)
+                cmd.mode, cmd.enable, cmd.cycle = DriveMode.FORCE, True, k
+                cmd.u[:] = 0.01 * np.sin(0.01 * k + np.arange(hw.n))
+                if prof is not None and k >= 0:
+                    prof.enable()
+                t0 = tt()
+                hw.start_cycle(k)  # SYNC k out, then what is queued (nothing: the peer answers SYNC)
+                ta = tt()
+                nf = peer.send(k)  # the nodes' answer to SYNC k
+                tb = tt()
+                hw.collect(k, time.monotonic_ns() + 50_000_000)
+                t1 = tt() - (tb - ta)
+                hw.write(cmd)
+                t2 = tt()
+                if prof is not None and k >= 0:
+                    prof.disable()
+                if k >= 0:
+                    rec[p][:, k] = (t1 - t0, t2 - t1, nf, ta - t0)
+                peer.drain()
+        out = {}
+        for p, (cfg, hw, peer) in sides.items():
+            rx, tx, frames, start = rec[p]
+            per_frame = rx / np.maximum(frames, 1)
+            out[p] = {"rx_us": {"p50": float(np.median(rx)) / 1e3, "p90": float(np.percentile(rx, 90)) / 1e3},
+                      "tx_us": {"p50": float(np.median(tx)) / 1e3, "p90": float(np.percentile(tx, 90)) / 1e3},
+                      "rx_us_per_frame": {"p50": float(np.median(per_frame)) / 1e3},
+                      "of_rx_start_cycle_us": {"p50": float(np.median(start)) / 1e3},
+                      "frames_per_cycle": float(np.median(frames)), "complete": bool(hw.meas.complete),
+                      "e2e_errors": int(hw.health.e2e_total.sum()), "fast": hw.fast}
+        return out
     finally:
-        hw.close()
-        peer.close()
-    per_frame = rx / np.maximum(frames, 1)
-    return {"rx_us": {"p50": float(np.median(rx)) / 1e3, "p90": float(np.percentile(rx, 90)) / 1e3},
-            "tx_us": {"p50": float(np.median(tx)) / 1e3, "p90": float(np.percentile(tx, 90)) / 1e3},
-            "rx_us_per_frame": {"p50": float(np.median(per_frame)) / 1e3},
-            "frames_per_cycle": float(np.median(frames)), "complete": complete, "e2e_errors": errors}
+        for cfg, hw, peer in sides.values():
+            hw.close()
+            peer.close()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -183,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cycles", type=int, default=3000)
     ap.add_argument("--config", default="exo7-virtual")
     ap.add_argument("--paths", nargs="+", default=["generic", "fast"], choices=["generic", "fast"])
-    ap.add_argument("--profile", type=Path, help="cProfile summary of the generic path to this file")
+    ap.add_argument("--profile", type=Path, help="a cProfile summary of each path (run alone) to this file")
     ap.add_argument("--transport", choices=["virtual", "exo_mcast"], default="exo_mcast",
                     help="exo_mcast (the bench's transport; the benchmark runs itself inside a private "
                          "network namespace) or python-can's in-process virtual bus")
@@ -204,8 +209,8 @@ def main(argv: list[str] | None = None) -> int:
                            "loadavg_start": list(os.getloadavg()), "config": a.config, "cycles": a.cycles,
                            "transport": a.transport,
                            "paths": {}}
+    doc["paths"] = run_paths(a.config, a.paths, a.cycles, transport=a.transport)
     for p in a.paths:
-        doc["paths"][p] = run_path(a.config, p == "fast", a.cycles, transport=a.transport)
         print(p, json.dumps(doc["paths"][p]))
     if len(a.paths) == 2:
         g, f = doc["paths"]["generic"], doc["paths"]["fast"]
@@ -216,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
         s = io.StringIO()
         for p in a.paths:
             prof = cProfile.Profile()
-            run_path(a.config, p == "fast", min(a.cycles, 1000), prof, transport=a.transport)
+            run_paths(a.config, [p], min(a.cycles, 1000), prof, transport=a.transport)
             s.write(f"==== {p} path, {a.transport}, {min(a.cycles, 1000)} cycles (cProfile; "
                     f"load average {os.getloadavg()})\n")
             pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(22)
