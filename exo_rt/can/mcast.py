@@ -167,6 +167,13 @@ def _append(buf: bytearray, msg: Message) -> None:
     buf += data
 
 
+def frame_header(msg: Message) -> bytes:
+    """The record header of ``msg`` in a datagram (its data follows), as ``stage`` writes it."""
+    buf = bytearray()
+    _append(buf, msg)
+    return bytes(buf[:len(buf) - len(msg.data)])
+
+
 def encode_datagram(msgs: Iterable[Message], seq: int = 0) -> bytes:
     """One Cannelloni v2 DATA datagram holding ``msgs`` (tests, tools)."""
     buf = bytearray(HEADER.size)
@@ -363,6 +370,19 @@ class McastBus(BusABC):
     def staged(self) -> int:
         return self._staged
 
+    def fits(self, n: int) -> bool:
+        """Whether a frame of ``n`` data bytes goes into the datagram being built (``stage``
+        would not send it first)."""
+        return not self._staged or self._max_payload - len(self._stage) >= 6 + n
+
+    def stage_record(self, head: bytes, data: bytes) -> None:
+        """``stage`` for a frame whose record header (``frame_header``: id, length, flags) was
+        built once; the caller checked ``fits(len(data))`` and that ``len(data)`` is the header's."""
+        st = self._stage
+        st += head
+        st += data
+        self._staged += 1
+
     def flush(self) -> int:
         """Send everything staged as one datagram; returns the number of frames sent. On a
         socket error the staged frames are dropped and ``can.CanOperationError`` raised."""
@@ -390,6 +410,21 @@ class McastBus(BusABC):
         return n
 
     # ---- receive ------------------------------------------------------------------------------
+    @property
+    def accepted(self) -> frozenset[int] | None:
+        """The ids ``accept_ids`` keeps (None: all)."""
+        return self._accept
+
+    @property
+    def held(self) -> int:
+        """Frames already taken from the socket and not yet handed out (``recv``)."""
+        return len(self._pending)
+
+    @property
+    def fd_ok(self) -> bool:
+        """Whether the bus was opened for CAN FD (FD frames received otherwise are dropped)."""
+        return self._fd_ok
+
     def accept_ids(self, ids: Iterable[int] | None) -> None:
         """Keep only these ids (None: all); applied while decoding, error frames always pass."""
         self._accept = None if ids is None else frozenset(int(i) for i in ids)
