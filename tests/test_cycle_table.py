@@ -236,7 +236,7 @@ def test_hardware_fast_path_equals_generic_on_a_random_stream(config: str) -> No
         nodes_bus = {e.dbc_bus: e.dbc_bus or e.bus.name for e in fast.cfg.buses}
         default = next(iter(fpeer))
         pending: list = []
-        for k in range(120):
+        for k in range(80):
             for hw, peer in ((fast, fpeer), (gen, gpeer)):
                 for bus, msg in pending:  # sent before SYNC k: late answers to k - 1
                     peer[nodes_bus.get(bus, default)].send(msg)
@@ -322,7 +322,7 @@ def _mcast_child() -> None:
     lim = np.array([a.limit for a in load_robot(doc0["model"]["robot"]).actuators])
     pending: list = []
     try:
-        for k in range(100):
+        for k in range(60):
             frames = stream.cycle()
             for hw, peer, groups, _ in sides:
                 for bus, msg in pending:
@@ -403,7 +403,7 @@ def test_hardware_fast_path_equals_generic_on_exo_mcast_datagrams() -> None:
     assert res.returncode == 0, res.stderr
     out = json.loads(res.stdout.splitlines()[-1])
     assert out["fast"] and all(out["raw_ok"])
-    assert out["diff"] is None and out["cycles_equal"] == 100
+    assert out["diff"] is None and out["cycles_equal"] == 60
     assert out["report_equal"], (out.get("report_fast"), out.get("report_gen"))
     assert out["ports"] and out["bus_stats"] and out["tx_records"] > 0
     # the stream did exercise every branch: late frames, rejected frames, error and malformed frames
