@@ -531,7 +531,9 @@ def build(rec: Any, opts: Any, *, offline: bool = True, figures: bool = True) ->
     problems = []
     if not complete:
         problems.append("run not complete (phase, failures, report errors or faults)")
-    if not (comparison and comparison["within_tolerance"]):
+    if off is None:  # --no-offline, or the offline run failed (then it is in errors)
+        problems.append("no offline run to compare with (--no-offline, nothing walked, or its error)")
+    elif not (comparison and comparison["within_tolerance"]):
         problems.append("bench metrics not within the tolerance of the offline run")
     if bus is None or bus.get("frames_lost") != 0:
         problems.append(f"frames lost: {None if bus is None else bus.get('frames_lost')}")
