@@ -30,6 +30,7 @@ and is consulted only where the chain reaches it.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -60,6 +61,7 @@ class FaultMonitor:
         self._sat = np.zeros(self._lo.shape, dtype=bool)
         self._sat2 = np.zeros(self._lo.shape, dtype=bool)
         self._nan = np.full(self._lo.shape, np.nan)
+        self._lim = tuple(zip(self._lo.tolist(), self._hi.tolist()))  # _implausible's plain floats
         self._limit = joint_limit_violated
         self.reset_hold = reset_hold
         self.resetting = 0  # cycles left of the drive reset hold
@@ -164,8 +166,14 @@ class FaultMonitor:
         b[2 * n + m:3 * n + m], b[3 * n + m:4 * n + m], b[4 * n + m:] = meas.q0, meas.v0, meas.a0
 
     def _implausible(self) -> bool:
-        b = self._buf
-        return bool(not np.all(np.isfinite(b)) or np.any(b < self._lo) or np.any(b > self._hi))
+        """``implausible(self._buf, lo, hi)`` in plain floats: its three numpy reductions over
+        these few dozen values cost about 20 us a cycle (docs/benchmarks.md, issue 11; pinned
+        bit for bit by tests/test_fault_monitor_fast.py)."""
+        isfinite = math.isfinite
+        for x, (lo, hi) in zip(self._buf.tolist(), self._lim):
+            if x < lo or x > hi or not isfinite(x):
+                return True
+        return False
 
     def stuck_description(self) -> str:
         """The last stuck channel, its frozen value and what its reference did (for the log)."""
@@ -177,3 +185,9 @@ class FaultMonitor:
         if self.stuck.frozen_value(i) in (self._lo[c], self._hi[c]):
             text += "; the value is its signal's range limit: saturated, the measurement is lost"
         return text
+
+
+def implausible(b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
+    """Any value of the packed measurement not finite or outside its signal's range (the
+    reference of ``FaultMonitor._implausible``)."""
+    return bool(not np.all(np.isfinite(b)) or np.any(b < lo) or np.any(b > hi))
