@@ -431,9 +431,9 @@ class CanHardware:
 
     def _state_block(self, profiles: list[E2EProfile], budgets: dict[int, int]) -> None:
         """Every per-frame count and age as a view of one int64 block (the compiled path's
-        state: ``exo_rt.can.cycle_kernels`` offsets ``O_*``); the generic path uses the same views."""
-        from exo_rt.can import cycle_kernels as K
-
+        state: ``exo_rt.can.cycle_kernels`` offsets ``O_*``, in ``parts``' order); the generic path
+        uses the same views. Nothing here imports the kernels: their import compiles them, which
+        the generic path (``EXO_RT_COMPILED=0``) must not wait for once its sockets are open."""
         h = self.health
         nm, nn, ns, npo = len(self._rx), len(self.node_ids), len(self._seen), len(self.ports)
         self._e2e_nodes = list(dict.fromkeys(self.desc.smap.node_of(p.frame_id) for p in profiles))
@@ -442,7 +442,7 @@ class CanHardware:
                  ("slot_late", ns, None), ("seen", ns, None), ("port_e2e", npo, 0), ("e2e_err", nn, None),
                  ("e2e_tot", nn, None)]
         self._st = np.zeros(sum(n for _, n, _ in parts), dtype=np.int64)
-        self._off = np.zeros(K.N_OFF, dtype=np.int64)
+        self._off = np.zeros(len(parts), dtype=np.int64)
         views = {}
         pos = 0
         for i, (name, n, init) in enumerate(parts):
@@ -474,6 +474,10 @@ class CanHardware:
     def _build_fast(self, profiles: list[E2EProfile], budgets: dict[int, int]) -> None:
         """The compiled receive and transmit tables (``exo_rt.can.cycletable``); raises
         ``Unsupported`` if the bus description has a message they cannot carry bit for bit."""
+        from exo_rt.can import cycle_kernels as K
+
+        if self._off.size != K.N_OFF:  # _state_block's parts and the kernels' O_* offsets
+            raise Unsupported(f"state block of {self._off.size} parts, the kernels expect {K.N_OFF}")
         prof = {p.frame_id: p for p in profiles}
         enode = {n: i for i, n in enumerate(self._e2e_nodes)}
         fids = list(self._rx)
