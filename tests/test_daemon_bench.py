@@ -414,6 +414,17 @@ def _transition_after(st_trans: list, k: int, new: str) -> list:
     return next(t for t in st_trans if t[0] >= k and t[2] == new)
 
 
+def _emulator_node_id(name: str) -> int:
+    """The node id the bench's bus description gives an emulator node (its layout)."""
+    from exo_rt.can.signalmap import SignalMap
+    from exo_rt.resources import dbc_dir
+    from plant_emulator.nodes.layout import build_layout
+
+    r = load_exo7()
+    layout = build_layout(SignalMap.from_toml(dbc_dir() / "exo7_fd.map.toml"), r.joint_names, r.link_names)
+    return layout.by_name[name].node_id
+
+
 def test_faults_reach_the_safe_state_and_recover_only_by_reset_and_enable(bench: Bench) -> None:
     cfg = daemon_config(bench.tmp, "faults", "proposed")
     d, stats_path = bench.start_daemon(cfg, "faults")
@@ -448,6 +459,16 @@ def test_faults_reach_the_safe_state_and_recover_only_by_reset_and_enable(bench:
         # e-stop from the panel, on a fresh session (bus-off is latched)
     finally:
         st = bench.stop_daemon(d, stats_path)
+    # positive controls of the tolerated faults: the daemon did receive them, and counted them
+    skip = next(r for r, *_ in EMULATOR_FAULTS if r["fault"] == "counter_skip")
+    node = _emulator_node_id(skip["node"])
+    counts = st["bus"]["rx_accounting"]["e2e_nodes"][str(node)]
+    frames = skip["duration_ms"]  # the sensor's frames in the fault's window (one per 1 ms step)
+    assert frames - 5 <= counts["skipped"] <= frames + 5, (skip, counts)
+    assert counts["lost"] >= skip["skip"] * (frames - 5), (skip, counts)
+    bursts = [r for r, *_ in EMULATOR_FAULTS if r["fault"] == "error_frame_burst"]
+    assert sum(int(p["error_frames"]) for p in st["bus"]["ports"].values()) == sum(r["count"] for r in bursts), \
+        st["bus"]["ports"]
     recs = bench.records(bench.t_start)
     trans = st["transitions"]
     delays = {}
