@@ -29,34 +29,19 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from daemon_peers import bench_plant_toml  # noqa: E402
-from test_daemon_bench import (DAEMON_CFG, ROOT, Bench, _rt_prefix, _wait_log,  # noqa: E402
+from test_daemon_bench import (DAEMON_CFG, ROOT, Bench, JsonlTail, _rt_prefix, _wait_log,  # noqa: E402
                                daemon_config)
 from test_reliability_fuzz import (LISTENER_PRIO, PLANT_PRIO, STARTUP_PRIO, check_commands,  # noqa: E402
                                    press_and_wait, set_rt, start_daemon, stop_all, wait_listener)
 
 __all__ = ["DAEMON_CFG", "ROOT", "Rig", "_wait_log", "check_commands", "daemon_config", "drive_codes",
-           "press_and_wait", "records_from", "rig_session", "start_daemon", "wait_listener"]
+           "JsonlTail", "press_and_wait", "rig_session", "start_daemon", "wait_listener"]
 
 
 # A press (panel frames with the button at 1) is an edge for the daemon only if one of its cycles
 # reads a frame of it: a cycle that spans the whole press and its release misses it (measured on
 # the loaded 2 cores: cycle period p99 36 ms, max 2 s, and three 30 ms presses in a row lost).
 HOLD_FRAMES = 10
-
-
-def records_from(path: Path, offset: int) -> list[dict]:
-    """The listener's records written after byte ``offset`` (parsing the whole file of a long
-    session costs seconds a time on the loaded machine)."""
-    with path.open("rb") as fh:
-        fh.seek(offset)
-        lines = fh.read().decode(errors="replace").splitlines()
-    out = []
-    for line in lines:  # the first may be the end of a line written before ``offset``
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
-            pass
-    return out
 
 
 def drive_codes() -> tuple[int, int]:

@@ -119,12 +119,13 @@ def _wait_log(handle: ChildHandle, text: str, timeout: float, start: int = 0) ->
 
 
 class JsonlTail:
-    """The listener's file, parsed once: each read parses only what was written since the last
-    (a long session's file is megabytes: parsing it whole costs seconds a time here). A line
-    still being written waits for its newline."""
+    """The listener's file from byte ``pos`` on, parsed once: each read parses only what was
+    written since the last (a long session's file is megabytes: parsing it whole costs seconds a
+    time here). A line still being written waits for its newline; a first line cut by ``pos``
+    does not parse and is dropped."""
 
-    def __init__(self, path: Path) -> None:
-        self.path, self.pos, self.partial = path, 0, b""
+    def __init__(self, path: Path, pos: int = 0) -> None:
+        self.path, self.pos, self.partial = path, pos, b""
         self.recs: list[dict] = []
 
     def read(self) -> list[dict]:
@@ -137,7 +138,7 @@ class JsonlTail:
         for line in lines:
             try:
                 self.recs.append(json.loads(line))
-            except json.JSONDecodeError:  # not expected from the peer, but not our subject
+            except json.JSONDecodeError:  # the line cut by a start offset
                 pass
         return self.recs
 

@@ -48,7 +48,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from failsafe_rig import (ROOT, Rig, _wait_log, check_commands, daemon_config, drive_codes,  # noqa: E402
-                          records_from, rig_session, start_daemon, wait_listener)
+                          JsonlTail, rig_session, start_daemon, wait_listener)
 
 pytestmark = [pytest.mark.netns, pytest.mark.slow, pytest.mark.timeout(600)]
 STALLS_MS = (20, 100, 500)
@@ -104,8 +104,9 @@ def stall(pid: int, ms: float) -> tuple[int, int]:
 def wait_cycles_after(rig: Rig, offset: int, cycles: int, timeout: float = 60.0) -> None:
     """Until the listener wrote ``cycles`` executed cycles of commands after byte ``offset``."""
     end = time.monotonic() + timeout
+    tail = JsonlTail(rig.listen, offset)
     while True:
-        recs = records_from(rig.listen, offset)
+        recs = tail.read()
         if len({r["sync"] for r in recs if r.get("j") == "torso"}) >= cycles:
             return
         assert time.monotonic() < end, ("cycles after", offset, cycles)

@@ -335,7 +335,7 @@ if __name__ == "__main__":
 
 # ---- the tests ----------------------------------------------------------------------------------
 
-from test_daemon_bench import (DAEMON_CFG, ROOT, Bench, _rt_prefix, _wait_log,  # noqa: E402
+from test_daemon_bench import (DAEMON_CFG, ROOT, Bench, JsonlTail, _rt_prefix, _wait_log,  # noqa: E402
                                daemon_config, plant_config)
 
 pytestmark = [pytest.mark.netns, pytest.mark.slow, pytest.mark.timeout(400)]
@@ -604,28 +604,15 @@ ALLOWED_FUZZ_FAULTS = {"fault e2e", "fault sensor_fault", "fault drive_fault", "
                        "fault limit", "operator disable"}
 
 
-def _records_from(path: Path, offset: int) -> list[dict]:
-    with path.open("rb") as fh:
-        fh.seek(offset)
-        lines = fh.read().decode(errors="replace").splitlines()
-    out = []
-    for line in lines:  # the first may be the end of a line written before ``offset``
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
-            pass
-    return out
-
-
 def press_and_wait(b: Bench, word: str, cycles: int = 50, timeout: float = 30.0) -> int:
     """Press ``word``, then wait until the listener sent the panel frames carrying it and the
     daemon ran ``cycles`` more cycles (commands received after those frames left): a reaction
     that did not come then is absent, not late. Returns when the press left (monotonic ns)."""
-    offset = b.listen.stat().st_size
+    tail = JsonlTail(b.listen, b.listen.stat().st_size)
     b.press(word)
     end = time.monotonic() + timeout
     while True:
-        recs = _records_from(b.listen, offset)
+        recs = tail.read()
         i = next((i for i, r in enumerate(recs) if r.get("press") == word), None)
         if i is not None:
             t = recs[i]["t"]
