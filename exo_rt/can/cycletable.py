@@ -43,6 +43,30 @@ def kernels() -> Any:
     return load_kernels("exo_rt.can.cycle_kernels")
 
 
+def _check_message(c: Codec, profile: _e2e.E2EProfile | None) -> None:
+    """What the tables cannot carry as they are: multiplexing, frames over MAX_DLC bytes, an E2E
+    profile of another length."""
+    if c.is_multiplexed:
+        raise Unsupported(f"message {c.name}: multiplexed")
+    if c.length > MAX_DLC:
+        raise Unsupported(f"message {c.name}: {c.length} bytes")
+    if profile is not None and profile.length != c.length:
+        raise Unsupported(f"message {c.name}: E2E length {profile.length} != {c.length}")
+
+
+def _e2e_rows(c: Codec, fields: Sequence[RawField], sig_i: list, sig_f: list) -> list[int]:
+    """Appends a signal row per E2E field, in the order given; returns their row numbers."""
+    out = []
+    for field in fields:
+        if field.length > 52:
+            raise Unsupported(f"message {c.name}: {field.length}-bit E2E field")
+        out.append(len(sig_i))
+        fi, ff = _field_row(field)
+        sig_i.append(fi)
+        sig_f.append(ff)
+    return out
+
+
 def _signal_row(codec: Codec, si: int, encode: bool) -> tuple[list[int], list[float]]:
     from exo_rt.can import cycle_kernels as K
 
@@ -112,25 +136,14 @@ class RxTable:
         wire = np.zeros((max(len(entries), 1), max(n_ports, 1)))
         for mi, e in enumerate(entries):
             c = e.codec
-            if c.is_multiplexed:
-                raise Unsupported(f"message {c.name}: multiplexed")
-            if c.length > MAX_DLC:
-                raise Unsupported(f"message {c.name}: {c.length} bytes")
+            _check_message(c, e.profile)
             row = [0] * K.M_COLS
             row[K.M_LEN], row[K.M_NODE], row[K.M_SLOT], row[K.M_AGE] = c.length, e.node_idx, e.slot, e.age_idx
             row[K.M_BUDGET], row[K.M_ENODE], row[K.M_CRC], row[K.M_CTR] = e.budget, e.e2e_node, -1, -1
             if e.profile is not None:
                 p = e.profile
-                if p.length != c.length:
-                    raise Unsupported(f"message {c.name}: E2E length {p.length} != {c.length}")
                 row[K.M_E2E], row[K.M_START] = 1, _start_register(p)
-                for col, field in ((K.M_CRC, p.crc), (K.M_CTR, p.counter)):
-                    if field.length > 52:
-                        raise Unsupported(f"message {c.name}: {field.length}-bit E2E field")
-                    row[col] = len(sig_i)
-                    fi, ff = _field_row(field)
-                    sig_i.append(fi)
-                    sig_f.append(ff)
+                row[K.M_CRC], row[K.M_CTR] = _e2e_rows(c, (p.crc, p.counter), sig_i, sig_f)
                 keep[mi, :c.length] = np.frombuffer(_keep_mask(p.crc, c.length), dtype=np.uint8)
             row[K.M_TFIRST] = len(tgt_i)
             rows: dict[int, int] = {}
@@ -167,26 +180,15 @@ class TxTable:
         keep = np.full((max(len(frames), 1), MAX_DLC), 0xFF, dtype=np.uint8)
         self.first: list[int] = []
         for f, (c, p) in enumerate(frames):
-            if c.is_multiplexed:
-                raise Unsupported(f"message {c.name}: multiplexed")
-            if c.length > MAX_DLC:
-                raise Unsupported(f"message {c.name}: {c.length} bytes")
+            _check_message(c, p)
             row = [c.length, len(sig_i), len(c.signals), first, 0, -1, -1, 0]
             for si in range(len(c.signals)):
                 ints, floats = _signal_row(c, si, encode=True)
                 sig_i.append(ints)
                 sig_f.append(floats)
             if p is not None:
-                if p.length != c.length:
-                    raise Unsupported(f"message {c.name}: E2E length {p.length} != {c.length}")
                 row[4] = 1
-                for col, field in ((5, p.counter), (6, p.crc)):
-                    if field.length > 52:
-                        raise Unsupported(f"message {c.name}: {field.length}-bit E2E field")
-                    row[col] = len(sig_i)
-                    fi, ff = _field_row(field)
-                    sig_i.append(fi)
-                    sig_f.append(ff)
+                row[5], row[6] = _e2e_rows(c, (p.counter, p.crc), sig_i, sig_f)
                 row[7] = _start_register(p)
                 keep[f, :c.length] = np.frombuffer(_keep_mask(p.crc, c.length), dtype=np.uint8)
             self.first.append(first)
