@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import time
@@ -23,6 +24,16 @@ from typing import Any
 import numpy as np
 
 MAX_SAMPLES = 3_600_000  # one hour at 1 kHz; the ring keeps the newest
+
+
+def _unprioritise() -> None:
+    """Back to SCHED_OTHER before the summary and the exit: the bench runs this loop at the
+    daemon's SCHED_FIFO priority on the daemon's CPU, where tens of ms of percentiles and
+    interpreter teardown would keep the daemon's loop (equal priority: never preempting) off it."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except OSError:
+        pass
 
 
 def run(period_ns: int) -> dict[str, Any]:
@@ -45,6 +56,7 @@ def run(period_ns: int) -> dict[str, Any]:
         late[n % late.size] = woke - clock.deadline
         n += 1
         clock.advance()
+    _unprioritise()
     kept = late[:min(n, late.size)] / 1e3
     deadlines = clock.k
     return {"period_us": period_ns / 1e3, "executed": n, "deadlines": deadlines,

@@ -43,12 +43,14 @@ HELPER_PRIORITY = 5
 ORCHESTRATOR_PRIORITY = 2
 
 
-def promote(pid: int, priority: int, reset_on_fork: bool = False, cpus: set[int] | None = None) -> bool:
+def promote(pid: int, priority: int, reset_on_fork: bool = False, cpus: set[int] | None = None,
+            others: tuple[int, set[int] | None] | None = None) -> bool:
     """SCHED_FIFO ``priority`` for every thread of ``pid`` (threads it creates later inherit it;
     with ``reset_on_fork`` its child processes start at SCHED_OTHER). The bench starts its
     helpers at SCHED_OTHER and promotes them once they are READY, so that start-up work
     (imports, numba compilation) never runs at a real-time priority, where it would hold a core
-    for seconds; False if not permitted."""
+    for seconds; False if not permitted. ``others`` = (priority, CPUs): every thread but the main
+    one gets that instead (the daemon: its loop is the main thread)."""
     try:
         tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
     except OSError:
@@ -56,10 +58,11 @@ def promote(pid: int, priority: int, reset_on_fork: bool = False, cpus: set[int]
     policy = os.SCHED_FIFO | (os.SCHED_RESET_ON_FORK if reset_on_fork else 0)
     ok = True
     for tid in tids:
+        prio, where = (priority, cpus) if others is None or tid == pid else others
         try:
-            os.sched_setscheduler(tid, policy, os.sched_param(priority))
-            if cpus:
-                os.sched_setaffinity(tid, cpus)
+            os.sched_setscheduler(tid, policy, os.sched_param(prio))
+            if where:
+                os.sched_setaffinity(tid, where)
         except (OSError, PermissionError):
             ok = False
     return ok
@@ -276,11 +279,15 @@ class Bench:
         daemon = self._spawn("daemon", [PY, "-m", "exo_rt.cli", "run", "--config", str(rec.configs.daemon),
                                         "--stats-json", str(rec.stats_json)])
         _wait_until(lambda: "buses open" in daemon.errors(), daemon, "'buses open' in its log", 120.0, self.stop)
-        # The daemon raised its loop thread itself; its log writer thread started before that and
-        # would stay SCHED_OTHER, starved under the bench's real-time load: its lines (which the
-        # bench reads to arm) then reached the file seconds late (seen: a reset's "fault -> ready"
-        # 7 s after the cycle it names, and the bench's 10 s wait for it ran out).
-        self._promote("daemon", rec.configs.daemon_priority)
+        # The daemon raised its loop thread itself and put its other threads (log writer, Zenoh,
+        # telemetry) at SCHED_OTHER: starved under the bench's real-time load, its log lines (which
+        # the bench reads to arm) then reached the file seconds late (seen: a reset's "fault ->
+        # ready" 7 s after the cycle it names, and the bench's 10 s wait for it ran out). They get
+        # the helpers' priority, below the loop, on any CPU: at the loop's priority on its CPU the
+        # loop waited behind them, and pinned to the emulator's CPU they delayed its answers
+        # (docs/benchmarks.md, "The daemon's helper threads").
+        self._promote("daemon", rec.configs.daemon_priority,
+                      others=(HELPER_PRIORITY, None))
         self.say("daemon running its loop")
         rec.phase = "monitor"
         mon = self._spawn("monitor", [PY, "-m", "exo_rt.bench.monitor", "--connect",
@@ -315,11 +322,11 @@ class Bench:
         rec.dashboard_url = url
         self.say(f"dashboard on {url}")
 
-    def _promote(self, name: str, priority: int) -> None:
+    def _promote(self, name: str, priority: int, others: tuple[int, set[int] | None] | None = None) -> None:
         rec = self.record
         assert rec is not None
         cpus = self.cpus.get(name)
-        ok = promote(self.children[name].pid, priority, cpus=cpus)
+        ok = promote(self.children[name].pid, priority, cpus=cpus, others=others)
         if cpus:
             rec.cpus[name] = sorted(cpus)
         rec.priorities[name] = priority if ok else None

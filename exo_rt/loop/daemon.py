@@ -411,6 +411,8 @@ class Daemon:
             for problem in rt.apply_realtime(self.cfg.rt):
                 log.warning("realtime setting not applied: %s", problem)
             self.open()
+            if self.cfg.rt.get("sched_fifo") is True or self.cfg.rt.get("cpu_affinity"):
+                log.info("helper threads to SCHED_OTHER off the loop's CPUs: %d", len(rt.demote_other_threads()))
             log.info("buses open: %s; loop %.0f Hz; law %s", [b.bus.name for b in self.cfg.buses],
                      self.cfg.loop.rate_hz, self.cfg.controller.law)
             try:

@@ -28,6 +28,7 @@ import ctypes
 import gc
 import os
 import resource
+import threading
 from collections.abc import Iterable, Mapping
 from typing import Any
 
@@ -121,6 +122,38 @@ def apply_realtime(settings: Mapping[str, Any]) -> list[str]:
         gc.collect()
         gc.freeze()
     return problems
+
+
+def demote_other_threads() -> list[int]:
+    """Every other thread of this process to SCHED_OTHER, off the calling thread's CPUs.
+
+    A thread inherits its creator's policy and CPUs: the Zenoh runtime, the telemetry and the
+    logging threads started by the loop thread after ``apply_realtime`` would run SCHED_FIFO at
+    the loop's priority on the loop's CPU, where an equal-priority FIFO thread is never preempted
+    and the loop waits for it (the control cycle must never wait on telemetry or logging).
+    Threads they create later inherit SCHED_OTHER. Returns the thread ids changed."""
+    me = threading.get_native_id()
+    mine = os.sched_getaffinity(0)
+    online = set(range(os.cpu_count() or 1))
+    others = (online - mine) or online
+    changed = []
+    for name in os.listdir("/proc/self/task"):
+        tid = int(name)
+        if tid == me:
+            continue
+        try:
+            moved = False
+            if os.sched_getscheduler(tid) in (os.SCHED_FIFO, os.SCHED_RR):
+                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+                moved = True
+            if os.sched_getaffinity(tid) != others:
+                os.sched_setaffinity(tid, others)
+                moved = True
+        except OSError:  # the thread ended meanwhile, or no privilege: it keeps what it had
+            continue
+        if moved:
+            changed.append(tid)
+    return changed
 
 
 def _add(problems: list[str], line: str | None) -> None:
