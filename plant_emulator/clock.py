@@ -13,6 +13,13 @@ without missing the deadline). A step that ends after the next deadline is an ov
 deadlines already passed are skipped and the loop waits for the next one ahead: never a burst of
 catch-up steps, so after a stall of the emulator itself (descheduled, suspended) the physics has
 lost that wall time, which ``deadlines_skipped`` and ``plant_wall_ratio`` report.
+
+Free mode's phase (``[emulator] sync_phase = "lock"``, the default): each new SYNC cycle's
+receive stamp feeds ``phase.PhaseLock``, whose bounded correction moves ``t0`` once a period (the
+period itself never changes, and nothing waits for a SYNC: with none the clock keeps its phase).
+Around a deadline frames keep their arrival order by their receive stamps: at the deadline the
+frames already received before it are handled first (read without waiting), and a frame
+received after it waits for the step.
 """
 
 from __future__ import annotations
@@ -30,10 +37,12 @@ import can
 from exo_rt.can.bus import CanPort
 from exo_rt.loop.scheduler import CycleClock
 
+from .phase import PhaseLock
+
 if TYPE_CHECKING:
     from .runner import Emulator
 
-__all__ = ["Inbox", "serve", "serve_free"]
+__all__ = ["Inbox", "phase_lock_for", "serve", "serve_free"]
 
 MAX_WAIT_S = 0.05  # wake at least this often: a stop request is seen within it
 
@@ -94,6 +103,25 @@ class Inbox:
         self._ready.extend(batch)
         return self._ready.popleft() if self._ready else None
 
+    def push_back(self, item: tuple[int, can.Message]) -> None:
+        """Hand ``item`` out again first (taken before its turn)."""
+        self._ready.appendleft(item)
+
+    def arrived_before(self, stamp: float) -> tuple[int, can.Message] | None:
+        """The next frame if it was received before ``stamp`` (receive stamp, s), else None.
+        Reads what the sockets hold without waiting (descriptor ports only; others: None)."""
+        if self._fds is None:
+            return None
+        if not self._ready:
+            got = self._select(0.0)
+            if got is None:
+                return None
+            self._ready.appendleft(got)
+        item = self._ready[0]
+        if 0 < item[1].timestamp < stamp:
+            return self._ready.popleft()
+        return None
+
     def close(self) -> None:
         self._stop.set()
         for th in self._threads:
@@ -124,6 +152,15 @@ def _prepare(emu: "Emulator") -> Inbox:
     return inbox
 
 
+def phase_lock_for(emu: "Emulator") -> PhaseLock | None:
+    """The clock's SYNC phase discipline from ``[emulator] sync_phase|sync_lead|sync_slew``."""
+    cfg = emu.cfg
+    if cfg.sync_phase != "lock":
+        return None
+    period = max(1, round(emu.dt * 1e9))
+    return PhaseLock(period, round(cfg.sync_lead * period), max_slew_ns=max(1, round(cfg.sync_slew * period)))
+
+
 def serve_free(emu: "Emulator", on_step: Callable[[], None] | None = None) -> None:
     """Free mode: a step at every deadline of the own clock; frames in between (module docstring)."""
     inbox = _prepare(emu)
@@ -133,16 +170,33 @@ def serve_free(emu: "Emulator", on_step: Callable[[], None] | None = None) -> No
     stream = cfg.sensor_mode == "stream"
     stream_dt = 1.0 / cfg.stream_hz
     clk = CycleClock(max(1, round(emu.dt * 1e9)))
+    lock = phase_lock_for(emu)
     clk.start()
     next_stream = clk.t0 * 1e-9 + stream_dt
     max_steps = cfg.max_steps
+    # receive stamps are CLOCK_REALTIME (SO_TIMESTAMPNS, python-can's time.time()): this offset
+    # puts them on the monotonic clock of the deadlines (refreshed every step: no drift)
+    off_ns = time.monotonic_ns() - time.time_ns()
     try:
         while not emu.stop_requested and not (max_steps and emu.k >= max_steps):
             now_ns = time.monotonic_ns()
             if now_ns >= clk.deadline:
+                # frames that arrived before this deadline but are not handled yet go first: a
+                # command that reached the drive before the step is applied in it, and a SYNC
+                # that came before it is answered with the state before it (arrival order)
+                early = inbox.arrived_before((clk.deadline - off_ns) * 1e-9)
+                if early is not None:
+                    _handle(emu, early, lock, clk, off_ns)
+                    continue
                 now = now_ns * 1e-9
                 emu.clock_step(now, (now_ns - clk.deadline) * 1e-9)
                 clk.advance()
+                if lock is not None:
+                    c = lock.correction()
+                    if c:  # the phase moves, the period stays: t0 + k period on a shifted t0
+                        clk.t0 += c
+                        clk.deadline += c
+                    off_ns = time.monotonic_ns() - time.time_ns()
                 st.clock_overruns, st.deadlines_skipped = clk.overruns, clk.skipped
                 if on_step is not None:
                     on_step()
@@ -155,7 +209,10 @@ def serve_free(emu: "Emulator", on_step: Callable[[], None] | None = None) -> No
                 wake = next_stream
             got = inbox.get(min(max(wake - now_ns * 1e-9, 0.0), MAX_WAIT_S))
             if got is not None:
-                emu.on_frame(got[1], got[0])
+                if time.monotonic_ns() >= clk.deadline and got[1].timestamp >= (clk.deadline - off_ns) * 1e-9:
+                    inbox.push_back(got)  # it arrived after the deadline: the step comes first
+                    continue
+                _handle(emu, got, lock, clk, off_ns)
             now = time.monotonic()
             if tx.next_delayed() is not None:
                 tx.release_delayed(now)
@@ -166,6 +223,22 @@ def serve_free(emu: "Emulator", on_step: Callable[[], None] | None = None) -> No
                     next_stream = now + stream_dt
     finally:
         inbox.close()
+        if lock is not None:
+            st.phase_lock = lock.summary()
+
+
+def _handle(emu: "Emulator", got: tuple[int, can.Message], lock: PhaseLock | None, clk: CycleClock,
+            off_ns: int) -> None:
+    """One received frame; a new SYNC cycle's receive stamp feeds the phase discipline."""
+    emu.on_frame(got[1], got[0])
+    if emu.sync_arrival:
+        if lock is not None:
+            arrival = round(emu.sync_arrival * 1e9) + off_ns
+            now = time.monotonic_ns()
+            if not 0 <= now - arrival < clk.period_ns:  # no usable stamp: the handling time
+                arrival = now
+            lock.observe(arrival, clk.deadline)
+        emu.sync_arrival = 0.0
 
 
 def serve(emu: "Emulator", on_step: Callable[[], None] | None = None) -> None:

@@ -19,6 +19,12 @@ Format (see configs/plant-*.toml)::
                                 # controller: a co-simulation, deterministic, for debugging)
     free_run_after_periods = 3  # no SYNC for this many periods: the controller is gone; lockstep:
                                 # step on our own clock; both: nodes send after each step
+    sync_phase = "lock"         # free mode: "lock" disciplines the own clock's phase to the SYNCs
+                                # it sees (plant_emulator.phase: bounded slew, never waits for a
+                                # SYNC); "free": the phase start-up gave it, kept
+    sync_lead = 0.1             # "lock": the step's deadline this share of the period before the
+                                # expected SYNC arrival (0 <= x < 0.5)
+    sync_slew = 0.01            # "lock": the most the clock moves per period, share of the period
     sensor_mode = "sync"        # "sync": sensor frames on each step; "stream": on their own timer
     stream_hz = 1000.0          # sensor frame rate in stream mode
     control = "/tmp/plant.sock" # optional run-time control socket (also --control)
@@ -78,13 +84,15 @@ from exo_rt.can.dbcload import REFERENCE_DBC
 from .faults.model import Fault, FaultError, parse_fault
 
 __all__ = ["ConfigError", "EmulatorConfig", "ScenarioConfig", "TruthConfig", "load_config", "parse_config",
-           "START_MODES", "CLOCK_MODES"]
+           "START_MODES", "CLOCK_MODES", "SYNC_PHASES"]
 
 _TOP = ("model", "emulator", "drives", "scenario", "truth", "bus", "fault")
-_EMU = ("signal_map", "dbc", "dt_ms", "seed", "clock", "free_run_after_periods", "sensor_mode", "stream_hz", "control", "max_steps")
+_EMU = ("signal_map", "dbc", "dt_ms", "seed", "clock", "free_run_after_periods", "sync_phase", "sync_lead",
+        "sync_slew", "sensor_mode", "stream_hz", "control", "max_steps")
 _SCN = ("name", "gait_speed", "cuff_k", "cuff_c", "load", "load_change_s", "load_after", "sensors", "start")
 START_MODES = ("power_on", "on_enable")
 CLOCK_MODES = ("free", "lockstep")
+SYNC_PHASES = ("lock", "free")
 
 
 class ConfigError(ValueError):
@@ -121,6 +129,9 @@ class EmulatorConfig:
     seed: int = 0
     clock: str = "free"  # CLOCK_MODES (module docstring)
     free_run_after_periods: float = 3.0
+    sync_phase: str = "lock"  # SYNC_PHASES (module docstring)
+    sync_lead: float = 0.1
+    sync_slew: float = 0.01
     sensor_mode: str = "sync"
     stream_hz: float = 1000.0
     control: Path | None = None
@@ -247,6 +258,15 @@ def parse_config(d: Mapping[str, Any], source: str = "<dict>", base: Path | None
     clock = emu.get("clock", "free")
     if clock not in CLOCK_MODES:
         raise ConfigError(f"{w}: key 'clock' must be one of {list(CLOCK_MODES)}, got {clock!r}")
+    sync_phase = emu.get("sync_phase", "lock")
+    if sync_phase not in SYNC_PHASES:
+        raise ConfigError(f"{w}: key 'sync_phase' must be one of {list(SYNC_PHASES)}, got {sync_phase!r}")
+    sync_lead = _num(emu, "sync_lead", w, 0.1, 0.0)
+    if not sync_lead < 0.5:
+        raise ConfigError(f"{w}: key 'sync_lead' must be a share of the period in [0, 0.5), got {sync_lead!r}")
+    sync_slew = _num(emu, "sync_slew", w, 0.01, 0.0, lo_open=True)
+    if not sync_slew <= 0.1:
+        raise ConfigError(f"{w}: key 'sync_slew' must be a share of the period in (0, 0.1], got {sync_slew!r}")
     mode = emu.get("sensor_mode", "sync")
     if mode not in ("sync", "stream"):
         raise ConfigError(f"{w}: key 'sensor_mode' must be 'sync' or 'stream', got {mode!r}")
@@ -290,6 +310,7 @@ def parse_config(d: Mapping[str, Any], source: str = "<dict>", base: Path | None
         dt_ms=None if dt is None else _num(emu, "dt_ms", w, 1.0, 0.0, lo_open=True),
         seed=_int(emu, "seed", w, 0, 0), clock=clock,
         free_run_after_periods=_num(emu, "free_run_after_periods", w, 3.0, 1.0),
+        sync_phase=sync_phase, sync_lead=sync_lead, sync_slew=sync_slew,
         sensor_mode=mode, stream_hz=_num(emu, "stream_hz", w, 1000.0, 0.0, lo_open=True),
         control=None if control is None else _path(control, "control", w, Path.cwd()),
         max_steps=_int(emu, "max_steps", w, 0, 0),

@@ -13,9 +13,17 @@ Clock (``[emulator] clock``):
   zero). The project's nodes answer each SYNC on its bus at once with their newest sample (the
   state after the last step), as a CANopen-style synchronous node answers SYNC; they never wait
   for a step, and a step never waits for a SYNC. Nodes on their own rate (ODrive axes) send from
-  the steps, SYNC or not. Commands are counted per step: fresh (latched
+  the steps, SYNC or not. Like a synchronous drive (CANopen SYNC, DS402 cyclic synchronous
+  modes), the own clock's phase is disciplined to the SYNCs it sees (``[emulator] sync_phase =
+  "lock"``, ``plant_emulator.phase``): the step's deadline settles ``sync_lead`` of a period
+  before the SYNC's arrival, moved by at most ``sync_slew`` of a period per period, so a command
+  answering the state of step j acts in step j + 1, the offline simulator's ordering; the clock
+  never waits for a SYNC and keeps its phase without them. Frames are taken in their arrival
+  order around a deadline (receive stamps): one received before the deadline is handled before
+  the step, even when the thread got to it late. Commands are counted per step: fresh (latched
   since the previous step), missed (none since the previous step) and late (replaced by a newer
-  one before any step used it). A step that ends after the next deadline is an overrun; the
+  one before any step used it); ``cmd_age_hist`` counts the steps by the age of the command
+  they applied (0: it answered the state of the step before, as offline; 1: a period older). A step that ends after the next deadline is an overrun; the
   deadlines passed meanwhile are skipped, never caught up in a burst, so a stalled emulator's
   physics loses that wall time (``deadlines_skipped``, ``plant_wall_ratio`` < 1).
 - ``lockstep`` (deterministic debugging; the physics waits for the controller, so this is a
@@ -108,6 +116,8 @@ class Emulator:
         self._last_sync_t = -math.inf
         self._answered = [0] * len(self.ports)  # free mode: SYNCs answered per port
         self._late = 0  # commands replaced before a step used them, since the previous step
+        self._answer_k = -1  # free mode: the step whose state the newest SYNC answer carried
+        self.sync_arrival = 0.0  # free mode: the newest new-cycle SYNC's receive stamp (s), 0: none since read
         self._wall_first = self._wall_release = self._wall_last = math.nan
         self.drives = self._build_drives(cfg, r)
         # every frame a drive takes: (its spec, the drive, decode buffer, E2E checker or None, joint)
@@ -122,6 +132,7 @@ class Emulator:
         self.sync = SyncMerge(self.layout.sync, self.layout.sync_profile, len(self.ports), sync_ports,
                               0.2 * self.dt, self.stats, self._step_sync)
         self._fresh = [False] * len(self.drives)
+        self._cmd_k = [-1] * len(self.drives)  # per joint: _answer_k when its command was latched
         self.stats.fresh_cmds_hist = [0] * (len(self.drives) + 1)
         # preallocated sources of the frames' values (lists: the codec wants Python floats)
         n, m = self.n, self.m
@@ -213,7 +224,7 @@ class Emulator:
         if fid == self.sync.frame_id and not msg.is_extended_id:
             if self.mode == "lockstep":
                 return self.sync.on_sync(data, port, self.k)
-            return self._answer_sync(data, port)
+            return self._answer_sync(data, port, msg.timestamp)
         entry = self._cmd.get(fid)
         if entry is None or msg.is_extended_id:
             self.stats.unknown_frames += 1
@@ -253,6 +264,7 @@ class Emulator:
             if self._fresh[j]:
                 self._late += 1
             self._fresh[j] = True
+            self._cmd_k[j] = self._answer_k
         return False
 
     def _step_sync(self, cycle: int) -> None:
@@ -262,9 +274,10 @@ class Emulator:
         self.stats.sync_cycles += 1
         self.step(cycle)
 
-    def _answer_sync(self, data: bytes | bytearray, port: int) -> bool:
+    def _answer_sync(self, data: bytes | bytearray, port: int, stamp: float = 0.0) -> bool:
         """Free mode: a SYNC on ``port`` is answered there at once with the newest sample; it never
-        steps the physics (returns False)."""
+        steps the physics (returns False). The first copy of a new cycle leaves its receive stamp
+        in ``sync_arrival`` for the clock's phase discipline (``clock.serve_free``)."""
         c = self.sync.check(data, port, self.k)
         if c < 0:
             return False
@@ -272,6 +285,8 @@ class Emulator:
         if self.sync.last_cycle < 0 or newer16(c, self.sync.last_cycle):
             self.sync.last_cycle = c
             st.sync_cycles += 1
+            self.sync_arrival = stamp if stamp > 0 else time.time()
+        self._answer_k = self.k
         self._last_sync_t = time.monotonic()
         self.free_running = False
         self._answered[port] += 1
@@ -337,6 +352,11 @@ class Emulator:
             st.fresh_cmds_hist[n_fresh] += 1
             st.cmds_missed += len(fresh) - n_fresh
             st.cmds_late += late
+            if not by_sync:
+                oldest = min(self._cmd_k)
+                if oldest >= 0:
+                    age = self.k - 1 - oldest
+                    st.cmd_age_hist[age if 0 <= age < 3 else 3] += 1
         for j in range(len(fresh)):
             fresh[j] = False
         self._late = 0

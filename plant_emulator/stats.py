@@ -28,6 +28,10 @@ class EmulatorStats:
     fresh_cmds_hist: list[int] = field(default_factory=list)
     cmds_missed: int = 0  # drive-steps without a fresh command while a controller is on the bus
     cmds_late: int = 0  # commands replaced by a newer one before any step used them
+    # free mode, per step with a controller on the bus: steps between the state the oldest held
+    # command answered and the step that applies it (index 0: x_{j+1} = f(x_j, u(x_j)), the
+    # offline and lockstep ordering; 1: one period of extra command latency; the last bin: more)
+    cmd_age_hist: list[int] = field(default_factory=lambda: [0] * 4)
     cmds_ok: int = 0
     cmds_bad_e2e: int = 0
     cmds_invalid: int = 0
@@ -46,5 +50,7 @@ class EmulatorStats:
     deadlines_skipped: int = 0
     step_late_max_us: float = 0.0  # step start - its deadline
     step_late_hist: list[int] = field(default_factory=lambda: [0] * (len(LATE_EDGES_US) + 1))
+    # free mode: the SYNC phase discipline of the own clock (plant_emulator.phase; None: off)
+    phase_lock: dict | None = None
     wall_s: float = 0.0  # first to last step, wall clock
     plant_wall_ratio: float | None = None  # physics s / wall s from the gait start (None: not started)

@@ -106,8 +106,11 @@ def test_free_mode_answers_sync_without_stepping_and_latches_commands_for_the_ne
         assert emu.k == 1 and emu.stats.free_steps == 1 and emu.stats.sync_steps == 0
         assert peer.drain() == []  # a controller is on the bus: frames go out on its SYNC only
         assert emu.stats.fresh_cmds_hist[7] == 1 and emu.stats.cmds_late == 1 and emu.stats.cmds_missed == 0
+        # the commands answered the state of step 0 and act in step 1: the offline ordering
+        assert emu.stats.cmd_age_hist == [1, 0, 0, 0]
         emu.clock_step(time.monotonic(), 0.0)  # nothing new: every drive missed this step
         assert emu.stats.cmds_missed == 7 and emu.stats.fresh_cmds_hist[0] == 1
+        assert emu.stats.cmd_age_hist == [1, 1, 0, 0]  # held: one period older
         tr = emu.truth.arrays()
         assert np.array_equal(tr["u_applied"], [20.0 + np.arange(7)] * 2)  # latched, used from the next step on
         assert list(tr["cmds_fresh"]) == [7, 0] and list(tr["cmds_late"]) == [1, 0]

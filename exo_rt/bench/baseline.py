@@ -45,6 +45,7 @@ def run(period_ns: int) -> dict[str, Any]:
         late[n % late.size] = woke - clock.deadline
         n += 1
         clock.advance()
+    _leave_fifo()
     kept = late[:min(n, late.size)] / 1e3
     deadlines = clock.k
     return {"period_us": period_ns / 1e3, "executed": n, "deadlines": deadlines,
@@ -54,6 +55,19 @@ def run(period_ns: int) -> dict[str, Any]:
             "late_p99_us": float(np.percentile(kept, 99)) if n else None,
             "late_max_us": float(kept.max()) if n else None,
             "late_over_quarter_period_ratio": float(np.mean(kept > period_ns / 4e3)) if n else None}
+
+
+def _leave_fifo() -> None:
+    """Back to SCHED_OTHER before the summary and the interpreter's exit: at the daemon's FIFO
+    priority on its core, that work (tens of ms) ran before the daemon's cycles (FIFO does not
+    time-slice equal priorities): measured, a 38-54 ms gap in the SYNCs at the end of every free
+    walk, the free plant running on held commands meanwhile."""
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
 
 
 def main(argv: list[str] | None = None) -> int:

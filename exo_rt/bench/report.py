@@ -27,6 +27,18 @@ keeps; ``timing.busy_limit_p50_us`` / ``busy_limit_p99_us`` say the bounds that 
 co-simulation): the real-time figures are reported but are not part of ``success`` then, and the
 report says it was not real time. ``success_problems`` says which criterion failed.
 
+Why the free-running bench can match the offline run: the offline simulator (and lockstep)
+applies the command computed from x_k in the step to x_{k+1}. The free emulator does the same
+only when it answers each SYNC after its latest step and each command of the cycle reaches it
+before the next step; a command that arrives after the step acts a period later (one period of
+extra command latency, by chance per joint and per run: the start-up fixed the phase between
+the two clocks). Its clock is therefore phase-locked to the SYNCs it sees, as a synchronous
+drive's is (plant_emulator.phase: bounded slew, never waiting for a SYNC, so the plant stays on
+the wall clock and ``timing.plant_wall_ratio`` is measured as before); ``emulator.cmd_age_hist``
+counts the steps by the age of the command they applied (index 0: the offline ordering) and
+``emulator.phase_lock`` the lock's figures. The comparison itself is unchanged: no delay is
+modelled in the offline run, so a bench that runs late says so in its ratios.
+
 A frame is lost when it was sent and its receiver never got it: ``bus.frames_lost`` = commands
 the emulator did not count (DriveCmd frames in the CAN log minus the emulator's receive counters)
 + feedback the daemon never got (E2E counter gaps in its per-node receive accounting) + SYNCs the
