@@ -57,6 +57,17 @@ def _p50(xs: list[int]) -> float:
     return round(float(np.percentile(np.asarray(xs, dtype=np.float64), 50)) / 1e3, 2) if xs else 0.0
 
 
+class _Variants:
+    """Switches the daemon between its shipped shortcuts and the generic code each replaces."""
+
+    def __init__(self, d: Any) -> None:
+        self.d = d
+        self.kernel = d.monitor._kernel
+
+    def set(self, generic: bool) -> None:
+        self.d.monitor._kernel = None if generic else self.kernel
+
+
 def build() -> tuple[Any, Any, Callable[[int], Any]]:
     import frame_pin
     from exo_rt.can.dbcload import load_dbc
@@ -110,21 +121,18 @@ def run(cycles: int) -> dict[str, Any]:
         out: dict[str, Any] = {"compiled": d.pipeline.compiled, "law": d.cfg.controller.law,
                                "reached_running_at": k - 200}
         # pass 1: the loop's phases (as exo_rt.loop.daemon._loop computes them), in blocks of
-        # 250 cycles alternating the monitor's plausibility check: plain floats (shipped) and the
-        # numpy reference (exo_rt.loop.faults.implausible, the code before)
-        from exo_rt.loop.faults import implausible
-        mon = d.monitor
+        # 250 cycles alternating the shipped shortcuts ("fast") and the generic code they replace
+        # ("generic": the reference each is pinned to by its test; the code before issue 11's
+        # shell work)
+        generic = _Variants(d)
         names = ("rx_incl_nodes", "rx", "pipeline", "tx", "other", "record_cycle", "publish", "busy")
-        both = {v: {n: [] for n in names} for v in ("plain", "numpy")}
-        cpus: dict[str, list[int]] = {"plain": [], "numpy": []}
+        both = {v: {n: [] for n in names} for v in ("fast", "generic")}
+        cpus: dict[str, list[int]] = {"fast": [], "generic": []}
         stats = d.stats
         fresh = elapsed1 = 0
         for c in range(cycles * 2):
-            variant = "numpy" if (c // 250) % 2 else "plain"
-            if variant == "numpy":
-                mon._implausible = lambda: implausible(mon._buf, mon._lo, mon._hi)
-            elif "_implausible" in vars(mon):
-                del mon._implausible
+            variant = "generic" if (c // 250) % 2 else "fast"
+            generic.set(variant == "generic")
             ph, cpu = both[variant], cpus[variant]
             del d._answer_ns[:]
             c0 = time.thread_time_ns()
@@ -148,13 +156,12 @@ def run(cycles: int) -> dict[str, Any]:
             fresh += d.feedback.verdict.fresh
             elapsed1 += d.feedback.verdict.elapsed_periods == 1
             k += 1
-        if "_implausible" in vars(mon):
-            del mon._implausible
+        generic.set(False)
         for v in both:
             out[f"phases_p50_us_{v}"] = {n: _p50(x) for n, x in both[v].items()}
             out[f"thread_cpu_p50_us_incl_nodes_{v}"] = _p50(cpus[v])
-        out["other_numpy_over_plain"] = round(out["phases_p50_us_numpy"]["other"]
-                                              / out["phases_p50_us_plain"]["other"], 3)
+        out["generic_over_fast"] = {n: round(out["phases_p50_us_generic"][n] / f, 3) if f else None
+                                    for n, f in out["phases_p50_us_fast"].items()}
         out["fresh_cycles"], out["elapsed1_cycles"], out["cycles"] = fresh, elapsed1, 2 * cycles
         out["engine_fast_closure"] = eng is not None and eng._run is not None
         out["engine_remembers_daemon_arrays"] = eng is not None and eng._vq is d.meas.q
@@ -164,8 +171,7 @@ def run(cycles: int) -> dict[str, Any]:
         mon, lc, fb, pipe, gate = d.monitor, d.lifecycle, d.feedback, d.pipeline, d.gate
         saved = []
         for obj, names in ((d, ("_fill_measurement",)), (fb, ("apply",)), (pipe, ("step",)),
-                           (gate, ("check",)), (mon, ("observe", "silent_nodes", "detect", "after_detect",
-                                                      "_pack", "_implausible")),
+                           (gate, ("check",)), (mon, ("cycle", "after_detect")),
                            (lc, ("step",)), (d, ("_on_transition",))):
             for n in names:
                 f = getattr(obj, n)
@@ -206,10 +212,7 @@ def run(cycles: int) -> dict[str, Any]:
             pipe.step(meas, 1, True)
             cold.append(time.perf_counter_ns() - t)
         out["caches_flushed_pipeline_step_p50_us"] = _p50(cold)
-        lo, hi = mon._lo, mon._hi
-        out["implausible_hot_p50_us"] = {"plain": _hot(mon._implausible, (), {}, cycles),
-                                         "numpy": _hot(implausible, (mon._buf, lo, hi), {}, cycles)}
-        out["packed_values"] = int(lo.size)
+        out["packed_values"] = int(mon._lo.size)
         return out
     finally:
         d.close()

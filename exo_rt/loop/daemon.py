@@ -4,7 +4,7 @@ One cycle is ``Daemon.step(k, deadline_ns)``; the real-time loop (``run``) and `
 both call it, so a recorded session replays through exactly the code that ran:
 
     hw.read(k, deadline)        SYNC k, the cycle's feedback (until complete or the deadline)
-    monitor.observe / detect    the cycle's fault (exo_rt.loop.faults: the one fault policy)
+    monitor.cycle               the cycle's fault (exo_rt.loop.faults: the one fault policy)
     Lifecycle.step              state, what to output, rearm / drive reset
     ControlPipeline.step        (RUNNING) or the safe output (SAFE_STOP) or zero (else)
     SetpointGate.check          the last check before encoding: finite, within every limit
@@ -146,7 +146,8 @@ class Daemon:
         self.lifecycle = Lifecycle(self.safe.cycles)
         self.monitor = FaultMonitor(cfg.lifecycle, 0, cfg.bus.measurement_ranges(),
                                     self.gate.joint_limit_violated, reset_hold_cycles(cfg),
-                                    self._stuck_detector())
+                                    self._stuck_detector(),
+                                    joint_limits=(self.gate.fault_lo, self.gate.fault_hi))
         self.clock = CycleClock(cfg.loop.period_ns)
         self.stats = DaemonStats(cfg.loop.stats_window, cfg.loop.period_ns,
                                  tuple(e.bus.name for e in cfg.buses), self.robot.n_load_params, self.n)
@@ -248,10 +249,10 @@ class Daemon:
         self._t_wait = getattr(hw, "wait_ns", 0)
         self._t_rx = t_c - t_r - self._t_wait
         health = hw.health
-        mon.observe(health)
-        silent = mon.silent_nodes(health)
         state = lc.state
-        fault = mon.detect(meas, health, state, silent)
+        # observe + silent_nodes + detect, one compiled call (exo_rt.loop.monitor_kernel)
+        fault = mon.cycle(meas, health, state)
+        silent = mon.silent
         if stop_request is not None and not self._stop and stop_request(k, meas, fault):
             self._stop = True
         mon.after_detect(meas)

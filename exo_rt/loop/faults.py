@@ -23,7 +23,8 @@ that shows the cleared state comes one or more cycles later); meanwhile a drive 
 new fault and an enable is refused.
 
 ``observe(health)`` must be called once per executed cycle (the E2E window moves by one), and
-``detect`` once per executed cycle too: the stuck-sensor detector takes every cycle's
+``detect`` once per executed cycle too (``cycle`` does both, and counts the silent nodes, in one
+compiled kernel, exo_rt.loop.monitor_kernel, when the monitor is given the joint limits as arrays): the stuck-sensor detector takes every cycle's
 measurement, in every state (its frozen runs and windows must be current when the checks start),
 and is consulted only where the chain reaches it.
 """
@@ -42,13 +43,19 @@ from exo_rt.loop.lifecycle import Fault, State
 __all__ = ["FaultMonitor"]
 
 _QUIET_STATES = (State.WAITING, State.CONFIGURING, State.STOPPED)
+_FAULT = {int(f): f for f in Fault}  # the kernel's codes
 
 
 class FaultMonitor:
     def __init__(self, settings: LifecycleSettings, n_nodes: int, ranges: tuple[np.ndarray, np.ndarray],
-                 joint_limit_violated: Any, reset_hold: int, stuck: Any = None) -> None:
+                 joint_limit_violated: Any, reset_hold: int, stuck: Any = None,
+                 joint_limits: tuple[np.ndarray, np.ndarray] | None = None,
+                 compiled: bool | None = None) -> None:
         """``stuck``: an exo_rt.loop.stuck.StuckDetector over the packed measurement (None: no
-        stuck-sensor detection)."""
+        stuck-sensor detection). ``joint_limits``: the (lo, hi) arrays ``joint_limit_violated``
+        checks q against (a joint is past its limit when q < lo or q > hi); with them, and
+        ``compiled`` (default: exo_rt.control.compiled.enabled()), ``cycle`` runs the compiled
+        kernel, else the generic methods."""
         self.s = settings
         self.stuck = stuck
         self.stuck_channel = -1  # the detector's channel of the last SENSOR_STUCK
@@ -66,6 +73,17 @@ class FaultMonitor:
         self.reset_hold = reset_hold
         self.resetting = 0  # cycles left of the drive reset hold
         self._deferred = Fault.NONE
+        self.silent = 0  # the silent nodes counted by the last ``cycle``
+        self._kernel = None
+        if compiled is None:
+            from exo_rt.control.compiled import enabled
+
+            compiled = enabled()
+        kernel_stuck = stuck is None or not stuck.enabled or stuck._kernel is not None
+        if compiled and joint_limits is not None and kernel_stuck:
+            from exo_rt.control.compiled import load_kernels
+
+            self._build_kernel(load_kernels("exo_rt.loop.monitor_kernel"), joint_limits)
         self.resize(n_nodes)
 
     def resize(self, n_nodes: int) -> None:
@@ -73,8 +91,63 @@ class FaultMonitor:
         self._win = np.zeros((self.s.e2e_window_cycles, n_nodes), dtype=np.int64)
         self._sum = np.zeros(n_nodes, dtype=np.int64)  # column sums of the window
         self._i = -1
+        if self._kernel is not None:
+            self._out[self._km.OUT_WIN_POS] = -1
+            self._kargs_state = (self._win, self._sum, self._buf, self._lo, self._hi, self._sbuf,
+                                 *self._kargs_limits, *self._kargs_stuck, self._flags, self._cfg,
+                                 self._out)
+
+    def _build_kernel(self, kernel_module: Any, joint_limits: tuple[np.ndarray, np.ndarray]) -> None:
+        """The kernel's own arrays and settings (exo_rt.loop.monitor_kernel), preallocated."""
+        self._km = K = kernel_module
+        s = self.s
+        self._flags = np.zeros(K.N_FLAGS, dtype=np.int64)
+        self._out = np.zeros(K.N_OUT, dtype=np.int64)
+        cfg = np.zeros(K.N_CFG, dtype=np.int64)
+        cfg[K.CF_TIMEOUT], cfg[K.CF_STALE_AFTER] = s.heartbeat_timeout_cycles, s.stale_after
+        cfg[K.CF_E2E_MAX], cfg[K.CF_PANEL_REQUIRED] = s.e2e_max_errors, s.panel_required
+        cfg[K.CF_PANEL] = -1  # the health's panel index, set per cycle
+        st = self.stuck
+        if st is not None and st.enabled:
+            cfg[K.CF_STUCK_ON], cfg[K.CF_WINDOW], cfg[K.CF_CONFIRM] = 1, st.window, st.confirm
+            self._kargs_stuck = (st._idx, st._ref_idx, st._thr, st._x0, st._run, st._moved,
+                                 st._ring, st._state, st._disp)
+        else:
+            cfg[K.CF_WINDOW], cfg[K.CF_CONFIRM] = 2, 1
+            z, zi = np.zeros(0), np.zeros(0, dtype=np.int64)
+            self._kargs_stuck = (zi, zi, z, z, zi, zi, np.zeros((2, 0)), np.zeros(2, dtype=np.int64), z)
+        self._cfg = cfg
+        lo, hi = (np.ascontiguousarray(a, dtype=np.float64) for a in joint_limits)
+        self._kargs_limits = (lo, hi)
+        self._kernel = K.cycle
 
     # ---- per cycle ---------------------------------------------------------------------------
+    def cycle(self, meas: Measurement, health: HardwareHealth, state: State) -> Fault:
+        """``observe(health)``, ``silent = silent_nodes(health)``, ``detect(meas, health, state,
+        silent)`` (the count kept in ``self.silent``): one compiled call when the monitor has
+        its kernel (pinned bit for bit to the three methods by tests/test_fault_monitor_fast.py),
+        else those methods."""
+        kernel = self._kernel
+        if kernel is None:
+            self.observe(health)
+            self.silent = silent = self.silent_nodes(health)
+            return self.detect(meas, health, state, silent)
+        fl, out = self._flags, self._out
+        deferred = self._deferred
+        fl[0], fl[1], fl[2], fl[3], fl[4] = (deferred, health.bus_off, state in _QUIET_STATES,
+                                             self.resetting, meas.complete)
+        self._cfg[self._km.CF_PANEL] = health.panel
+        code = kernel(meas.q, meas.v, meas.f, meas.q0, meas.v0, meas.a0, meas.panel,
+                      meas.drive_faulted, health.e2e_errors, health.node_age, health.node_budget,
+                      health.unprotected_age, health.unprotected_budget, *self._kargs_state)
+        self.silent = int(out[0])
+        if deferred is not Fault.NONE:
+            self._deferred = Fault.NONE
+        fault = _FAULT[code]
+        if fault is Fault.SENSOR_STUCK:
+            self.stuck_channel = int(out[1])
+        return fault
+
     def observe(self, health: HardwareHealth) -> None:
         """Move the E2E window on by this cycle's rejected frames (once per executed cycle)."""
         self._i = (self._i + 1) % len(self._win)
