@@ -58,24 +58,70 @@ def _p50(xs: list[int]) -> float:
 
 
 class _Variants:
-    """Switches the daemon between its shipped shortcuts and the generic code each replaces."""
+    """Switches the daemon between its shipped shortcuts and the generic code each replaces:
+    the fault monitor's kernel, the kernels around the pipeline's step, the telemetry offer's
+    one write of the state vectors, and the offers' inputs refreshed only when an offer takes
+    them (``_publish_every_cycle``: the code before, every cycle)."""
 
     def __init__(self, d: Any) -> None:
-        self.d = d
-        self.kernel = d.monitor._kernel
+        import exo_rt.telemetry.publisher as pub
+
+        self.d, self.pub = d, pub
+        self.kernel, self.glue, self.write_floats = d.monitor._kernel, d._glue, pub.write_floats
 
     def set(self, generic: bool) -> None:
-        self.d.monitor._kernel = None if generic else self.kernel
+        d = self.d
+        d.monitor._kernel = None if generic else self.kernel
+        d._glue = None if generic else self.glue
+        self.pub.write_floats = self.pub.write_fields if generic else self.write_floats
+        if generic:
+            d._publish = lambda k, r: _publish_every_cycle(d, k, r)
+        elif "_publish" in vars(d):
+            del d._publish
 
 
-def build() -> tuple[Any, Any, Callable[[int], Any]]:
+def _publish_every_cycle(d: Any, k: int, r: Any) -> None:
+    """Daemon._publish before issue 11's shell work: the bus counts and load and the
+    adaptation's values refreshed every cycle."""
+    st, tel = d.stats, d.telemetry
+    if tel is None or not tel.enabled:
+        if k % 16 == 0:
+            d.update_bus_stats()
+        return
+    d.update_bus_stats()
+    d._update_adapt()
+    t = k * d.dt
+    dm, ctrl = d.meas, d.pipeline.out.control
+    tel.offer_state(k, t, dm.q, dm.v, dm.q0, ctrl.q_d, ctrl.e, dm.f, d.u_desired, d.command.u)
+    if ctrl.p_hat is not None:
+        tel.offer_adapt(k, t, st.p_hat, st.h_diag, st.eps)
+    last = st.last
+    tel.offer_timing(k, t, last.period, last.jitter, last.compute, last.overruns)
+    b = st.bus
+    tel.offer_bus(k, t, b.load, b.frames_rx, b.frames_tx, b.e2e_errors, b.error_frames)
+    tel.offer_health(k, t, r.actions.state.name.lower(), st.faults_seen)
+
+
+def build(state_hz: float) -> tuple[Any, Any, Callable[[int], Any]]:
+    """The daemon (telemetry on, as the bench runs it: Zenoh on a loopback port, its rates;
+    ``state_hz`` 0: telemetry off), its scripted nodes and one step."""
+    import dataclasses
+
     import frame_pin
+    from exo_rt.telemetry.config import TelemetryConfig
+    from exo_rt.telemetry.testing import free_port
     from exo_rt.can.dbcload import load_dbc
     from exo_rt.loop.daemon import Daemon
 
     frame_pin.DRIVE_FAULT = range(0)  # the pin session's scripted drive fault and broken CRC: off
     frame_pin.BAD_CRC_CYCLE = -1
     cfg = frame_pin._config(ROOT, "fd")
+    if state_hz > 0:  # exo_rt.bench.configs.daemon_doc's table
+        tel = TelemetryConfig.from_dict({
+            "enabled": True, "rates": {"state": state_hz, "adapt": 100, "timing": 100, "bus": 10, "health": 2},
+            "zenoh": {"mode": "peer", "listen": [f"tcp/127.0.0.1:{free_port()}"], "connect": [],
+                      "multicast_scouting": False}})
+        cfg = dataclasses.replace(cfg, telemetry=tel)
     d = Daemon(cfg)
     messages: dict[str, Any] = {}
     for p in cfg.dbc_paths:
@@ -103,10 +149,11 @@ def build() -> tuple[Any, Any, Callable[[int], Any]]:
     return d, nodes, lambda k: d.step(k, time.monotonic_ns())
 
 
-def run(cycles: int) -> dict[str, Any]:
+def run(cycles: int, state_hz: float = 250.0) -> dict[str, Any]:
+    from exo_rt.loop.daemon import _OTHER, _PIPE, _RX, _TEL, _TX
     from exo_rt.loop.lifecycle import State
 
-    d, nodes, step = build()
+    d, nodes, step = build(state_hz)
     k = 0
     try:
         while d.lifecycle.state is not State.RUNNING:
@@ -125,10 +172,10 @@ def run(cycles: int) -> dict[str, Any]:
         # ("generic": the reference each is pinned to by its test; the code before issue 11's
         # shell work)
         generic = _Variants(d)
-        names = ("rx_incl_nodes", "rx", "pipeline", "tx", "other", "record_cycle", "publish", "busy")
+        names = ("rx_incl_nodes", "rx", "pipeline", "tx", "telemetry", "other", "account_less_telemetry",
+                 "busy")
         both = {v: {n: [] for n in names} for v in ("fast", "generic")}
         cpus: dict[str, list[int]] = {"fast": [], "generic": []}
-        stats = d.stats
         fresh = elapsed1 = 0
         for c in range(cycles * 2):
             variant = "generic" if (c // 250) % 2 else "fast"
@@ -138,20 +185,20 @@ def run(cycles: int) -> dict[str, Any]:
             c0 = time.thread_time_ns()
             t0 = time.monotonic_ns()
             r = step(k)
-            stats.record_cycle(t0, t0, r.compute_ns, r.sent_ns - t0, 0)
-            t_p = time.monotonic_ns()
-            d._publish(k, r)
+            t_s = time.monotonic_ns()
+            d._account(k, r, t0, t0, t0, 0)  # as the loop: stats record, telemetry, phases
             t_e = time.monotonic_ns()
             cpu.append(time.thread_time_ns() - c0)
             assert r.actions.state is State.RUNNING, r.actions.state
             nodes_ns = sum(d._answer_ns)
-            ph["rx_incl_nodes"].append(d._t_rx)
-            ph["rx"].append(d._t_rx - nodes_ns)
-            ph["pipeline"].append(d._t_pipe)
-            ph["tx"].append(d._t_tx)
-            ph["record_cycle"].append(t_p - r.sent_ns)
-            ph["publish"].append(t_e - t_p)
-            ph["other"].append(t_p - t0 - d._t_rx - d._t_pipe - d._t_tx)
+            row = d.phases._ns[(d.phases.n - 1) % d.phases.window]
+            ph["rx_incl_nodes"].append(int(row[_RX]))
+            ph["rx"].append(int(row[_RX]) - nodes_ns)
+            ph["pipeline"].append(int(row[_PIPE]))
+            ph["tx"].append(int(row[_TX]))
+            ph["telemetry"].append(int(row[_TEL]))
+            ph["other"].append(int(row[_OTHER]))
+            ph["account_less_telemetry"].append(t_e - t_s - int(row[_TEL]))
             ph["busy"].append(t_e - t0 - nodes_ns)
             fresh += d.feedback.verdict.fresh
             elapsed1 += d.feedback.verdict.elapsed_periods == 1
@@ -172,7 +219,10 @@ def run(cycles: int) -> dict[str, Any]:
         saved = []
         for obj, names in ((d, ("_fill_measurement",)), (fb, ("apply",)), (pipe, ("step",)),
                            (gate, ("check",)), (mon, ("cycle", "after_detect")),
-                           (lc, ("step",)), (d, ("_on_transition",))):
+                           (lc, ("step",)), (d, ("_on_transition", "_publish", "update_bus_stats",
+                                                  "_update_adapt")), (d.stats, ("record_cycle",)),
+                           *(((d.telemetry, ("offer_state", "offer_adapt", "offer_timing", "offer_bus",
+                                             "offer_health")),) if d.telemetry.enabled else ())):
             for n in names:
                 f = getattr(obj, n)
                 saved.append((obj, n))
@@ -183,7 +233,8 @@ def run(cycles: int) -> dict[str, Any]:
         if d.gate.joint_limit_violated is not None:
             mon._limit = _timed(pieces, "SetpointGate.joint_limit_violated", mon._limit, last)
         for _ in range(cycles):
-            step(k)
+            t0 = time.monotonic_ns()
+            d._account(k, step(k), t0, t0, t0, 0)
             k += 1
         for obj, n in saved:
             delattr(obj, n)
@@ -223,8 +274,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cycles", type=int, default=3000)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--state-hz", type=float, default=250.0,
+                    help="telemetry state rate (the bench's default 250; 0: telemetry off)")
     a = ap.parse_args()
-    res = run(a.cycles)
+    res = run(a.cycles, a.state_hz)
+    res["state_hz"] = a.state_hz
     text = json.dumps(res, indent=2)
     print(text)
     if a.json is not None:

@@ -146,6 +146,9 @@ def test_compiled_cycle_matches_observe_silent_detect() -> None:
                     a[i] = frozen_val
                     break
                 i -= size
+        if c == 2100:  # the hardware's arrays rebound: checked again by the dispatcher, then native
+            health.node_age = health.node_age.copy()
+            meas.q = meas.q.copy()
         ref.observe(health)
         want_silent = ref.silent_nodes(health)
         want = ref.detect(meas, health, state, want_silent)
@@ -159,6 +162,7 @@ def test_compiled_cycle_matches_observe_silent_detect() -> None:
             np.testing.assert_array_equal(getattr(fast.stuck, name), getattr(ref.stuck, name),
                                           err_msg=f"stuck {name} cycle {c}")
         assert int(fast._out[3]) == ref._i
+        assert fast._hw_checked[0] is meas.q and fast._hw_checked[9] is health.node_age
         fast.after_detect(meas)
         ref.after_detect(meas)
         seen[want] = seen.get(want, 0) + 1

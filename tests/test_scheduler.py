@@ -59,3 +59,29 @@ def test_the_window_is_mapped_when_allocated_not_while_the_loop_fills_it() -> No
     a[:] = 1  # what the loop's writes would do: no new pages now
     assert _rss_kib() - before - mapped < 0.05 * n * 8 / 1024
     assert not np.any(prefaulted(10))
+
+
+def test_a_phase_row_put_at_once_equals_its_phases_added_one_by_one() -> None:
+    """CyclePhases.put (the daemon's one row write a cycle) against add per phase + end: the
+    same ring, counts and summary, across the ring's wrap; and TimingStats' last period as a
+    plain int is the one recorded."""
+    import numpy as np
+
+    from exo_rt.loop.phases import DAEMON_PHASES, CyclePhases
+    from exo_rt.loop.scheduler import TimingStats
+
+    rng = np.random.default_rng(0)
+    a, b = CyclePhases(DAEMON_PHASES, 50), CyclePhases(DAEMON_PHASES, 50)
+    t = TimingStats(8, 1_000_000)
+    start = 0
+    for _ in range(137):
+        row = tuple(int(x) for x in rng.integers(0, 2_000_000, len(DAEMON_PHASES)))
+        a.put(row)
+        for i, ns in enumerate(row):
+            b.add(i, ns)
+        b.end()
+        start += int(rng.integers(900_000, 1_100_000))
+        t.record(start, start - 5, 100, 200)
+        assert type(t.last_period) is int and t.last_period == t.period[(t.n - 1) % t.window]
+    assert a.n == b.n == 137 and np.array_equal(a._ns, b._ns) and a.summary() == b.summary()
+    assert a.summary()["busy"]["p50_us"] > 0

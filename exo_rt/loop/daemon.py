@@ -62,9 +62,11 @@ DRIVE_RESET_HOLD_S = 0.05
 # (tests/test_failsafe_kill.py: the disable to every drive on an exception, seen on the bus).
 TEST_FAIL_ENV = "EXO_RT_TEST_FAIL_ON_SIGUSR1"
 BUS_STATS_EVERY = 16  # cycles between bus-count updates when no telemetry reads them each cycle
-# the cycle's phases (exo_rt.loop.phases): recorded for the cycles run in state RUNNING
+# the cycle's phases (exo_rt.loop.phases): recorded for the cycles run in state RUNNING, one
+# row in this order (Daemon._account)
 _RX, _PIPE, _TX, _TEL, _OTHER, _WAIT = (DAEMON_PHASES.index(n) for n in
                                         ("rx", "pipeline", "tx", "telemetry", "other", "wait"))
+assert (_RX, _PIPE, _TX, _TEL, _OTHER, _WAIT) == tuple(range(6)), DAEMON_PHASES
 
 # stop_request(k, meas, fault) -> True to request a stop in cycle k (replay infers SIGTERM so)
 StopRequest = Callable[[int, Measurement, Fault], bool]
@@ -159,6 +161,12 @@ class Daemon:
         self._u0 = np.zeros(self.n)
         self._zero = np.zeros(self.n)
         self.q0_from_encoders = c.q0_source == "encoders"
+        # the numpy calls around the pipeline's step in two kernels (exo_rt.loop.glue_kernel),
+        # compiled or loaded here, before the loop; None: the numpy statements (the reference)
+        self._glue: Any = None
+        from exo_rt.control.compiled import enabled, load_kernels
+        if enabled():
+            self._glue = load_kernels("exo_rt.loop.glue_kernel")
         self.flags = CycleFlags()
         self._stop = False
         self._inject_failure = False  # set by the test-only hook (TEST_FAIL_ENV)
@@ -181,6 +189,7 @@ class Daemon:
         # the cycles run in state RUNNING: executed, deadlines passed meanwhile, overruns
         self.running = {"executed": 0, "deadlines": 0, "overruns": 0}
         self._k_run = -1
+        self._c_prev = 0  # the loop thread's CPU time at the previous cycle's account (ns)
 
     def _stuck_detector(self) -> Any:
         """The stuck-sensor detector over the channels this bus carries (None: detection off)."""
@@ -297,36 +306,52 @@ class Daemon:
 
     def _output(self, k: int, meas: Measurement, act: Actions) -> Command:
         """The cycle's command: controller, safe output or zero, gated."""
-        self._fill_measurement(k, meas)
+        glue = self._glue
+        dm = self.meas
+        all_fresh: bool | None = None  # every feedback slot of this cycle (None: let the policy look)
+        if glue is not None:
+            dm.t = k * self.dt
+            all_fresh = glue.fill(k, meas.q, meas.v, meas.f, meas.q0, meas.v0, meas.a0, dm.q, dm.v, dm.f,
+                                  dm.q0, dm.v0, dm.a0, self.q0_from_encoders, self._slot_cycle)
+        else:
+            self._fill_measurement(k, meas)
         cmd = self.command
         u = cmd.u
         mode = DriveMode.OFF
+        gated = False
         if act.output is Output.CONTROL:
             if act.rearm:
                 self._arm()
                 self.feedback.reset()
             # late or incomplete feedback: positions predicted, the adaptation held, the model
             # integrated over the periods since the previous step (exo_rt.loop.feedback)
-            v = self.feedback.apply(k, self._slot_cycle, self.meas, self._slot_late)
+            v = self.feedback.apply(k, self._slot_cycle, dm, self._slot_late, all_fresh)
             if v.persisted:
                 self.monitor.defer(Fault.BUS_TIMEOUT)
-            out = self.pipeline.step(self.meas, v.elapsed_periods, v.fresh)
-            np.copyto(self.u_desired, out.u_desired)
-            np.copyto(u, out.u_applied)
+            out = self.pipeline.step(dm, v.elapsed_periods, v.fresh)
             diag = out.control.diagnostics
-            if diag.get("diverged", False) or not np.all(np.isfinite(out.tau)):
+            if glue is not None:
+                fl = glue.post(out.u_desired, out.u_applied, out.tau, self.u_desired, u, self.gate.u_max)
+                finite = fl & 1
+                gated = fl & 2 != 0  # finite and within every limit: the gate would change nothing
+            else:
+                np.copyto(self.u_desired, out.u_desired)
+                np.copyto(u, out.u_applied)
+                finite = np.all(np.isfinite(out.tau))
+            if diag.get("diverged", False) or not finite:
                 self.monitor.defer(Fault.ADAPTATION)
             mode = DriveMode.FORCE
         elif act.output is Output.SAFE:
             if act.safe_cycle == 0:
                 self.safe.start(self.u_last)
-            self.safe.step(act.safe_cycle, self.meas.q, self.meas.v, u)
+            self.safe.step(act.safe_cycle, dm.q, dm.v, u)
             np.copyto(self.u_desired, u)
             mode = DriveMode.SAFE_STOP
         else:
             u.fill(0.0)
             self.u_desired.fill(0.0)
-        self.gate.check(u)
+        if not gated:
+            self.gate.check(u)
         cmd.cycle, cmd.mode, cmd.enable = k, mode, act.drive_enable
         cmd.reset = act.drive_reset or (self.monitor.resetting > 0 and not act.drive_enable)
         cmd.state, cmd.fault = int(act.state), self.lifecycle.fault.bus_code
@@ -456,7 +481,7 @@ class Daemon:
         from exo_rt.loop import systemd
 
         cfg = self.cfg
-        clock, stats = self.clock, self.stats
+        clock = self.clock
         collect_ns = int(cfg.loop.period_ns * cfg.loop.collect_fraction)
         notifier = self.notifier
         pacer = systemd.WatchdogPacer(notifier.watchdog_every(cfg.loop.rate_hz) or cfg.loop.watchdog_every)
@@ -467,9 +492,7 @@ class Daemon:
             gc.disable()  # a collection pause of several ms would be an overrun
         clock.start()
         ready_sent = False
-        ph, run, cpu = self.phases, self.running, self.cpu
-        thread_ns = time.thread_time_ns
-        c_prev = thread_ns()
+        self._c_prev = time.thread_time_ns()
         while True:
             k = clock.k
             t_w = time.monotonic_ns()
@@ -479,27 +502,8 @@ class Daemon:
             r = self.step(k, clock.deadline + collect_ns)
             if self._inject_failure:
                 raise InjectedFailure(f"test hook: exception injected into the loop at cycle {k}")
-            stats.record_cycle(start, clock.deadline, r.compute_ns, r.sent_ns - start, clock.overruns)
-            t_p = time.monotonic_ns()
-            self._publish(k, r)
-            t_e = time.monotonic_ns()
-            c_now = thread_ns()
+            running = self._account(k, r, t_w, start, clock.deadline, clock.overruns)
             act = r.actions
-            running = act.state is State.RUNNING
-            if running:
-                tel = t_e - t_p
-                ph.add(_WAIT, start - t_w + self._t_wait)
-                ph.add(_RX, self._t_rx)
-                ph.add(_PIPE, self._t_pipe)
-                ph.add(_TX, self._t_tx)
-                ph.add(_TEL, tel)
-                ph.add(_OTHER, t_e - start - self._t_wait - self._t_rx - self._t_pipe - self._t_tx - tel)
-                ph.end()
-                cpu.add(0, c_now - c_prev)  # from the previous cycle's end: sleeping costs none
-                cpu.end()
-                run["executed"] += 1
-                run["deadlines"] += k - self._k_run if self._k_run >= 0 else 1
-                self._k_run = k
             if pacer.due(k):  # not k % every: an overrun skips cycle numbers, and the feed with them
                 notifier.watchdog(k)
             if act.state is State.WAITING and k % 1000 == 500:
@@ -514,12 +518,34 @@ class Daemon:
                 break
             if self.max_cycles is not None and k >= self.max_cycles:
                 self._stop = True
-            c_prev = c_now
             over = clock.overruns
             clock.advance()
             if running and clock.overruns > over:
-                run["overruns"] += 1
+                self.running["overruns"] += 1
         self.update_bus_stats()
+
+    def _account(self, k: int, r: CycleResult, t_w: int, start: int, deadline: int, overruns: int) -> bool:
+        """After cycle k's step (woken at ``start`` after waiting since ``t_w``): the stats
+        record, the telemetry offers and, for a cycle run in state RUNNING, its phases and its
+        thread CPU since the previous cycle's account (sleeping costs none). True if RUNNING."""
+        self.stats.record_cycle(start, deadline, r.compute_ns, r.sent_ns - start, overruns)
+        t_p = time.monotonic_ns()
+        self._publish(k, r)
+        t_e = time.monotonic_ns()
+        c_now = time.thread_time_ns()
+        running = r.actions.state is State.RUNNING
+        if running:
+            run = self.running
+            tel = t_e - t_p
+            wait, rx, pipe, tx = self._t_wait, self._t_rx, self._t_pipe, self._t_tx
+            # one row each (DAEMON_PHASES order: rx, pipeline, tx, telemetry, other, wait)
+            self.phases.put((rx, pipe, tx, tel, t_e - start - wait - rx - pipe - tx - tel, start - t_w + wait))
+            self.cpu.put((c_now - self._c_prev,))
+            run["executed"] += 1
+            run["deadlines"] += k - self._k_run if self._k_run >= 0 else 1
+            self._k_run = k
+        self._c_prev = c_now
+        return running
 
     # ---- stats and telemetry (non-blocking) -------------------------------------------------------
     def update_bus_stats(self) -> None:
@@ -535,12 +561,17 @@ class Daemon:
             if k % BUS_STATS_EVERY == 0:  # the load's average takes any spacing
                 self.update_bus_stats()
             return
-        self.update_bus_stats()
-        self._update_adapt()
+        # the bus counts and load and the adaptation's values are read by their offers (and by
+        # stats_json, which refreshes them): refreshed when an offer takes them, the bus load at
+        # least every BUS_STATS_EVERY cycles (as without telemetry), not every cycle
+        if k % BUS_STATS_EVERY == 0 or tel.due("bus"):
+            self.update_bus_stats()
         t = k * self.dt
         dm, ctrl = self.meas, self.pipeline.out.control
         tel.offer_state(k, t, dm.q, dm.v, dm.q0, ctrl.q_d, ctrl.e, dm.f, self.u_desired, self.command.u)
         if ctrl.p_hat is not None:
+            if tel.due("adapt"):
+                self._update_adapt()
             tel.offer_adapt(k, t, st.p_hat, st.h_diag, st.eps)
         last = st.last
         tel.offer_timing(k, t, last.period, last.jitter, last.compute, last.overruns)

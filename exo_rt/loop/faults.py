@@ -32,6 +32,7 @@ and is consulted only where the chain reaches it.
 from __future__ import annotations
 
 import math
+from operator import is_
 from typing import Any
 
 import numpy as np
@@ -120,6 +121,10 @@ class FaultMonitor:
         lo, hi = (np.ascontiguousarray(a, dtype=np.float64) for a in joint_limits)
         self._kargs_limits = (lo, hi)
         self._kernel = K.cycle
+        from exo_rt.control.compiled import entry
+
+        self._native = entry(K.cycle)
+        self._hw_checked: tuple[Any, ...] = (None,) * 13  # as many as cycle() passes: none yet
 
     # ---- per cycle ---------------------------------------------------------------------------
     def cycle(self, meas: Measurement, health: HardwareHealth, state: State) -> Fault:
@@ -137,9 +142,15 @@ class FaultMonitor:
         fl[0], fl[1], fl[2], fl[3], fl[4] = (deferred, health.bus_off, state in _QUIET_STATES,
                                              self.resetting, meas.complete)
         self._cfg[self._km.CF_PANEL] = health.panel
-        code = kernel(meas.q, meas.v, meas.f, meas.q0, meas.v0, meas.a0, meas.panel,
-                      meas.drive_faulted, health.e2e_errors, health.node_age, health.node_budget,
-                      health.unprotected_age, health.unprotected_budget, *self._kargs_state)
+        hw = (meas.q, meas.v, meas.f, meas.q0, meas.v0, meas.a0, meas.panel, meas.drive_faulted,
+              health.e2e_errors, health.node_age, health.node_budget, health.unprotected_age,
+              health.unprotected_budget)
+        if all(map(is_, hw, self._hw_checked)):
+            # the arrays the dispatcher accepted before: its native entry, no per-argument typing
+            code = self._native(*hw, *self._kargs_state)
+        else:
+            code = kernel(*hw, *self._kargs_state)  # types every argument (TypeError if one is off)
+            self._hw_checked = hw
         self.silent = int(out[0])
         if deferred is not Fault.NONE:
             self._deferred = Fault.NONE

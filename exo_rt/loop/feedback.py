@@ -181,20 +181,21 @@ class FeedbackPolicy:
         return e
 
     def apply(self, k: int, slot_cycle: np.ndarray, meas: Any,
-              slot_late: np.ndarray | None = None) -> FeedbackVerdict:
+              slot_late: np.ndarray | None = None, all_fresh: bool | None = None) -> FeedbackVerdict:
         """Cycle ``k``: ``slot_cycle[s]`` is the cycle of slot s's held sample (<= NEVER // 2 if
         never heard). ``meas`` holds every value's last sample, refreshed each cycle (a copy: the
         prediction is written into it in place, so it must not accumulate over cycles).
         ``slot_late[s]``: frames of slot s taken in as late so far (a running count; steps mode
-        uses it, module docstring item 3)."""
-        v = self._apply(k, slot_cycle, meas, slot_late)
+        uses it, module docstring item 3). ``all_fresh``: ``slot_cycle.min() >= k`` when the
+        caller already knows it (the daemon's kernel, exo_rt.loop.glue_kernel), None: computed."""
+        v = self._apply(k, slot_cycle, meas, slot_late, all_fresh)
         if self._per_step and slot_late is not None:
             np.copyto(self._late_prev, slot_late)
             self._prev_valid = True
         return v
 
     def _apply(self, k: int, slot_cycle: np.ndarray, meas: Any,
-               slot_late: np.ndarray | None) -> FeedbackVerdict:
+               slot_late: np.ndarray | None, all_fresh: bool | None = None) -> FeedbackVerdict:
         v = self.verdict
         st = self.stats
         st.cycles += 1
@@ -208,7 +209,9 @@ class FeedbackPolicy:
             steps.append(k)
             if len(steps) > self._steps_kept:
                 del steps[0]
-        if self.n_slots == 0 or int(slot_cycle.min()) >= k:  # the usual cycle: all fresh
+        if all_fresh is None:
+            all_fresh = self.n_slots == 0 or int(slot_cycle.min()) >= k
+        if self.n_slots == 0 or all_fresh:  # the usual cycle: all fresh
             v.fresh, v.missing, v.max_age, v.persisted = True, 0, 0, False
             self._all_fresh_prev = True
             return v

@@ -42,6 +42,12 @@ class CyclePhases:
         """Add ``ns`` to phase number ``phase`` of the current cycle (``index[name]``)."""
         self._row[phase] += ns
 
+    def put(self, row: tuple[int, ...]) -> None:
+        """A whole cycle at once, in place of ``add`` per phase and ``end`` (nothing added since
+        the last ``end``): ``row`` holds every phase's ns in ``names`` order; one row write."""
+        self._ns[self.n % self.window] = row
+        self.n += 1
+
     def end(self) -> None:
         """Close the current cycle: its row goes into the ring, the next starts at zero."""
         row = self._row

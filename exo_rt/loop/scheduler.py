@@ -78,10 +78,12 @@ class TimingStats:
         self.n = 0
         self._last_start = 0
         self.max_compute = 0
+        self.last_period = period_ns  # the last recorded period (ns), a plain int
 
     def record(self, start: int, deadline: int, compute_ns: int, latency_ns: int) -> None:
         i = self.n % self.window
-        self.period[i] = start - self._last_start if self.n else self.period_ns
+        self.last_period = p = start - self._last_start if self.n else self.period_ns
+        self.period[i] = p
         self._last_start = start
         self.jitter[i] = start - deadline
         self.compute[i] = compute_ns

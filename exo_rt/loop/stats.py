@@ -79,7 +79,7 @@ class DaemonStats:
         t = self.timing
         t.record(start, deadline, compute_ns, latency_ns)
         last = self.last
-        last.period = t.period[(t.n - 1) % t.window] * 1e-9
+        last.period = t.last_period * 1e-9
         last.jitter = (start - deadline) * 1e-9
         last.compute = compute_ns * 1e-9
         last.overruns = overruns

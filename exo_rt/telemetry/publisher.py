@@ -49,6 +49,8 @@ class _Ring:
         self.tail = 0
         self.decimation = decimation
         self.countdown = 1 if decimation else -1  # first offered cycle is published
+        self.floats, self.lengths = _float_block(self.buf, self.dtype.names[2:])
+        self.valid: tuple[Any, ...] = ()  # the arrays write_floats last checked
         self.offered = 0
         self.dropped = 0
         self.messages = 0
@@ -67,6 +69,56 @@ class _Ring:
             self.dropped += 1
             return -1
         return self.head & self.mask
+
+
+def _float_block(buf: np.ndarray, names: tuple[str, ...]) -> tuple[np.ndarray | None, tuple[int, ...]]:
+    """Per record, the fields ``names`` as one float64 row (cap, count) when they are float64
+    and lie back to back in the record, in that order (else None), and each field's length:
+    one write of a record's vectors instead of one per field (``write_floats``)."""
+    dt = buf.dtype
+    lengths = tuple(int(np.prod(dt.fields[name][0].shape)) for name in names)
+    if not names or dt.itemsize % 8:
+        return None, lengths
+    off = pos = dt.fields[names[0]][1]
+    for name in names:
+        sub, o = dt.fields[name][:2]
+        if o != pos or sub.base != np.float64 or pos % 8:
+            return None, lengths
+        pos += sub.itemsize
+    rows = buf.view(np.uint8).reshape(buf.shape[0], dt.itemsize)[:, off:pos]
+    return rows.view(np.float64), lengths
+
+
+def write_floats(r: _Ring, i: int, values: tuple[Any, ...]) -> None:
+    """Record ``i``'s fields after seq and t from ``values`` (one per field, in order): one
+    concatenation into the ring's float block when every value is a float64 vector of its
+    field's length (checked once per set of array objects: the daemon offers the same arrays
+    every cycle), else field by field (``write_fields``, the reference; pinned bit for bit by
+    tests/test_telemetry_publisher.py)."""
+    block = r.floats
+    if block is not None:
+        valid = r.valid
+        if len(valid) == len(values):
+            for a, b in zip(values, valid):
+                if a is not b:
+                    break
+            else:
+                np.concatenate(values, out=block[i])
+                return
+        if len(values) == len(r.lengths) and all(
+                type(v) is np.ndarray and v.dtype == np.float64 and v.shape == (n,)
+                for v, n in zip(values, r.lengths)):
+            np.concatenate(values, out=block[i])
+            r.valid = values
+            return
+    write_fields(r, i, values)
+
+
+def write_fields(r: _Ring, i: int, values: tuple[Any, ...]) -> None:
+    """Record ``i``'s fields after seq and t, one assignment per field."""
+    c = r.cols
+    for j, v in enumerate(values):
+        c[j + 2][i] = v
 
 
 def _noop(*_args: Any, **_kw: Any) -> bool:
@@ -187,6 +239,11 @@ class TelemetryPublisher:
 
     # ---- control-thread API (never blocks) ----------------------------------------------------
 
+    def due(self, key: str) -> bool:
+        """Whether this cycle's ``offer_<key>`` will take its sample (not decimated away; it may
+        still find the ring full): the caller need not prepare what would not be taken."""
+        return self.enabled and self._rings[key].countdown == 1
+
     def offer_state(self, seq: int, t: float, q: np.ndarray, v: np.ndarray, q0: np.ndarray,
                     q_d: np.ndarray, e: np.ndarray, f: np.ndarray, u_desired: np.ndarray,
                     u_applied: np.ndarray) -> bool:
@@ -197,14 +254,7 @@ class TelemetryPublisher:
         c = r.cols
         c[0][i] = seq
         c[1][i] = t
-        c[2][i] = q
-        c[3][i] = v
-        c[4][i] = q0
-        c[5][i] = q_d
-        c[6][i] = e
-        c[7][i] = f
-        c[8][i] = u_desired
-        c[9][i] = u_applied
+        write_floats(r, i, (q, v, q0, q_d, e, f, u_desired, u_applied))
         r.head += 1
         return True
 
