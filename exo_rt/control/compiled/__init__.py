@@ -33,7 +33,8 @@ def enabled() -> bool:
 
 # every module whose import compiles kernels
 _KERNEL_MODULES = ("exo_rt.control.compiled.kernels", "plant_emulator.physics.compiled_kernels",
-                   "exo_rt.loop.stuck_kernel", "exo_rt.loop.monitor_kernel", "exo_rt.sim.compiled_trace",
+                   "exo_rt.loop.stuck_kernel", "exo_rt.loop.monitor_kernel", "exo_rt.loop.glue_kernel",
+                   "exo_rt.sim.compiled_trace",
                    "exo_rt.can.cycle_kernels")
 
 
