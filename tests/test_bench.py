@@ -38,6 +38,7 @@ def _bench(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
     (["--seconds", "abc"], "--seconds: 'abc' is not a number"),
     (["--seconds", "nan"], "--seconds: must be finite"),
     (["--state-hz", "300"], "--state-hz: must divide the 1000 Hz control rate"),
+    (["--rate-hz", "200", "--state-hz", "250"], "--state-hz 250: exceeds the control rate 200 Hz"),
     (["--scenario", "nope"], "--scenario: unknown scenario 'nope'"),
     (["--scenario", "exo7-known"], "does not run the daemon's law 'ls_safeguarded'"),
     (["--transport", "tcp"], "invalid choice: 'tcp'"),
@@ -46,6 +47,21 @@ def test_bad_arguments_are_named(tmp_path: Path, args: list[str], needle: str) -
     res = _bench("--out", str(tmp_path / "o"), *args)
     assert res.returncode == 2, res
     assert needle in res.stderr, res.stderr
+
+
+@pytest.mark.parametrize("rate, state", [(None, 250), (1000.0, 250), (200.0, 200), (100.0, 100)])
+def test_state_rate_defaults_to_250_hz_or_the_loop_rate_below(tmp_path: Path, rate: float | None,
+                                                             state: int) -> None:
+    import argparse
+
+    from exo_rt.bench.cli import _check, configure
+
+    p = argparse.ArgumentParser()
+    configure(p)
+    args = p.parse_args(["--out", str(tmp_path / "o")] + ([] if rate is None else ["--rate-hz", str(rate)]))
+    assert args.state_hz is None
+    assert _check(args) is None
+    assert args.state_hz == state
 
 
 def test_out_must_be_a_folder_and_out_is_required(tmp_path: Path) -> None:

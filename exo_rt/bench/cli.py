@@ -29,6 +29,7 @@ MODES = ("free", "lockstep")
 # cycle at every rate; docs/benchmarks.md, real-time bench); the report says which mode ran, and
 # lockstep is never reported as real time
 DEFAULT_MODE = "lockstep"
+DEFAULT_STATE_HZ = 250
 DEFAULT_ROBOT = "exo7"
 MIN_SECONDS = 2.0  # the metrics skip the first second after the enable
 
@@ -86,8 +87,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--transport", choices=("auto", "vcan", "netns", "netns-udp"), default="auto",
                    help="auto: vcan0/vcan1 if present, else exo_mcast (Cannelloni datagrams) in a private "
                         "namespace; netns-udp: python-can's udp_multicast there instead")
-    p.add_argument("--state-hz", type=_rate, default=250,
-                   help="telemetry rate of the state key recorded for the metrics (default 250)")
+    p.add_argument("--state-hz", type=_rate, default=None,
+                   help=f"telemetry rate of the state key recorded for the metrics (default {DEFAULT_STATE_HZ}, "
+                        "or the loop's rate below that)")
     p.add_argument("--no-can-log", action="store_true",
                    help="do not record the CAN logs (frames_lost is then unknown: the log counts the commands)")
     p.add_argument("--mode", choices=MODES, default=DEFAULT_MODE,
@@ -120,6 +122,11 @@ def _check(args: argparse.Namespace) -> str | None:
     except ValueError as exc:
         return f"--scenario: {exc}"
     args.scenario = sc.name
+    rate = float(args.rate_hz if args.rate_hz is not None else base.get("loop", {}).get("rate_hz", 1000.0))
+    if args.state_hz is None:
+        args.state_hz = min(DEFAULT_STATE_HZ, int(rate))
+    elif args.state_hz > rate:
+        return f"--state-hz {args.state_hz}: exceeds the control rate {rate:g} Hz (--rate-hz or the config's loop.rate_hz)"
     law = str(base.get("controller", {}).get("law", "ls_safeguarded"))
     if law not in sc.laws:
         return f"--scenario {args.scenario!r} does not run the daemon's law {law!r} (its laws: {list(sc.laws)})"
