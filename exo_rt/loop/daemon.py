@@ -31,6 +31,7 @@ import queue
 import signal
 import time
 from collections.abc import Callable
+from operator import is_
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -166,7 +167,13 @@ class Daemon:
         self._glue: Any = None
         from exo_rt.control.compiled import enabled, load_kernels
         if enabled():
+            from exo_rt.control.compiled import entry
+
             self._glue = load_kernels("exo_rt.loop.glue_kernel")
+            # their native entries for the arrays the dispatcher accepted (checked by identity)
+            self._fill_native, self._post_native = entry(self._glue.fill), entry(self._glue.post)
+        self._fill_checked: tuple[Any, ...] = (None,) * 13
+        self._post_checked: tuple[Any, ...] = (None,) * 6
         self.flags = CycleFlags()
         self._stop = False
         self._inject_failure = False  # set by the test-only hook (TEST_FAIL_ENV)
@@ -311,8 +318,11 @@ class Daemon:
         all_fresh: bool | None = None  # every feedback slot of this cycle (None: let the policy look)
         if glue is not None:
             dm.t = k * self.dt
-            all_fresh = glue.fill(k, meas.q, meas.v, meas.f, meas.q0, meas.v0, meas.a0, dm.q, dm.v, dm.f,
-                                  dm.q0, dm.v0, dm.a0, self.q0_from_encoders, self._slot_cycle)
+            arrays = (meas.q, meas.v, meas.f, meas.q0, meas.v0, meas.a0, dm.q, dm.v, dm.f, dm.q0, dm.v0,
+                      dm.a0, self._slot_cycle)
+            fill = self._fill_native if all(map(is_, arrays, self._fill_checked)) else glue.fill
+            all_fresh = fill(k, *arrays[:12], self.q0_from_encoders, arrays[12])
+            self._fill_checked = arrays
         else:
             self._fill_measurement(k, meas)
         cmd = self.command
@@ -331,7 +341,10 @@ class Daemon:
             out = self.pipeline.step(dm, v.elapsed_periods, v.fresh)
             diag = out.control.diagnostics
             if glue is not None:
-                fl = glue.post(out.u_desired, out.u_applied, out.tau, self.u_desired, u, self.gate.u_max)
+                arrays = (out.u_desired, out.u_applied, out.tau, self.u_desired, u, self.gate.u_max)
+                post = self._post_native if all(map(is_, arrays, self._post_checked)) else glue.post
+                fl = post(*arrays)
+                self._post_checked = arrays
                 finite = fl & 1
                 gated = fl & 2 != 0  # finite and within every limit: the gate would change nothing
             else:

@@ -94,9 +94,47 @@ class FaultMonitor:
         self._i = -1
         if self._kernel is not None:
             self._out[self._km.OUT_WIN_POS] = -1
-            self._kargs_state = (self._win, self._sum, self._buf, self._lo, self._hi, self._sbuf,
-                                 *self._kargs_limits, *self._kargs_stuck, self._flags, self._cfg,
-                                 self._out)
+            self._pack_blocks()
+
+    def _pack_blocks(self) -> None:
+        """The kernel's arrays as views of one float64 and one int64 block (exo_rt.loop.
+        monitor_kernel: one unboxing each instead of one per array), their values kept: this
+        monitor's buffers, window sums, settings, and the stuck detector's state (its arrays
+        become views too; its own code reads them as before)."""
+        K, st = self._km, self.stuck
+        stuck_on = st is not None and st.enabled
+        if stuck_on:
+            sf = [st._thr, st._x0, st._disp]
+            si = [st._idx, st._ref_idx, st._run, st._moved, st._state]
+            ring = st._ring
+        else:
+            sf = [np.zeros(0) for _ in range(3)]
+            si = [np.zeros(0, dtype=np.int64) for _ in range(4)] + [np.zeros(2, dtype=np.int64)]
+            ring = np.zeros((2, 0))
+        fparts = [self._buf, self._lo, self._hi, self._sbuf, *self._kargs_limits, *sf]  # F_* order
+        iparts = [self._sum, *si, self._flags, self._cfg, self._out]  # I_* order
+        fb = np.zeros(sum(a.size for a in fparts))
+        ib = np.zeros(K.H_LEN + sum(a.size for a in iparts), dtype=np.int64)
+        fviews, iviews = [], []
+        pos = 0
+        for j, a in enumerate(fparts):
+            ib[j], ib[18 + j] = pos, a.size
+            fb[pos:pos + a.size] = a
+            fviews.append(fb[pos:pos + a.size])
+            pos += a.size
+        pos = K.H_LEN
+        for j, a in enumerate(iparts, start=9):
+            ib[j], ib[18 + j] = pos, a.size
+            ib[pos:pos + a.size] = a
+            iviews.append(ib[pos:pos + a.size])
+            pos += a.size
+        self._buf, self._lo, self._hi, self._sbuf, qlo, qhi, *sf = fviews
+        self._kargs_limits = (qlo, qhi)
+        self._sum, *si, self._flags, self._cfg, self._out = iviews
+        if stuck_on:
+            st._thr, st._x0, st._disp = sf
+            st._idx, st._ref_idx, st._run, st._moved, st._state = si
+        self._kargs_state = (fb, ib, self._win, ring)
 
     def _build_kernel(self, kernel_module: Any, joint_limits: tuple[np.ndarray, np.ndarray]) -> None:
         """The kernel's own arrays and settings (exo_rt.loop.monitor_kernel), preallocated."""
@@ -111,12 +149,8 @@ class FaultMonitor:
         st = self.stuck
         if st is not None and st.enabled:
             cfg[K.CF_STUCK_ON], cfg[K.CF_WINDOW], cfg[K.CF_CONFIRM] = 1, st.window, st.confirm
-            self._kargs_stuck = (st._idx, st._ref_idx, st._thr, st._x0, st._run, st._moved,
-                                 st._ring, st._state, st._disp)
         else:
             cfg[K.CF_WINDOW], cfg[K.CF_CONFIRM] = 2, 1
-            z, zi = np.zeros(0), np.zeros(0, dtype=np.int64)
-            self._kargs_stuck = (zi, zi, z, z, zi, zi, np.zeros((2, 0)), np.zeros(2, dtype=np.int64), z)
         self._cfg = cfg
         lo, hi = (np.ascontiguousarray(a, dtype=np.float64) for a in joint_limits)
         self._kargs_limits = (lo, hi)
@@ -137,20 +171,19 @@ class FaultMonitor:
             self.observe(health)
             self.silent = silent = self.silent_nodes(health)
             return self.detect(meas, health, state, silent)
-        fl, out = self._flags, self._out
         deferred = self._deferred
-        fl[0], fl[1], fl[2], fl[3], fl[4] = (deferred, health.bus_off, state in _QUIET_STATES,
-                                             self.resetting, meas.complete)
-        self._cfg[self._km.CF_PANEL] = health.panel
         hw = (meas.q, meas.v, meas.f, meas.q0, meas.v0, meas.a0, meas.panel, meas.drive_faulted,
               health.e2e_errors, health.node_age, health.node_budget, health.unprotected_age,
               health.unprotected_budget)
+        scalars = (deferred, health.bus_off, state in _QUIET_STATES, self.resetting, meas.complete,
+                   health.panel)
         if all(map(is_, hw, self._hw_checked)):
             # the arrays the dispatcher accepted before: its native entry, no per-argument typing
-            code = self._native(*hw, *self._kargs_state)
+            code = self._native(*hw, *self._kargs_state, *scalars)
         else:
-            code = kernel(*hw, *self._kargs_state)  # types every argument (TypeError if one is off)
+            code = kernel(*hw, *self._kargs_state, *scalars)  # types every argument
             self._hw_checked = hw
+        out = self._out
         self.silent = int(out[0])
         if deferred is not Fault.NONE:
             self._deferred = Fault.NONE

@@ -5,7 +5,8 @@ The generic methods take some thirty numpy calls on arrays of 4 to 42 values a c
 ``health.silent``'s comparison, the packed buffer, the stuck detector's saturation masks, the
 stale, E2E, drive and joint-limit reductions), 1-5 us each on this machine: about 60 us of the
 daemon's "other" phase (docs/benchmarks.md, issue 11). This kernel does the same operations value
-by value, in the same order of checks, and returns the cycle's fault code; it is pinned bit for
+by value (the monitor's own arrays packed into two blocks, ``cycle``; ``cycle_arrays`` on their
+views), in the same order of checks, and returns the cycle's fault code; it is pinned bit for
 bit to the generic methods by tests/test_fault_monitor_fast.py (faults, silent counts, the E2E
 window, the packed buffer and every stuck-detector array). Importing the module compiles the
 kernel or loads it from numba's cache (``cache=True``): the daemon builds its monitor before the
@@ -35,17 +36,18 @@ CF_TIMEOUT, CF_STALE_AFTER, CF_E2E_MAX, CF_PANEL_REQUIRED, CF_PANEL, CF_STUCK_ON
 N_CFG = 8
 NAN = math.nan
 
-_SIG = ("i8(f8[:], f8[:], f8[:], f8[:], f8[:], f8[:], f8[:], b1[:], "  # q v f q0 v0 a0 panel faulted
-        "i8[:], i8[:], i8[:], i8[:], i8[:], "  # e2e_errors node_age node_budget unprot_age unprot_budget
-        "i8[:, :], i8[:], f8[:], f8[:], f8[:], f8[:], f8[:], f8[:], "  # win wsum buf lo hi sbuf qlo qhi
-        "i8[:], i8[:], f8[:], f8[:], i8[:], i8[:], f8[:, :], i8[:], f8[:], "  # stuck arrays
-        "i8[:], i8[:], i8[:])")  # flags cfg out
+# The monitor's own arrays live in two blocks (one float64, one int64: each array passed to a
+# kernel costs its unboxing, about 0.1-0.2 us, and the monitor has twenty), as views at these
+# offsets, kept in the int64 block's header:
+F_BUF, F_LO, F_HI, F_SBUF, F_QLO, F_QHI, F_THR, F_X0, F_DISP = range(9)  # float64 block parts
+I_WSUM, I_IDX, I_REF, I_RUN, I_MOVED, I_STATE, I_FLAGS, I_CFG, I_OUT = range(9, 18)  # int64 parts
+H_LEN = 18 + 18  # the header: each part's start, then its length
 
 
-@njit(_SIG, cache=True)
-def cycle(q, v, f, q0, v0, a0, panel, faulted, e2e_errors, node_age, node_budget, unprot_age,
-          unprot_budget, win, wsum, buf, lo, hi, sbuf, qlo, qhi, s_idx, s_ref, s_thr, s_x0, s_run,
-          s_moved, s_ring, s_state, s_disp, flags, cfg, out):  # pragma: no cover
+@njit(cache=True)
+def cycle_arrays(q, v, f, q0, v0, a0, panel, faulted, e2e_errors, node_age, node_budget, unprot_age,
+                 unprot_budget, win, wsum, buf, lo, hi, sbuf, qlo, qhi, s_idx, s_ref, s_thr, s_x0, s_run,
+                 s_moved, s_ring, s_state, s_disp, flags, cfg, out):  # pragma: no cover
     """One cycle (module docstring): returns the fault code; ``out`` = [silent nodes, stuck
     channel or -1, any drive faulted, the E2E window's row]."""
     # observe: the E2E window moves on by one row (row -= old, += new: the same sums)
@@ -139,3 +141,31 @@ def cycle(q, v, f, q0, v0, a0, panel, faulted, e2e_errors, node_age, node_budget
         if x < qlo[j] or x > qhi[j]:
             return LIMIT
     return NONE
+
+
+@njit(cache=True)
+def _part(block, ib, j):  # pragma: no cover
+    """Part ``j`` of a block (its start at ib[j], its length at ib[18 + j])."""
+    return block[ib[j]:ib[j] + ib[18 + j]]
+
+
+@njit("i8(f8[:], f8[:], f8[:], f8[:], f8[:], f8[:], f8[:], b1[:], i8[:], i8[:], i8[:], i8[:], i8[:], "
+      "f8[:], i8[:], i8[:, :], f8[:, :], i8, i8, i8, i8, i8, i8)", cache=True)
+def cycle(q, v, f, q0, v0, a0, panel, faulted, e2e_errors, node_age, node_budget, unprot_age,
+          unprot_budget, fb, ib, win, s_ring, deferred, bus_off, quiet, resetting, complete,
+          panel_index):  # pragma: no cover
+    """One cycle over the hardware's arrays and the monitor's blocks (``fb``, ``ib``, the E2E
+    window ``win``, the stuck detector's ring) and the cycle's scalar inputs (``flags``, and the
+    panel's node index into ``cfg``): ``cycle_arrays`` on the blocks' views."""
+    fl = _part(ib, ib, I_FLAGS)
+    fl[FL_DEFERRED], fl[FL_BUS_OFF], fl[FL_QUIET] = deferred, bus_off, quiet
+    fl[FL_RESETTING], fl[FL_COMPLETE] = resetting, complete
+    ib[ib[I_CFG] + CF_PANEL] = panel_index
+    return cycle_arrays(q, v, f, q0, v0, a0, panel, faulted, e2e_errors, node_age, node_budget,
+                        unprot_age, unprot_budget, win, _part(ib, ib, I_WSUM), _part(fb, ib, F_BUF),
+                        _part(fb, ib, F_LO), _part(fb, ib, F_HI), _part(fb, ib, F_SBUF),
+                        _part(fb, ib, F_QLO), _part(fb, ib, F_QHI), _part(ib, ib, I_IDX),
+                        _part(ib, ib, I_REF), _part(fb, ib, F_THR), _part(fb, ib, F_X0),
+                        _part(ib, ib, I_RUN), _part(ib, ib, I_MOVED), s_ring, _part(ib, ib, I_STATE),
+                        _part(fb, ib, F_DISP), _part(ib, ib, I_FLAGS), _part(ib, ib, I_CFG),
+                        _part(ib, ib, I_OUT))
