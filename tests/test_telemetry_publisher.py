@@ -207,35 +207,37 @@ def test_cli_rejects_bad_arguments() -> None:
     assert r.returncode == 2 and "'0' must be > 0" in r.stderr
 
 
-def test_one_write_of_the_state_vectors_matches_the_field_writes() -> None:
-    """``write_floats`` (one concatenation into the record's float block, the control thread's
-    offer_state) against ``write_fields`` (one assignment per field) bit for bit: the same
-    array objects offered again (the daemon's case), new objects, NaN / ±inf / -0.0, and the
-    inputs the block cannot take (a scalar, a list, a vector of another length: field by field,
-    broadcast or refused as before)."""
+@pytest.mark.parametrize("key", ["state", "adapt"])
+def test_one_write_of_the_record_vectors_matches_the_field_writes(key: str) -> None:
+    """``write_floats`` (one concatenation into the record's float block: the control thread's
+    offer_state and offer_adapt) against ``write_fields`` (one assignment per field) bit for
+    bit: the same array objects offered again (the daemon's case), new objects, NaN / ±inf /
+    -0.0, and the inputs the block cannot take (a scalar, a list, a vector of another length:
+    field by field, broadcast or refused as before)."""
     from exo_rt.telemetry.publisher import _Ring, write_fields, write_floats
 
     lay = exo7_layout()
-    fast, ref = _Ring("state", lay, 16, 1), _Ring("state", lay, 16, 1)
-    assert fast.floats is not None and fast.floats.shape == (16, 8 * 7)
+    fast, ref = _Ring(key, lay, 16, 1), _Ring(key, lay, 16, 1)
+    sizes = fast.lengths
+    assert fast.floats is not None and fast.floats.shape == (16, sum(sizes))
     rng = np.random.default_rng(3)
-    arrays = tuple(np.zeros(7) for _ in range(8))
+    arrays = tuple(np.zeros(s) for s in sizes)
     for i in range(48):
         if i % 3 == 0:
-            arrays = tuple(rng.normal(size=7) for _ in range(8))  # new objects
+            arrays = tuple(rng.normal(size=s) for s in sizes)  # new objects
         for a in arrays:
-            a[:] = rng.normal(size=7)
-            a[rng.integers(0, 7)] = (np.nan, np.inf, -np.inf, -0.0, 1e300)[i % 5]
+            a[:] = rng.normal(size=a.size)
+            a[rng.integers(0, a.size)] = (np.nan, np.inf, -np.inf, -0.0, 1e300)[i % 5]
         values: tuple = arrays
         if i % 8 == 5:
             values = (*arrays[:3], 2.5, *arrays[4:])  # a scalar: broadcast into its field
         elif i % 8 == 6:
-            values = (*arrays[:7], list(arrays[7]))  # a list
+            values = (*arrays[:-1], list(arrays[-1]))  # a list
         write_floats(fast, i % 16, values)
         write_fields(ref, i % 16, values)
         assert fast.buf.tobytes() == ref.buf.tobytes(), i
-    assert len(fast.valid) == 8  # the block was used (positive control of the fast path)
+    assert len(fast.valid) == len(sizes)  # the block was used (positive control of the fast path)
     with pytest.raises(ValueError):
-        write_floats(fast, 0, (*arrays[:7], np.zeros(6)))
+        write_floats(fast, 0, (*arrays[:-1], np.zeros(sizes[-1] - 1)))
     with pytest.raises(ValueError):
-        write_fields(ref, 0, (*arrays[:7], np.zeros(6)))
+        write_fields(ref, 0, (*arrays[:-1], np.zeros(sizes[-1] - 1)))

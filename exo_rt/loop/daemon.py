@@ -184,6 +184,8 @@ class Daemon:
         self._k_prev = -1
         self._adaptation = getattr(law, "adaptation", None)
         self._wire = np.zeros(len(cfg.buses))
+        self._nan_combos = np.full(4, np.nan)  # the telemetry layout's n_combos (_open_telemetry)
+        self._nan_p = np.full(self.robot.n_load_params, np.nan)
         # late/incomplete feedback (exo_rt.loop.feedback): built with the hardware's slots at open
         self.feedback = FeedbackPolicy(cfg.loop.feedback, self.dt, [])
         self._slot_cycle = np.zeros(0, dtype=np.int64)
@@ -585,7 +587,8 @@ class Daemon:
         if ctrl.p_hat is not None:
             if tel.due("adapt"):
                 self._update_adapt()
-            tel.offer_adapt(k, t, st.p_hat, st.h_diag, st.eps)
+            # combos and p_true unknown here: NaN arrays (the record's one float write)
+            tel.offer_adapt(k, t, st.p_hat, st.h_diag, st.eps, self._nan_combos, self._nan_p)
         last = st.last
         tel.offer_timing(k, t, last.period, last.jitter, last.compute, last.overruns)
         b = st.bus

@@ -269,11 +269,7 @@ class TelemetryPublisher:
         c = r.cols
         c[0][i] = seq
         c[1][i] = t
-        c[2][i] = p_hat
-        c[3][i] = h_diag
-        c[4][i] = eps
-        c[5][i] = combos
-        c[6][i] = p_true
+        write_floats(r, i, (p_hat, h_diag, eps, combos, p_true))
         r.head += 1
         return True
 
