@@ -58,8 +58,12 @@ class Fault(enum.IntEnum):
     @property
     def bus_code(self) -> int:
         """The code carried in CtrlState.Fault (5 bits, DBC table 0..8)."""
-        return {Fault.BUS_OFF: 1, Fault.ADAPTATION: 8, Fault.SEND_FAILED: 1,
-                Fault.SENSOR_STUCK: 8}.get(self, int(self))
+        return _BUS_CODE[self]
+
+
+# Fault -> CtrlState.Fault: the daemon's own faults carried as a DBC code (read every cycle)
+_BUS_CODE = {f: {Fault.BUS_OFF: 1, Fault.ADAPTATION: 8, Fault.SEND_FAILED: 1,
+                 Fault.SENSOR_STUCK: 8}.get(f, int(f)) for f in Fault}
 
 
 class Output(enum.IntEnum):
