@@ -30,6 +30,7 @@ import json
 import os
 import pstats
 import sys
+import threading
 import time
 import tomllib
 import uuid
@@ -81,7 +82,7 @@ class Peer:
             bus = self.buses[names.get(m.bus, next(iter(self.buses)))]
             self.frames.append((bus, fid, codec, prot, payload, period))
 
-    def send(self, k: int) -> int:
+    def send(self, k: int, settle: bool = True) -> int:
         n = 0
         for bus, fid, codec, prot, payload, period in self.frames:
             if k % period:
@@ -97,7 +98,8 @@ class Peer:
         if self.transport != "virtual":
             for b in self.buses.values():
                 b.flush()  # one datagram a bus, as the emulator sends a cycle's answers
-            time.sleep(0.0002)  # delivered (loopback) before the daemon looks
+            if settle:
+                time.sleep(0.0002)  # delivered (loopback) before the daemon looks
         return n
 
     def drain(self) -> None:
@@ -113,7 +115,34 @@ class Peer:
             b.shutdown()
 
 
-def _open(config: str, fast: bool, transport: str = "virtual") -> tuple[Any, Any, Any]:
+class Answerer(threading.Thread):
+    """``--answer thread``: the peer answers from its own thread ``delay`` s after the daemon's
+    ``start_cycle`` (the emulator's physics step), one datagram a bus, while the daemon waits in
+    ``collect``'s select, as in the bench (the daemon's wake-ups per datagram are part of what
+    its thread CPU time counts; the peer's work is on another thread, not counted)."""
+
+    def __init__(self, peer: Peer, delay: float) -> None:
+        super().__init__(daemon=True)
+        self.peer, self.delay = peer, delay
+        self.go, self.done = threading.Event(), threading.Event()
+        self.k, self.nf, self.stop = 0, 0, False
+
+    def answer(self, k: int) -> None:
+        self.k = k
+        self.done.clear()
+        self.go.set()
+
+    def run(self) -> None:
+        while not self.stop:
+            if not self.go.wait(0.2):
+                continue
+            self.go.clear()
+            time.sleep(self.delay)
+            self.nf = self.peer.send(self.k, settle=False)
+            self.done.set()
+
+
+def _open(config: str, fast: bool, transport: str = "virtual", dg: bool = True, slot: int = 0) -> tuple[Any, Any, Any]:
     from exo_rt.loop.config import parse_config
     from exo_rt.loop.hardware import CanHardware
     from exo_rt.model import load_exo7
@@ -127,45 +156,61 @@ def _open(config: str, fast: bool, transport: str = "virtual") -> tuple[Any, Any
             b["interface"] = "virtual"
             b["channel"] = f"{b.get('channel', b['name'])}-{tag}"
         else:
-            b.update(interface="exo_mcast", channel=f"239.74.171.{i + 1 + (10 if fast else 0)}",
+            b.update(interface="exo_mcast", channel=f"239.74.171.{i + 1 + 10 * slot}",
                      options={"port": 43310})
     cfg = parse_config(doc, Path(path).parent)
     hw = CanHardware(cfg, load_exo7(), fast=fast)
     hw.open()
+    if not dg:  # the compiled tables without the datagram path (exo_rt.loop.hardware._build_datagrams)
+        hw._dg_ok = hw._tx_dg_ok = False
     return cfg, hw, Peer(hw, cfg, transport)
 
 
 def run_paths(config: str, paths: list[str], cycles: int, prof: cProfile.Profile | None = None,
-              transport: str = "virtual") -> dict[str, Any]:
+              transport: str = "virtual", answer: str = "inline", answer_delay: float = 150e-6,
+              period: float = 1e-3) -> dict[str, Any]:
     """Every path's hardware open at once, their cycles interleaved (cycle k of each path in turn),
     so that the machine's load is the same for all of them."""
     from exo_rt.loop.hardware import Command, DriveMode
 
-    sides = {p: _open(config, p == "fast", transport) for p in paths}
+    sides = {p: _open(config, p != "generic", transport, dg=p == "fast", slot=i) for i, p in enumerate(paths)}
     rec = {p: np.zeros((4, cycles), dtype=np.int64) for p in paths}  # rx, tx, frames, start
     tt = time.thread_time_ns
+    threads = {p: Answerer(peer, answer_delay) for p, (_, _, peer) in sides.items()} if answer == "thread" else {}
+    for th in threads.values():
+        th.start()
     try:
         for k in range(-200, cycles):  # 200 warm-up cycles
             for p, (cfg, hw, peer) in sides.items():
                 cmd = Command(hw.n)
                 cmd.mode, cmd.enable, cmd.cycle = DriveMode.FORCE, True, k
                 cmd.u[:] = 0.01 * np.sin(0.01 * k + np.arange(hw.n))
+                th = threads.get(p)
+                start = time.monotonic()
                 if prof is not None and k >= 0:
                     prof.enable()
                 t0 = tt()
                 hw.start_cycle(k)  # SYNC k out, then what is queued (nothing: the peer answers SYNC)
                 ta = tt()
-                nf = peer.send(k)  # the nodes' answer to SYNC k
+                if th is not None:
+                    th.answer(k)  # the nodes answer SYNC k from their own thread
+                    nf = len(hw.per_cycle_ids())
+                else:
+                    nf = peer.send(k)  # the nodes' answer to SYNC k
                 tb = tt()
                 hw.collect(k, time.monotonic_ns() + 50_000_000)
-                t1 = tt() - (tb - ta)
+                t1 = tt()
                 hw.write(cmd)
                 t2 = tt()
                 if prof is not None and k >= 0:
                     prof.disable()
-                if k >= 0:
-                    rec[p][:, k] = (t1 - t0, t2 - t1, nf, ta - t0)
+                if k >= 0:  # the peer's send (ta..tb) is no part of either phase
+                    rec[p][:, k] = (t1 - t0 - (tb - ta), t2 - t1, nf, ta - t0)
+                if th is not None:
+                    th.done.wait(1.0)
                 peer.drain()
+                if th is not None:  # the rest of the period idle, as the loop sleeps to its deadline
+                    time.sleep(max(0.0, period - (time.monotonic() - start)))
         out = {}
         for p, (cfg, hw, peer) in sides.items():
             rx, tx, frames, start = rec[p]
@@ -178,6 +223,9 @@ def run_paths(config: str, paths: list[str], cycles: int, prof: cProfile.Profile
                       "e2e_errors": int(hw.health.e2e_total.sum()), "fast": hw.fast}
         return out
     finally:
+        for th in threads.values():
+            th.stop = True
+            th.join(1.0)
         for cfg, hw, peer in sides.values():
             hw.close()
             peer.close()
@@ -187,7 +235,14 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--cycles", type=int, default=3000)
     ap.add_argument("--config", default="exo7-virtual")
-    ap.add_argument("--paths", nargs="+", default=["generic", "fast"], choices=["generic", "fast"])
+    ap.add_argument("--paths", nargs="+", default=["generic", "fast"], choices=["generic", "tables", "fast"],
+                    help="generic: per frame in Python; tables: the compiled cycle tables without the "
+                         "datagram path; fast: the default (tables + datagram path on exo_mcast)")
+    ap.add_argument("--answer", choices=["inline", "thread"], default="inline",
+                    help="inline: the peer answers before collect (queued datagrams); thread: from its own "
+                         "thread while collect waits, then the rest of --period-us idle")
+    ap.add_argument("--period-us", type=float, default=1000.0)
+    ap.add_argument("--answer-delay-us", type=float, default=150.0)
     ap.add_argument("--profile", type=Path, help="a cProfile summary of each path (run alone) to this file")
     ap.add_argument("--transport", choices=["virtual", "exo_mcast"], default="exo_mcast",
                     help="exo_mcast (the bench's transport; the benchmark runs itself inside a private "
@@ -207,21 +262,24 @@ def main(argv: list[str] | None = None) -> int:
     warm_up()
     doc: dict[str, Any] = {"command": "python benchmarks/bench_hw_cycle.py " + " ".join(argv or sys.argv[1:]),
                            "loadavg_start": list(os.getloadavg()), "config": a.config, "cycles": a.cycles,
-                           "transport": a.transport,
+                           "transport": a.transport, "answer": a.answer, "period_us": a.period_us,
                            "paths": {}}
-    doc["paths"] = run_paths(a.config, a.paths, a.cycles, transport=a.transport)
+    kw = {"transport": a.transport, "answer": a.answer, "answer_delay": a.answer_delay_us * 1e-6,
+          "period": a.period_us * 1e-6}
+    doc["paths"] = run_paths(a.config, a.paths, a.cycles, **kw)
     for p in a.paths:
         print(p, json.dumps(doc["paths"][p]))
-    if len(a.paths) == 2:
-        g, f = doc["paths"]["generic"], doc["paths"]["fast"]
-        doc["ratio_generic_over_fast"] = {k: round(g[k]["p50"] / max(f[k]["p50"], 1e-9), 2)
-                                          for k in ("rx_us", "tx_us")}
-        print("generic / fast:", doc["ratio_generic_over_fast"])
+    for base in ("generic", "tables"):
+        if base in a.paths and "fast" in a.paths:
+            g, f = doc["paths"][base], doc["paths"]["fast"]
+            doc[f"ratio_{base}_over_fast"] = {k: round(g[k]["p50"] / max(f[k]["p50"], 1e-9), 2)
+                                              for k in ("rx_us", "tx_us")}
+            print(f"{base} / fast:", doc[f"ratio_{base}_over_fast"])
     if a.profile is not None:
         s = io.StringIO()
         for p in a.paths:
             prof = cProfile.Profile()
-            run_paths(a.config, [p], min(a.cycles, 1000), prof, transport=a.transport)
+            run_paths(a.config, [p], min(a.cycles, 1000), prof, **kw)
             s.write(f"==== {p} path, {a.transport}, {min(a.cycles, 1000)} cycles (cProfile; "
                     f"load average {os.getloadavg()})\n")
             pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(22)

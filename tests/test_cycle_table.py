@@ -372,6 +372,23 @@ def _mcast_child() -> None:
                 break
             out["cycles_equal"] += 1
         fast, gen = sides[0][0], sides[1][0]
+        out["dg"] = [fast._dg_ready, fast._tx_dg_ok, gen._dg_ready]
+        # a setpoint outside the DBC's range: the datagram kernel refuses the frame, the generic
+        # path decides (exo7: refused, the same error), and the frames staged before it go out
+        # with the next cycle's, the same on both
+        outs = []
+        for hw, _, _, listen in sides:
+            cmd.u[:] = 1e9
+            try:
+                got = ("sent", hw.write(cmd))
+            except SignalRangeError as exc:
+                got = ("refused", str(exc))
+            cmd.u[:] = 0.0
+            hw.start_cycle(60)
+            got += (hw.write(cmd),)
+            time.sleep(0.0003)
+            outs.append((got, [[(m.arbitration_id, bytes(m.data)) for m in lb.drain()] for lb in listen]))
+        out["refused_equal"] = outs[0] == outs[1] and outs[0][0][0] == "refused" and any(outs[0][1])
         rf, rg = fast.report(), gen.report()
         out["report_equal"] = rf == rg
         if not out["report_equal"]:
@@ -403,6 +420,8 @@ def test_hardware_fast_path_equals_generic_on_exo_mcast_datagrams() -> None:
     assert res.returncode == 0, res.stderr
     out = json.loads(res.stdout.splitlines()[-1])
     assert out["fast"] and all(out["raw_ok"])
+    assert out["dg"] == [True, True, False]  # the fast side took the datagram path (hardware._dg_now)
+    assert out["refused_equal"]
     assert out["diff"] is None and out["cycles_equal"] == 60
     assert out["report_equal"], (out.get("report_fast"), out.get("report_gen"))
     assert out["ports"] and out["bus_stats"] and out["tx_records"] > 0

@@ -261,6 +261,18 @@ class CanPort:
             self.stats.datagrams_sent = self.bus.stats.datagrams_sent
         return 0
 
+    def send_records(self, buf: Any, n_bytes: int, n_frames: int) -> int:
+        """exo_mcast: ``n_frames`` frame records built by the caller, one datagram
+        (``McastBus.send_records``), counted as ``flush`` counts them; returns how many failed."""
+        try:
+            self.stats.sent += self.bus.send_records(buf, n_bytes, n_frames)
+        except (can.CanError, OSError, ValueError) as exc:
+            self._send_failed(can.Message(timestamp=time.time(), data=b""), exc, n_frames)
+            return n_frames
+        finally:
+            self.stats.datagrams_sent = self.bus.stats.datagrams_sent
+        return 0
+
     def recv(self, timeout: float | None = 0.0) -> can.Message | None:
         """Next data frame within ``timeout`` (error frames become events); None if none."""
         if self._batching:

@@ -200,16 +200,11 @@ def _put(buf, base, nbytes, shift, length, big, raw):  # pragma: no cover - comp
         j += take
 
 
-@njit("i8(i8[:], i8[:, :], i8[:, :], f8[:, :], f8[:], u1[:], i8[:], u1[:, :], u1[:], u1[:])",
-      cache=True, nogil=True)
-def tx_encode(frames, tm, sig_i, sig_f, vals, buf, counters, keep, crc_table, status):  # pragma: no cover
-    """Encode the frames ``frames`` (rows of the tx table ``tm``: length, first signal row, signal
-    count, first value, E2E, counter row, CRC row, CRC start register; counters per frame) into
-    ``buf`` (MAX_DLC bytes per row of ``tm``). A frame with a value outside its signal's range
-    or not finite is not encoded (``status[f] = 1``: the caller takes the generic path, which
-    clamps or refuses it exactly as ``Codec`` does); 0 otherwise. Returns the frames refused."""
+@njit(cache=True)
+def _tx_encode(frames, nf, tm, sig_i, sig_f, vals, buf, counters, keep, crc_table, status):  # pragma: no cover
+    """``tx_encode`` of ``frames[:nf]``."""
     refused = 0
-    for k in range(frames.shape[0]):
+    for k in range(nf):
         f = frames[k]
         nb = tm[f, 0]
         s0, ns, v0 = tm[f, 1], tm[f, 2], tm[f, 3]
@@ -263,6 +258,17 @@ def tx_encode(frames, tm, sig_i, sig_f, vals, buf, counters, keep, crc_table, st
             _put(buf, base, nb, sig_i[rrow, S_SHIFT], sig_i[rrow, S_LEN], sig_i[rrow, S_BIG] != 0,
                  np.uint64(c ^ 0xFF))
     return refused
+
+
+@njit("i8(i8[:], i8[:, :], i8[:, :], f8[:, :], f8[:], u1[:], i8[:], u1[:, :], u1[:], u1[:])",
+      cache=True, nogil=True)
+def tx_encode(frames, tm, sig_i, sig_f, vals, buf, counters, keep, crc_table, status):  # pragma: no cover
+    """Encode the frames ``frames`` (rows of the tx table ``tm``: length, first signal row, signal
+    count, first value, E2E, counter row, CRC row, CRC start register; counters per frame) into
+    ``buf`` (MAX_DLC bytes per row of ``tm``). A frame with a value outside its signal's range
+    or not finite is not encoded (``status[f] = 1``: the caller takes the generic path, which
+    clamps or refuses it exactly as ``Codec`` does); 0 otherwise. Returns the frames refused."""
+    return _tx_encode(frames, frames.shape[0], tm, sig_i, sig_f, vals, buf, counters, keep, crc_table, status)
 
 
 # results of ``parse_datagram`` (``res``)
@@ -346,3 +352,91 @@ def parse_datagram(dg, pos, acc_ids, acc_mi, ext_of, fd_ok, pi, nb, cap, fmi, fl
             nb += 1
         p = end
     return nb
+
+
+@njit("i8(i8[:], i8, i8[:, :], i8[:, :], f8[:, :], f8[:], u1[:], i8[:], u1[:, :], u1[:], u1[:], i8[:], "
+      "u1[:, :], i8[:], u1[:, :], i8[:], i8[:], i8[:], f8[:], f8[:])", cache=True, nogil=True)
+def tx_datagrams(frames, nf, tm, sig_i, sig_f, vals, buf, counters, keep, crc_table, status, rport, heads,
+                 hlen, dg, dglen, dgcnt, maxpay, wire_row, wire_acc):  # pragma: no cover - compiled
+    """``tx_encode`` of ``frames[:nf]``, then each port's frames, in order, as the records of one
+    Cannelloni datagram (``exo_rt.can.mcast``: ``heads[f, :hlen[f]]`` the record header, then the
+    payload) into ``dg[port]`` after its 5 header bytes (the bus fills those when it sends):
+    ``dglen`` / ``dgcnt`` per port its bytes and frames, ``wire_acc[port] += wire_row[f]`` per
+    frame as ``CanHardware._queue_fast`` adds it. What ``McastBus.stage`` would not put in one
+    datagram (more than ``maxpay[port]`` bytes) or a frame ``tx_encode`` refused leaves ``dg``,
+    ``dglen``, ``dgcnt`` and ``wire_acc`` as they were: returns the frames refused, -1 for a
+    datagram that does not fit (the caller stages the encoded frames one by one), 0 when built."""
+    refused = _tx_encode(frames, nf, tm, sig_i, sig_f, vals, buf, counters, keep, crc_table, status)
+    if refused:
+        return refused
+    for p in range(dglen.shape[0]):
+        dglen[p] = 5
+        dgcnt[p] = 0
+    for k in range(nf):  # McastBus.fits: a frame after the first needs 6 + its bytes left
+        f = frames[k]
+        p = rport[f]
+        if dgcnt[p] > 0 and dglen[p] + 6 + tm[f, 0] > maxpay[p]:
+            for q in range(dglen.shape[0]):
+                dglen[q] = 0
+                dgcnt[q] = 0
+            return -1
+        dglen[p] += hlen[f] + tm[f, 0]
+        dgcnt[p] += 1
+    for p in range(dglen.shape[0]):
+        dglen[p] = 5
+        dgcnt[p] = 0
+    for k in range(nf):
+        f = frames[k]
+        p = rport[f]
+        o = dglen[p]
+        for i in range(hlen[f]):
+            dg[p, o + i] = heads[f, i]
+        o += hlen[f]
+        nb = tm[f, 0]
+        base = f * MAX_DLC
+        for i in range(nb):
+            dg[p, o + i] = buf[base + i]
+        dglen[p] = o + nb
+        dgcnt[p] += 1
+        wire_acc[p] += wire_row[f]
+    return 0
+
+
+# ``rx_datagram``'s results (``res``): parse_datagram's scratch, rx_batch's out, the totals
+X_READ, X_FILTERED, X_BAD, X_NERR, X_COMPLETED, X_USABLE = 10, 11, 12, 13, 14, 15
+N_RES = 16
+
+
+@njit("i8(u1[:], i8, i8[:], i8[:], i8[:], i8, i8, i8, i8[:], i8[:], i8[:], u1[:], i8[:], i8, i8, i8, "
+      "i8[:, :], i8[:, :], f8[:, :], i8[:, :], f8[:, :], u1[:, :], f8[:, :], i8[:], i8[:], f8[:], i8[:], "
+      "f8[:], u1[:])", cache=True, nogil=True)
+def rx_datagram(dg, n, acc_ids, acc_mi, ext_of, fd_ok, pi, cap, fmi, flen, fpi, fdata, res, cycle, late,
+                n_reads, mt, sig_i, sig_f, tgt_i, tgt_f, keep, wire, st, off, fdest, idest, wire_acc,
+                crc_table):  # pragma: no cover - compiled
+    """One datagram ``dg[:n]`` (header checked by the caller) from parse to store in one call:
+    ``parse_datagram`` into the (empty) batch and ``rx_batch`` of it, a full batch run before the
+    rest is parsed, exactly the calls ``CanHardware._take_datagrams`` + ``_run`` make. ``res``
+    (N_RES): ``res[X_*]`` the frames read, filtered and malformed, the error frames, the slots
+    completed and the usable frames. Returns the batch frames run."""
+    for i in range(N_RES):
+        res[i] = 0
+    d = dg[:n]
+    scratch = res[0:5]
+    bout = res[8:10]
+    pos = 0
+    ran = 0
+    while True:
+        nb = parse_datagram(d, pos, acc_ids, acc_mi, ext_of, fd_ok, pi, 0, cap, fmi, flen, fpi, fdata, scratch)
+        res[X_READ] += scratch[R_READ]
+        res[X_FILTERED] += scratch[R_FILTERED]
+        res[X_BAD] += scratch[R_BAD]
+        res[X_NERR] += scratch[R_NERR]
+        if nb > 0:
+            rx_batch(nb, fmi, flen, fpi, fdata, cycle, late, n_reads, mt, sig_i, sig_f, tgt_i, tgt_f, keep,
+                     wire, st, off, fdest, idest, wire_acc, crc_table, bout)
+            res[X_COMPLETED] += bout[0]
+            res[X_USABLE] += bout[1]
+            ran += nb
+        if scratch[R_POS] < 0:
+            return ran
+        pos = scratch[R_POS]

@@ -289,6 +289,7 @@ class McastBus(BusABC):
         self._stage = bytearray(HEADER.size)
         self._staged = 0
         self._seq = 0
+        self._anc: list[tuple[int, int, bytes]] = []  # recv_into: the last datagram's ancillary data
         self._rx: socket.socket | None = None
         self._tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -403,6 +404,21 @@ class McastBus(BusABC):
         self.stats.datagrams_sent += 1
         return n
 
+    def send_records(self, buf: Any, n_bytes: int, n_frames: int) -> int:
+        """Send ``buf[:n_bytes]`` as one datagram: ``n_frames`` frame records (``frame_header`` +
+        data, as ``stage`` writes them) after 5 bytes that this fills with the header (sequence
+        number as ``flush``); nothing may be staged. ``buf`` is a writable buffer the caller
+        built (the daemon's compiled transmit path); returns ``n_frames``, raises as ``flush``."""
+        HEADER.pack_into(buf, 0, VERSION, OP_DATA, self._seq, n_frames)
+        self._seq = (self._seq + 1) & 0xFF
+        try:
+            self._tx.send(buf[:n_bytes])
+        except OSError as exc:
+            raise can.CanOperationError(f"exo_mcast: send of {n_frames} frame(s) failed: {exc}",
+                                        error_code=exc.errno) from exc
+        self.stats.datagrams_sent += 1
+        return n_frames
+
     def discard_staged(self) -> int:
         n = self._staged
         self._staged = 0
@@ -459,6 +475,35 @@ class McastBus(BusABC):
                 sec, ns = _TS.unpack_from(raw)
                 ts = sec + ns * 1e-9
         return data, ts or time.time(), src
+
+    def recv_into(self, bufs: list[bytearray]) -> int:
+        """The next queued datagram into ``bufs[0]`` (``recvmsg_into``: nothing allocated for its
+        bytes; at least MAX_DATAGRAM long), accounted as ``recv_datagrams`` accounts it (sequence
+        per sender; not Cannelloni v2 DATA: counted bad). Returns its length, -1 if none is
+        queued, -2 for a datagram counted bad (its bytes are in ``bufs[0]`` all the same);
+        ``last_timestamp()`` is its kernel receive time. Raises ``can.CanOperationError`` on a
+        socket error."""
+        try:
+            n, anc, _flags, src = self._rx.recvmsg_into(bufs, _ANC, socket.MSG_DONTWAIT)  # type: ignore[union-attr]
+        except (BlockingIOError, InterruptedError):
+            return -1
+        except (OSError, AttributeError) as exc:
+            raise can.CanOperationError(f"exo_mcast: receive failed: {exc}") from exc
+        self._anc = anc
+        b = bufs[0]
+        if n >= HEADER.size and b[0] == VERSION and b[1] == OP_DATA:
+            self._account(b[2], src)
+            return n
+        self.stats.datagrams_bad += 1
+        return -2
+
+    def last_timestamp(self) -> float:
+        """The kernel receive time of the datagram ``recv_into`` returned last (now if none)."""
+        for level, kind, raw in self._anc:
+            if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(raw) >= _TS.size:
+                sec, ns = _TS.unpack_from(raw)
+                return sec + ns * 1e-9 or time.time()
+        return time.time()
 
     def _account(self, seq: int, src: Any) -> None:
         st = self.stats

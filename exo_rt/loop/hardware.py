@@ -29,6 +29,12 @@ stores the batch (``cycle_kernels.rx_batch``); one call encodes and protects the
 (``tx_encode``). Both read and send through ``CanPort`` on any python-can interface.
 ``CanHardware(fast=False)`` or ``EXO_RT_FAST_CAN=0`` keeps the generic path; so does a bus
 description the tables cannot carry (``fast_refused`` says why).
+
+On exo_mcast the compiled path also skips the per-frame Python around the sockets (the datagram
+path, ``_build_datagrams``): one ``select`` per wake-up and only the ports it reports are read,
+each datagram read into one preallocated buffer and parsed, checked, decoded and stored by one
+kernel call; SYNC and the commands encoded straight into one datagram a port by one call and
+sent as they are. ``EXO_RT_FAST_DG=0`` keeps the compiled tables without it.
 """
 
 from __future__ import annotations
@@ -47,7 +53,7 @@ import numpy as np
 from exo_rt.can.bus import CanPort, open_bus
 from exo_rt.can.codec import Codec, DecodeStatus, Policy
 from exo_rt.can.cycletable import CRC_TABLE, MAX_DLC, RxEntry, RxTable, TxTable, Unsupported, kernels
-from exo_rt.can.mcast import HEADER as _MCAST_HEADER, decode_datagram, frame_header
+from exo_rt.can.mcast import HEADER as _MCAST_HEADER, MAX_DATAGRAM, decode_datagram, frame_header
 from exo_rt.can.e2e import E2EChecker, E2EProfile, E2EStatus, NodeCounters
 from exo_rt.can.recording import CanRecorder
 from exo_rt.control.compiled import entry
@@ -245,6 +251,7 @@ class CanHardware:
         self.slot_values: list[list[tuple[str, int]]] = []
         self._wire: list[float] = []
         self._port_e2e: list[int] = []
+        self._dg_ok = self._dg_ready = self._tx_dg_ok = False  # _build_datagrams
         self.health = HardwareHealth((), np.ones(0, dtype=np.int64), np.zeros(0, dtype=np.int64),
                                      np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
 
@@ -530,6 +537,51 @@ class CanHardware:
             self._tx_raw.append(isinstance(tx.port.bus, McastBus) and (not m.is_fd or tx.port.bus.fd_ok))
         self._parse = entry(k.parse_datagram)
         self._p_res = np.zeros(5, dtype=np.int64)
+        self._build_datagrams(txs, k)
+
+    def _build_datagrams(self, txs: list[TxFrame], k: Any) -> None:
+        """The datagram path of exo_mcast ports (``_dg_now``): a receive buffer that each
+        queued datagram is read into (``McastBus.recv_into``) and that one kernel call parses,
+        checks, decodes and stores (``cycle_kernels.rx_datagram``); per port a datagram buffer
+        that one call per cycle encodes the port's frames into as Cannelloni records
+        (``tx_datagrams``), sent as it is (``CanPort.send_records``). Only where every port is
+        exo_mcast with its acceptance filter, select-able, and nothing is recorded in process."""
+        from exo_rt.can.mcast import McastBus
+
+        npo = len(self.ports)
+        off = os.environ.get("EXO_RT_FAST_DG", "1").strip().lower() in ("0", "false", "no", "off")
+        self._dg_ok = (not off and bool(self.ports) and all(self._raw_ok) and self._fds is not None and not self._recs
+                       and all(p.bus.filters is None for p in self.ports))
+        self._dg_ready = False
+        self._tx_dg_ok = (not off and bool(self.ports) and all(self._tx_raw) and not self._recs
+                          and all(isinstance(p.bus, McastBus) for p in self.ports))
+        self._fd_port = {fd: i for i, fd in enumerate(self._fds or ())}
+        self._rbufs = [bytearray(MAX_DATAGRAM + 1)]
+        self._rbuf_np = np.frombuffer(self._rbufs[0], dtype=np.uint8)
+        self._rres = array.array("q", bytes(8 * k.N_RES))
+        self._rres_np = np.frombuffer(self._rres, dtype=np.int64)
+        self._fd_ok = [1 if getattr(p.bus, "fd_ok", True) else 0 for p in self.ports]
+        self._rx_dg = entry(k.rx_datagram)
+        self._tx_dgk = entry(k.tx_datagrams)
+        width = max([int(getattr(p.bus, "_max_payload", 0)) for p in self.ports] + [HEADER_SIZE + 74])
+        self._maxpay = np.array([int(getattr(p.bus, "_max_payload", 0)) for p in self.ports] or [0], dtype=np.int64)
+        self._dg_raw = bytearray(max(npo, 1) * width)
+        self._dg = np.frombuffer(self._dg_raw, dtype=np.uint8).reshape(max(npo, 1), width)
+        whole = memoryview(self._dg_raw)
+        self._dg_views = [whole[i * width:(i + 1) * width] for i in range(npo)]
+        self._dglen = array.array("q", bytes(8 * max(npo, 1)))
+        self._dgcnt = array.array("q", bytes(8 * max(npo, 1)))
+        self._dglen_np = np.frombuffer(self._dglen, dtype=np.int64)
+        self._dgcnt_np = np.frombuffer(self._dgcnt, dtype=np.int64)
+        nt = max(len(txs), 1)
+        self._heads = np.zeros((nt, 8), dtype=np.uint8)
+        self._hlen = np.zeros(nt, dtype=np.int64)
+        self._rport = np.zeros(nt, dtype=np.int64)
+        self._wire_row = np.zeros(nt)
+        for i, tx in enumerate(txs):
+            h = self._tx_head[i]
+            self._heads[i, :len(h)] = np.frombuffer(h, dtype=np.uint8)
+            self._hlen[i], self._rport[i], self._wire_row[i] = len(h), tx.pi, tx.wire
 
     def _filenos(self) -> list[int] | None:
         fds = []
@@ -575,6 +627,8 @@ class CanHardware:
             for p in ports:
                 p.recorder = None
         sent = self._sync_sent
+        if self._dg_now():
+            return self._start_cycle_dg(k)
         if self.fast and self._sync:
             rows, t = self._tx_rows, self._txt
             for i, tx in enumerate(self._sync):
@@ -630,6 +684,127 @@ class CanHardware:
             self._sync_recorded()
         return ok
 
+    def _dg_now(self) -> bool:
+        """Whether this cycle takes the datagram path (``_build_datagrams``): once every port
+        has noted its first frame (``read_record``), which the generic ``_take`` does."""
+        if self._dg_ready:
+            return True
+        if not self._dg_ok or not self.fast or any(f is None for f in self._first_read):
+            return False
+        self._dg_ready = True
+        return True
+
+    def _start_cycle_dg(self, k: int) -> bool:
+        """``start_cycle`` on the datagram path: SYNC k as one datagram a port, then one
+        ``select`` tells which ports hold late frames, and only those are read."""
+        ok = True
+        if self._sync:
+            rows, t = self._tx_rows, self._txt
+            for i, tx in enumerate(self._sync):
+                tx.vals[self._i_cycle] = k & 0xFFFF
+                r = rows[i] = self._tx_row[id(tx)]
+                if tx.prot is not None:
+                    t.counters[r] = k & tx.prot.profile.counter.mask  # the cycle is SYNC's counter
+            failed = self._send_rows(len(self._sync))
+            sent = self._sync_sent
+            if failed is None:  # encoded, but not one datagram a port: frame by frame
+                for i, tx in enumerate(self._sync):
+                    sent[i] = self._queue_fast(tx, rows[i])
+                    ok = sent[i] and ok
+                for p in self.ports:
+                    ok = p.flush() == 0 and ok
+            else:
+                for i in range(len(sent)):
+                    sent[i] = True
+                ok = failed == 0
+        self.n_reads += 1
+        self.health.e2e_errors.fill(0)  # this cycle's count starts with the late frames
+        i = (self.n_reads - 1) % len(self.read_cycle)
+        self.read_cycle[i] = k
+        row = self.read_pos[i]
+        nr = self._n_read
+        for pi in range(len(self.ports)):
+            row[pi, 0] = nr[pi]
+        ready = select.select(self._fds, (), (), 0.0)[0]
+        for fd in ready:
+            self._take_dg(self._fd_port[fd], k - 1, 1)
+        for pi in range(len(self.ports)):
+            row[pi, 1] = nr[pi]
+        return ok
+
+    def _send_rows(self, n: int) -> int | None:
+        """Frames ``_tx_rows[:n]`` encoded and protected (one call, as ``_encode``) and, on the
+        datagram path, built into one datagram a port and sent: the failed count. None where the
+        frames were encoded but must be staged one by one (``_queue_fast``: a value the kernel
+        refused, a datagram over ``max_payload``, frames already staged, no datagram path)."""
+        t = self._txt
+        if not self._tx_dg_ok:
+            self._encode(n)
+            return None
+        ports = self.ports
+        for p in ports:
+            if p.bus.staged:
+                self._encode(n)
+                return None
+        r = self._tx_dgk(self._tx_rows_np, n, t.tm, t.sig_i, t.sig_f, t.vals, t.buf, t.counters, t.keep,
+                         CRC_TABLE, t.status, self._rport, self._heads, self._hlen, self._dg, self._dglen_np,
+                         self._dgcnt_np, self._maxpay, self._wire_row, self._wire)
+        if r != 0:
+            return None
+        failed = 0
+        cnt, ln, views = self._dgcnt, self._dglen, self._dg_views
+        for pi in range(len(ports)):
+            c = cnt[pi]
+            if c:
+                failed += ports[pi].send_records(views[pi], ln[pi], c)
+        return failed
+
+    def _take_dg(self, pi: int, k: int, late: int) -> int:
+        """Every datagram queued on port ``pi`` read into the receive buffer and through
+        ``rx_datagram`` (one call each), with ``_take_datagrams``' accounting; returns the
+        slots completed (``_run``'s)."""
+        p = self.ports[pi]
+        bus = p.bus
+        if p._rxq or bus.held:  # frames a generic read left in Python first, in order
+            self._n_read[pi] = self._take(p, pi, self._n_read[pi], k, late)
+            return self._run(k, late)
+        bufs, res, t = self._rbufs, self._rres, self._rxt
+        mi, ln, bpi = self._b_np
+        got = read = usable = 0
+        bst = bus.stats
+        while True:
+            try:
+                n = bus.recv_into(bufs)
+            except can.CanOperationError as exc:
+                p._recv_failed(exc)
+                break
+            if n < 0:
+                if n == -1:
+                    break
+                continue  # not Cannelloni v2 DATA: counted bad by recv_into
+            self._rx_dg(self._rbuf_np, n, self._acc_ids, self._acc_mi, self._ext_of, self._fd_ok[pi], pi,
+                        self._cap, mi, ln, bpi, self._b_data, self._rres_np, k, late, self.n_reads, t.mt,
+                        t.sig_i, t.sig_f, t.tgt_i, t.tgt_f, t.keep, t.wire, self._st, self._off, self._fblock,
+                        self._iblock, self._wire, CRC_TABLE)
+            read += res[10]
+            bst.frames_filtered += res[11]
+            bst.frames_bad += res[12]
+            got += res[14]
+            usable += res[15]
+            if res[13]:  # error frames: bus events, as CanPort makes them
+                for msg in decode_datagram(bytes(bufs[0][:n]), bus.last_timestamp()):
+                    if msg.is_error_frame:
+                        p._on_error_frame(msg)
+        self._n_read[pi] += read
+        p.stats.received += read
+        p.stats.datagrams_received = bst.datagrams_received
+        p.stats.datagrams_lost = bst.datagrams_lost
+        if late:
+            self.late_frames += usable
+        else:
+            self.meas.frames += usable
+        return got
+
     def _sync_recorded(self) -> None:
         """SYNC k into the CAN log after the frames the cycle's start took in as late (its
         timestamp stays the send time; a frame whose send failed is not recorded, as elsewhere)."""
@@ -649,7 +824,10 @@ class CanHardware:
         np_ = len(ports)
         nr = self._n_read
         fast = self.fast
-        while True:
+        dg = self._dg_now()
+        if dg:
+            got = self._collect_dg(deadline_ns, need)
+        while not dg:
             if fast:
                 for pi, p in enumerate(ports):
                     take = self._take_datagrams if self._raw_ok[pi] else self._take
@@ -703,6 +881,31 @@ class CanHardware:
         if self._msg_last.size:
             np.subtract(self.n_reads, self._msg_last, out=h.unprotected_age)
         return ms
+
+    def _collect_dg(self, deadline_ns: int, need: int) -> int:
+        """``collect``'s receive loop on the datagram path: one ``select`` per wake-up, and
+        only the ports it reports are read (each until it is empty, in port order, as the
+        generic loop reads every port). The loop's first look at the sockets is the wait
+        itself unless the cycle is already complete or late (then one look without waiting)."""
+        k = self.meas.cycle
+        fds, port = self._fds, self._fd_port
+        got = 0
+        first = True
+        while True:
+            now = time.monotonic_ns()
+            left = deadline_ns - now
+            if left > 0 and got < need:
+                ready = select.select(fds, (), (), left * 1e-9)[0]
+                self.wait_ns += time.monotonic_ns() - now
+            elif first:
+                ready = select.select(fds, (), (), 0.0)[0]
+            else:
+                return got
+            first = False
+            for fd in ready:
+                got += self._take_dg(port[fd], k, 0)
+            if got >= need:
+                return got
 
     def read_record(self) -> dict[str, Any]:
         """What the loop read (off the loop; ``--stats-json`` ``reads``): per port its name, the
@@ -940,7 +1143,10 @@ class CanHardware:
                 for tx in frames:
                     rows[n] = row_of[id(tx)]
                     n += 1
-            self._encode(n)
+            failed = self._send_rows(n)
+            if failed is not None:
+                return failed
+            failed = 0
             n = 0
             for pi, frames in enumerate(out):
                 if frames:
