@@ -57,14 +57,71 @@ def _p50(xs: list[int]) -> float:
     return round(float(np.percentile(np.asarray(xs, dtype=np.float64), 50)) / 1e3, 2) if xs else 0.0
 
 
-def build() -> tuple[Any, Any, Callable[[int], Any]]:
+class _Variants:
+    """Switches the daemon between its shipped shortcuts and the generic code each replaces:
+    the fault monitor's kernel, the kernels around the pipeline's step, the telemetry offer's
+    one write of the state vectors, and the offers' inputs refreshed only when an offer takes
+    them (``_publish_every_cycle``: the code before, every cycle)."""
+
+    def __init__(self, d: Any) -> None:
+        import exo_rt.telemetry.publisher as pub
+
+        self.d, self.pub = d, pub
+        self.kernel, self.glue, self.write_floats = d.monitor._kernel, d._glue, pub.write_floats
+
+    def set(self, generic: bool) -> None:
+        d = self.d
+        d.monitor._kernel = None if generic else self.kernel
+        d._glue = None if generic else self.glue
+        self.pub.write_floats = self.pub.write_fields if generic else self.write_floats
+        if generic:
+            d._publish = lambda k, r: _publish_every_cycle(d, k, r)
+        elif "_publish" in vars(d):
+            del d._publish
+
+
+def _publish_every_cycle(d: Any, k: int, r: Any) -> None:
+    """Daemon._publish before issue 11's shell work: the bus counts and load and the
+    adaptation's values refreshed every cycle."""
+    st, tel = d.stats, d.telemetry
+    if tel is None or not tel.enabled:
+        if k % 16 == 0:
+            d.update_bus_stats()
+        return
+    d.update_bus_stats()
+    d._update_adapt()
+    t = k * d.dt
+    dm, ctrl = d.meas, d.pipeline.out.control
+    tel.offer_state(k, t, dm.q, dm.v, dm.q0, ctrl.q_d, ctrl.e, dm.f, d.u_desired, d.command.u)
+    if ctrl.p_hat is not None:
+        tel.offer_adapt(k, t, st.p_hat, st.h_diag, st.eps)
+    last = st.last
+    tel.offer_timing(k, t, last.period, last.jitter, last.compute, last.overruns)
+    b = st.bus
+    tel.offer_bus(k, t, b.load, b.frames_rx, b.frames_tx, b.e2e_errors, b.error_frames)
+    tel.offer_health(k, t, r.actions.state.name.lower(), st.faults_seen)
+
+
+def build(state_hz: float) -> tuple[Any, Any, Callable[[int], Any]]:
+    """The daemon (telemetry on, as the bench runs it: Zenoh on a loopback port, its rates;
+    ``state_hz`` 0: telemetry off), its scripted nodes and one step."""
+    import dataclasses
+
     import frame_pin
+    from exo_rt.telemetry.config import TelemetryConfig
+    from exo_rt.telemetry.testing import free_port
     from exo_rt.can.dbcload import load_dbc
     from exo_rt.loop.daemon import Daemon
 
     frame_pin.DRIVE_FAULT = range(0)  # the pin session's scripted drive fault and broken CRC: off
     frame_pin.BAD_CRC_CYCLE = -1
     cfg = frame_pin._config(ROOT, "fd")
+    if state_hz > 0:  # exo_rt.bench.configs.daemon_doc's table
+        tel = TelemetryConfig.from_dict({
+            "enabled": True, "rates": {"state": state_hz, "adapt": 100, "timing": 100, "bus": 10, "health": 2},
+            "zenoh": {"mode": "peer", "listen": [f"tcp/127.0.0.1:{free_port()}"], "connect": [],
+                      "multicast_scouting": False}})
+        cfg = dataclasses.replace(cfg, telemetry=tel)
     d = Daemon(cfg)
     messages: dict[str, Any] = {}
     for p in cfg.dbc_paths:
@@ -92,10 +149,11 @@ def build() -> tuple[Any, Any, Callable[[int], Any]]:
     return d, nodes, lambda k: d.step(k, time.monotonic_ns())
 
 
-def run(cycles: int) -> dict[str, Any]:
+def run(cycles: int, state_hz: float = 250.0) -> dict[str, Any]:
+    from exo_rt.loop.daemon import _OTHER, _PIPE, _RX, _TEL, _TX
     from exo_rt.loop.lifecycle import State
 
-    d, nodes, step = build()
+    d, nodes, step = build(state_hz)
     k = 0
     try:
         while d.lifecycle.state is not State.RUNNING:
@@ -110,51 +168,47 @@ def run(cycles: int) -> dict[str, Any]:
         out: dict[str, Any] = {"compiled": d.pipeline.compiled, "law": d.cfg.controller.law,
                                "reached_running_at": k - 200}
         # pass 1: the loop's phases (as exo_rt.loop.daemon._loop computes them), in blocks of
-        # 250 cycles alternating the monitor's plausibility check: plain floats (shipped) and the
-        # numpy reference (exo_rt.loop.faults.implausible, the code before)
-        from exo_rt.loop.faults import implausible
-        mon = d.monitor
-        names = ("rx_incl_nodes", "rx", "pipeline", "tx", "other", "record_cycle", "publish", "busy")
-        both = {v: {n: [] for n in names} for v in ("plain", "numpy")}
-        cpus: dict[str, list[int]] = {"plain": [], "numpy": []}
-        stats = d.stats
+        # 250 cycles alternating the shipped shortcuts ("fast") and the generic code they replace
+        # ("generic": the reference each is pinned to by its test; the code before issue 11's
+        # shell work)
+        generic = _Variants(d)
+        names = ("rx_incl_nodes", "rx", "pipeline", "tx", "telemetry", "other", "account_less_telemetry",
+                 "busy")
+        both = {v: {n: [] for n in names} for v in ("fast", "generic")}
+        cpus: dict[str, list[int]] = {"fast": [], "generic": []}
         fresh = elapsed1 = 0
         for c in range(cycles * 2):
-            variant = "numpy" if (c // 250) % 2 else "plain"
-            if variant == "numpy":
-                mon._implausible = lambda: implausible(mon._buf, mon._lo, mon._hi)
-            elif "_implausible" in vars(mon):
-                del mon._implausible
+            variant = "generic" if (c // 250) % 2 else "fast"
+            generic.set(variant == "generic")
             ph, cpu = both[variant], cpus[variant]
             del d._answer_ns[:]
             c0 = time.thread_time_ns()
             t0 = time.monotonic_ns()
             r = step(k)
-            stats.record_cycle(t0, t0, r.compute_ns, r.sent_ns - t0, 0)
-            t_p = time.monotonic_ns()
-            d._publish(k, r)
+            t_s = time.monotonic_ns()
+            d._account(k, r, t0, t0, t0, 0)  # as the loop: stats record, telemetry, phases
             t_e = time.monotonic_ns()
             cpu.append(time.thread_time_ns() - c0)
             assert r.actions.state is State.RUNNING, r.actions.state
             nodes_ns = sum(d._answer_ns)
-            ph["rx_incl_nodes"].append(d._t_rx)
-            ph["rx"].append(d._t_rx - nodes_ns)
-            ph["pipeline"].append(d._t_pipe)
-            ph["tx"].append(d._t_tx)
-            ph["record_cycle"].append(t_p - r.sent_ns)
-            ph["publish"].append(t_e - t_p)
-            ph["other"].append(t_p - t0 - d._t_rx - d._t_pipe - d._t_tx)
+            row = d.phases._ns[(d.phases.n - 1) % d.phases.window]
+            ph["rx_incl_nodes"].append(int(row[_RX]))
+            ph["rx"].append(int(row[_RX]) - nodes_ns)
+            ph["pipeline"].append(int(row[_PIPE]))
+            ph["tx"].append(int(row[_TX]))
+            ph["telemetry"].append(int(row[_TEL]))
+            ph["other"].append(int(row[_OTHER]))
+            ph["account_less_telemetry"].append(t_e - t_s - int(row[_TEL]))
             ph["busy"].append(t_e - t0 - nodes_ns)
             fresh += d.feedback.verdict.fresh
             elapsed1 += d.feedback.verdict.elapsed_periods == 1
             k += 1
-        if "_implausible" in vars(mon):
-            del mon._implausible
+        generic.set(False)
         for v in both:
             out[f"phases_p50_us_{v}"] = {n: _p50(x) for n, x in both[v].items()}
             out[f"thread_cpu_p50_us_incl_nodes_{v}"] = _p50(cpus[v])
-        out["other_numpy_over_plain"] = round(out["phases_p50_us_numpy"]["other"]
-                                              / out["phases_p50_us_plain"]["other"], 3)
+        out["generic_over_fast"] = {n: round(out["phases_p50_us_generic"][n] / f, 3) if f else None
+                                    for n, f in out["phases_p50_us_fast"].items()}
         out["fresh_cycles"], out["elapsed1_cycles"], out["cycles"] = fresh, elapsed1, 2 * cycles
         out["engine_fast_closure"] = eng is not None and eng._run is not None
         out["engine_remembers_daemon_arrays"] = eng is not None and eng._vq is d.meas.q
@@ -164,9 +218,11 @@ def run(cycles: int) -> dict[str, Any]:
         mon, lc, fb, pipe, gate = d.monitor, d.lifecycle, d.feedback, d.pipeline, d.gate
         saved = []
         for obj, names in ((d, ("_fill_measurement",)), (fb, ("apply",)), (pipe, ("step",)),
-                           (gate, ("check",)), (mon, ("observe", "silent_nodes", "detect", "after_detect",
-                                                      "_pack", "_implausible")),
-                           (lc, ("step",)), (d, ("_on_transition",))):
+                           (gate, ("check",)), (mon, ("cycle", "after_detect")),
+                           (lc, ("step",)), (d, ("_on_transition", "_publish", "update_bus_stats",
+                                                  "_update_adapt")), (d.stats, ("record_cycle",)),
+                           *(((d.telemetry, ("offer_state", "offer_adapt", "offer_timing", "offer_bus",
+                                             "offer_health")),) if d.telemetry.enabled else ())):
             for n in names:
                 f = getattr(obj, n)
                 saved.append((obj, n))
@@ -177,7 +233,8 @@ def run(cycles: int) -> dict[str, Any]:
         if d.gate.joint_limit_violated is not None:
             mon._limit = _timed(pieces, "SetpointGate.joint_limit_violated", mon._limit, last)
         for _ in range(cycles):
-            step(k)
+            t0 = time.monotonic_ns()
+            d._account(k, step(k), t0, t0, t0, 0)
             k += 1
         for obj, n in saved:
             delattr(obj, n)
@@ -206,10 +263,7 @@ def run(cycles: int) -> dict[str, Any]:
             pipe.step(meas, 1, True)
             cold.append(time.perf_counter_ns() - t)
         out["caches_flushed_pipeline_step_p50_us"] = _p50(cold)
-        lo, hi = mon._lo, mon._hi
-        out["implausible_hot_p50_us"] = {"plain": _hot(mon._implausible, (), {}, cycles),
-                                         "numpy": _hot(implausible, (mon._buf, lo, hi), {}, cycles)}
-        out["packed_values"] = int(lo.size)
+        out["packed_values"] = int(mon._lo.size)
         return out
     finally:
         d.close()
@@ -220,8 +274,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cycles", type=int, default=3000)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--state-hz", type=float, default=250.0,
+                    help="telemetry state rate (the bench's default 250; 0: telemetry off)")
     a = ap.parse_args()
-    res = run(a.cycles)
+    res = run(a.cycles, a.state_hz)
+    res["state_hz"] = a.state_hz
     text = json.dumps(res, indent=2)
     print(text)
     if a.json is not None:
