@@ -1,15 +1,18 @@
-"""What the daemon's "pipeline" and "other" cycle phases contain, measured in one process.
+"""What the daemon's "pipeline", "other" and "telemetry" cycle phases contain, in one process.
 
 The daemon of the shipped bench config (exo7-bench-fd) on python-can ``virtual`` buses, its nodes
 scripted (tests/frame_pin.py: smooth E2E-protected feedback answering every SYNC, the panel's
 heartbeat, one Enable press), is stepped into RUNNING; then, over ``--cycles`` running cycles,
-``Daemon.step`` is timed as the real-time loop times it (the phases of exo_rt.loop.phases, wall
-ns), and in a second pass every piece between the phase stamps is timed on its own (wrappers on
-the instance: ~0.2 us each). Beside it, in the same run: the same pipeline stepped in a hot loop
+``Daemon.step`` and ``Daemon._account`` (stats record, telemetry offers: on, as the bench runs
+them, Zenoh on a loopback port) are timed as the real-time loop times them (the phases of
+exo_rt.loop.phases, wall ns), in blocks of 250 cycles alternating the shipped shortcuts ("fast")
+and the generic code each replaces ("generic", ``_Variants``), and in a second pass every piece
+between the phase stamps is timed on its own (wrappers on the instance: ~0.2 us each). Beside it, in the same run: the same pipeline stepped in a hot loop
 on the daemon's own measurement (what benchmarks/bench_control_step.py times offline). Not a
 test; no timing bound. Figures are p50 us per cycle.
 
     nice -n 19 .venv/bin/python benchmarks/bench_daemon_cycle.py [--cycles N] [--json PATH]
+        [--state-hz HZ] [--only fast|generic]
 """
 
 from __future__ import annotations
@@ -149,7 +152,7 @@ def build(state_hz: float) -> tuple[Any, Any, Callable[[int], Any]]:
     return d, nodes, lambda k: d.step(k, time.monotonic_ns())
 
 
-def run(cycles: int, state_hz: float = 250.0) -> dict[str, Any]:
+def run(cycles: int, state_hz: float = 250.0, only: str | None = None) -> dict[str, Any]:
     from exo_rt.loop.daemon import _OTHER, _PIPE, _RX, _TEL, _TX
     from exo_rt.loop.lifecycle import State
 
@@ -178,7 +181,7 @@ def run(cycles: int, state_hz: float = 250.0) -> dict[str, Any]:
         cpus: dict[str, list[int]] = {"fast": [], "generic": []}
         fresh = elapsed1 = 0
         for c in range(cycles * 2):
-            variant = "generic" if (c // 250) % 2 else "fast"
+            variant = only or ("generic" if (c // 250) % 2 else "fast")
             generic.set(variant == "generic")
             ph, cpu = both[variant], cpus[variant]
             del d._answer_ns[:]
@@ -204,11 +207,12 @@ def run(cycles: int, state_hz: float = 250.0) -> dict[str, Any]:
             elapsed1 += d.feedback.verdict.elapsed_periods == 1
             k += 1
         generic.set(False)
-        for v in both:
+        for v in [v for v in both if both[v]["busy"]]:
             out[f"phases_p50_us_{v}"] = {n: _p50(x) for n, x in both[v].items()}
             out[f"thread_cpu_p50_us_incl_nodes_{v}"] = _p50(cpus[v])
-        out["generic_over_fast"] = {n: round(out["phases_p50_us_generic"][n] / f, 3) if f else None
-                                    for n, f in out["phases_p50_us_fast"].items()}
+        if only is None:
+            out["generic_over_fast"] = {n: round(out["phases_p50_us_generic"][n] / f, 3) if f else None
+                                        for n, f in out["phases_p50_us_fast"].items()}
         out["fresh_cycles"], out["elapsed1_cycles"], out["cycles"] = fresh, elapsed1, 2 * cycles
         out["engine_fast_closure"] = eng is not None and eng._run is not None
         out["engine_remembers_daemon_arrays"] = eng is not None and eng._vq is d.meas.q
@@ -276,8 +280,10 @@ def main() -> None:
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--state-hz", type=float, default=250.0,
                     help="telemetry state rate (the bench's default 250; 0: telemetry off)")
+    ap.add_argument("--only", choices=("fast", "generic"), default=None,
+                    help="pass 1 with one variant only (for a sampling profile of it)")
     a = ap.parse_args()
-    res = run(a.cycles, a.state_hz)
+    res = run(a.cycles, a.state_hz, a.only)
     res["state_hz"] = a.state_hz
     text = json.dumps(res, indent=2)
     print(text)
