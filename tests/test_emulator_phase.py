@@ -99,3 +99,15 @@ def test_bad_settings_are_refused_and_the_config_keys_checked(tmp_path) -> None:
         d = {"emulator": {"dbc": "fd", key: val}, "bus": base["bus"]}
         with pytest.raises(ConfigError, match=r"bad.toml \[emulator\]: " + msg):
             parse_config(d, "bad.toml", tmp_path)
+
+
+def test_the_report_reads_the_command_ordering_from_the_emulator() -> None:
+    from exo_rt.bench.report import command_ordering
+
+    got = command_ordering({"cmd_age_hist": [90, 6, 3, 1], "phase_lock": {"observed": 100}})
+    assert got == {"command_age_hist": [90, 6, 3, 1], "offline_ordering_ratio": 0.9,
+                   "phase_lock": {"observed": 100}}
+    # lockstep (no histogram counted) and a run without a DONE: nothing claimed
+    assert command_ordering({"cmd_age_hist": [0, 0, 0, 0]})["offline_ordering_ratio"] is None
+    assert command_ordering(None) == {"command_age_hist": None, "offline_ordering_ratio": None,
+                                      "phase_lock": None}

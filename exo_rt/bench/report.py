@@ -35,9 +35,13 @@ extra command latency, by chance per joint and per run: the start-up fixed the p
 the two clocks). Its clock is therefore phase-locked to the SYNCs it sees, as a synchronous
 drive's is (plant_emulator.phase: bounded slew, never waiting for a SYNC, so the plant stays on
 the wall clock and ``timing.plant_wall_ratio`` is measured as before); ``emulator.cmd_age_hist``
-counts the steps by the age of the command they applied (index 0: the offline ordering) and
-``emulator.phase_lock`` the lock's figures. The comparison itself is unchanged: no delay is
-modelled in the offline run, so a bench that runs late says so in its ratios.
+counts the steps by the age of the command they applied (index 0: the offline ordering;
+``comparison.offline_ordering_ratio`` its share) and ``comparison.phase_lock`` the lock's
+figures. The comparison itself is unchanged: no delay is modelled in the offline run, so a
+bench whose commands act late says so in its ratios. The free plant does not wait through a
+stall of the controller either (measured: the in-run baseline's exit at the daemon's FIFO
+priority stalled it 38-54 ms at the end of each walk, and that stretch alone put the right
+knee and ankle 60-200 % off; exo_rt.bench.baseline now leaves SCHED_FIFO first).
 
 A frame is lost when it was sent and its receiver never got it: ``bus.frames_lost`` = commands
 the emulator did not count (DriveCmd frames in the CAN log minus the emulator's receive counters)
@@ -233,6 +237,17 @@ def compare(bench: dict[str, Any], offline: dict[str, Any], tol: float = 0.10) -
         ok = ok and worst is not None and worst <= tol
     out["within_tolerance"] = ok
     return out
+
+
+def command_ordering(plant_done: dict[str, Any] | None) -> dict[str, Any]:
+    """How the free emulator's steps applied the commands (module docstring): the share of steps
+    in the offline ordering (the command answered the state of the step before) from its
+    ``cmd_age_hist``; None in lockstep, which steps on SYNC (the ordering by construction)."""
+    hist = (plant_done or {}).get("cmd_age_hist")
+    total = sum(hist) if hist else 0
+    return {"command_age_hist": hist or None,
+            "offline_ordering_ratio": round(hist[0] / total, 6) if total else None,
+            "phase_lock": (plant_done or {}).get("phase_lock")}
 
 
 def timing_from_stats(stats: dict[str, Any] | None) -> dict[str, Any]:
@@ -540,6 +555,8 @@ def build(rec: Any, opts: Any, *, offline: bool = True, figures: bool = True) ->
               and first_run is not None and k >= first_run]
     complete = rec.phase == "done" and not rec.failures and not errors and not faults
     comparison = compare(metrics, off) if metrics and off else None
+    if comparison is not None:
+        comparison.update(command_ordering(rec.plant_done))
     problems = []
     if not complete:
         problems.append("run not complete (phase, failures, report errors or faults)")
