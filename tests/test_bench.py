@@ -64,6 +64,21 @@ def test_state_rate_defaults_to_250_hz_or_the_loop_rate_below(tmp_path: Path, ra
     assert args.state_hz == state
 
 
+def test_the_default_is_free_running_at_the_measured_rate(tmp_path: Path) -> None:
+    import argparse
+
+    from exo_rt.bench.cli import FREE_RATE_HZ, _check, configure
+
+    p = argparse.ArgumentParser()
+    configure(p)
+    args = p.parse_args(["--out", str(tmp_path / "o")])
+    assert _check(args) is None and args.mode == "free" and args.rate_hz == FREE_RATE_HZ
+    args = p.parse_args(["--out", str(tmp_path / "o"), "--lockstep"])  # lockstep: the config's rate
+    assert _check(args) is None and args.mode == "lockstep" and args.rate_hz is None
+    args = p.parse_args(["--out", str(tmp_path / "o"), "--rate-hz", "500"])
+    assert _check(args) is None and args.mode == "free" and args.rate_hz == 500.0
+
+
 def test_out_must_be_a_folder_and_out_is_required(tmp_path: Path) -> None:
     f = tmp_path / "file"
     f.write_text("x")
@@ -234,7 +249,7 @@ def _leftovers(out: Path, rep: dict) -> list[str]:
 @pytest.mark.timeout(300)
 def test_short_bench_run_writes_the_report_and_leaves_nothing(tmp_path: Path) -> None:
     out = tmp_path / "bench"
-    res = _bench("--seconds", "6", "--out", str(out), timeout=280)
+    res = _bench("--seconds", "6", "--lockstep", "--out", str(out), timeout=280)
     rep = json.loads((out / "report.json").read_text())
     # the bench's own verdict: complete, within 10 % of the offline run, nothing lost
     assert rep["success"] is True and rep["success_problems"] == [], (rep["success_problems"], rep.get("failures"))

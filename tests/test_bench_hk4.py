@@ -32,7 +32,7 @@ AXES = {"left": {1: "hip_l", 2: "knee_l"}, "right": {3: "hip_r", 4: "knee_r"}}  
 def test_hk4_bench_walks_on_odrive_cansimple_drives(tmp_path: Path) -> None:
     out = tmp_path / "bench"
     res = subprocess.run([sys.executable, "-m", "exo_rt.cli", "bench", "--robot", "hk4", "--seconds", "6",
-                          "--no-figures", "--out", str(out)], capture_output=True, text=True, timeout=280, cwd=ROOT)
+                          "--lockstep", "--no-figures", "--out", str(out)], capture_output=True, text=True, timeout=280, cwd=ROOT)
     rep = json.loads((out / "report.json").read_text())
     assert rep["success"] is True and rep["success_problems"] == [], (rep["success_problems"], rep.get("failures"),
                                                                       res.stderr[-3000:])

@@ -292,7 +292,7 @@ def test_wheel_in_a_fresh_venv_runs_from_an_empty_folder(tmp_path: Path) -> None
     assert metrics
     run("paper", "exo-rt", "paper", "--seconds", "0.5", "--out", "paper", "--quiet", timeout=900)
     assert (empty / "paper" / "summary.md").is_file()
-    run("bench", "exo-rt", "bench", "--seconds", "10", "--out", "bench", timeout=600)
+    run("bench", "exo-rt", "bench", "--seconds", "10", "--lockstep", "--out", "bench", timeout=600)
     rep = json.loads((empty / "bench" / "report.json").read_text())
     assert rep["success"] is True and rep["success_problems"] == [], rep["success_problems"]
     assert rep["seconds"]["requested"] == 10.0

@@ -24,11 +24,12 @@ from typing import Any
 
 DEFAULT_SCENARIO = "exo7-adaptive"
 MODES = ("free", "lockstep")
-# lockstep until the free-running bench meets the real-time criteria here (issue 11): measured
-# free at 1000/500/250 Hz on this 2-core VM, none met them (the daemon's busy CPU is 0.7-1.1 ms a
-# cycle at every rate; docs/benchmarks.md, real-time bench); the report says which mode ran, and
-# lockstep is never reported as real time
-DEFAULT_MODE = "lockstep"
+# Free running (real time) by default, at the highest rate that meets the real-time criteria on
+# this 2-core VM with the emulator, tap and monitor beside the daemon (docs/benchmarks.md,
+# "Which rate the bench runs"): 1 kHz and 500 Hz do not (the daemon's busy CPU per cycle); below
+# 250 Hz ls_safeguarded, tuned for 1 kHz, is unstable (offline too). Lockstep on request.
+DEFAULT_MODE = "free"
+FREE_RATE_HZ = 250.0
 DEFAULT_STATE_HZ = 250
 DEFAULT_ROBOT = "exo7"
 MIN_SECONDS = 2.0  # the metrics skip the first second after the enable
@@ -99,7 +100,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lockstep", dest="mode", action="store_const", const="lockstep",
                    help="the same as --mode lockstep")
     p.add_argument("--rate-hz", type=_loop_rate, default=None, metavar="HZ",
-                   help="control loop and physics rate (default: the shipped config's)")
+                   help=f"control loop and physics rate (default: {FREE_RATE_HZ:g} Hz free running, the "
+                        "shipped config's in lockstep)")
     p.add_argument("--dashboard", type=_port, default=None, metavar="PORT",
                    help="also serve the browser dashboard (exo-telemetry serve) on http://127.0.0.1:PORT/ "
                         "during the run (relayed from the bench's private namespace)")
@@ -122,6 +124,8 @@ def _check(args: argparse.Namespace) -> str | None:
     except ValueError as exc:
         return f"--scenario: {exc}"
     args.scenario = sc.name
+    if args.rate_hz is None and args.mode == "free":
+        args.rate_hz = FREE_RATE_HZ
     rate = float(args.rate_hz if args.rate_hz is not None else base.get("loop", {}).get("rate_hz", 1000.0))
     if args.state_hz is None:
         args.state_hz = min(DEFAULT_STATE_HZ, int(rate))
