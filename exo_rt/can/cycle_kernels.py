@@ -440,3 +440,31 @@ def rx_datagram(dg, n, acc_ids, acc_mi, ext_of, fd_ok, pi, cap, fmi, flen, fpi, 
         if scratch[R_POS] < 0:
             return ran
         pos = scratch[R_POS]
+
+
+@njit("i8(i8, i8, i8, i8, i8[:], i8[:], i8[:], i8[:], i8[:], b1[:], b1[:], i8[:], f8[:], f8[:], i8[:], i8[:], "
+      "i8[:], i8[:], i8[:])", cache=True, nogil=True)
+def rx_finish(got, need, cycle, n_reads, frames_hist, seen, slot_missing, drive_status, fault_code,
+              drive_faulted, fault_nonzero, drive_fault, panel, panel_prev, edges, node_last, node_age,
+              msg_last, unprotected_age):  # pragma: no cover - compiled
+    """The end of ``CanHardware.collect`` in one call (its numpy expressions, element by element):
+    the frames histogram, the slots missed by an incomplete cycle, the drives' fault flags, the
+    panel's rising edges (``edges``: enable, disable, reset) and the node and frame ages.
+    Returns 1 if the cycle is complete."""
+    complete = got >= need
+    frames_hist[min(got, frames_hist.shape[0] - 1)] += 1
+    if not complete:
+        for i in range(seen.shape[0]):
+            if seen[i] != cycle:
+                slot_missing[i] += 1
+    for i in range(drive_status.shape[0]):
+        drive_faulted[i] = drive_status[i] == fault_code[i] or (fault_nonzero[i] and drive_fault[i] != 0)
+    for i in range(3):
+        edges[i] = 1 if panel[i] > 0.5 and panel_prev[i] <= 0.5 else 0
+    for i in range(panel.shape[0]):
+        panel_prev[i] = panel[i]
+    for i in range(node_last.shape[0]):
+        node_age[i] = n_reads - node_last[i]
+    for i in range(msg_last.shape[0]):
+        unprotected_age[i] = n_reads - msg_last[i]
+    return 1 if complete else 0

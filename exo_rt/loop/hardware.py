@@ -67,6 +67,8 @@ __all__ = ["CanHardware", "Command", "DriveMode", "Hardware", "HardwareHealth", 
 
 PANEL_BUTTONS = ("Enable", "Disable", "Reset", "EStop")  # Measurement.panel, in this order
 HEADER_SIZE = _MCAST_HEADER.size
+_MAX_ROUNDS = 256  # the datagram path's reads without waiting, at most, per look (a socket that
+# stays readable but fails must not hold the loop)
 
 
 def _fast_default() -> bool:
@@ -251,7 +253,7 @@ class CanHardware:
         self.slot_values: list[list[tuple[str, int]]] = []
         self._wire: list[float] = []
         self._port_e2e: list[int] = []
-        self._dg_ok = self._dg_ready = self._tx_dg_ok = False  # _build_datagrams
+        self._dg_ok = self._dg_ready = self._tx_dg_ok = self._x_ok = False  # _build_datagrams
         self.health = HardwareHealth((), np.ones(0, dtype=np.int64), np.zeros(0, dtype=np.int64),
                                      np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
 
@@ -562,6 +564,9 @@ class CanHardware:
         self._rres_np = np.frombuffer(self._rres, dtype=np.int64)
         self._fd_ok = [1 if getattr(p.bus, "fd_ok", True) else 0 for p in self.ports]
         self._rx_dg = entry(k.rx_datagram)
+        self._rx_finish = entry(k.rx_finish)
+        self._edges = array.array("q", bytes(8 * 3))
+        self._edges_np = np.frombuffer(self._edges, dtype=np.int64)
         self._tx_dgk = entry(k.tx_datagrams)
         width = max([int(getattr(p.bus, "_max_payload", 0)) for p in self.ports] + [HEADER_SIZE + 74])
         self._maxpay = np.array([int(getattr(p.bus, "_max_payload", 0)) for p in self.ports] or [0], dtype=np.int64)
@@ -582,6 +587,70 @@ class CanHardware:
             h = self._tx_head[i]
             self._heads[i, :len(h)] = np.frombuffer(h, dtype=np.uint8)
             self._hlen[i], self._rport[i], self._wire_row[i] = len(h), tx.pi, tx.wire
+        self._build_exo_rows()
+
+    def _build_exo_rows(self) -> None:
+        """Where every drive is ``exo_rt`` (no ODrive): ``ExoRtDrives.encode``'s value writes as
+        index arrays into the tx table's values (``_write_exo``) and the cycle's frames as two
+        fixed row lists, port by port as ``write`` flushes them, without and with the state frame."""
+        ex, t = self._exo, self._txt
+        self._x_ok = self._odrive is None and bool(ex.joints)
+        if not self._x_ok:
+            return
+        gm, ge, sp_i, j_i, sp_s, j_s, scale, offset = [], [], [], [], [], [], [], []
+        for j, tx, (im, ie, isp), sc in zip(ex.joints, ex.frames, ex._idx, ex._scale):
+            f = t.first[self._tx_row[id(tx)]]
+            gm.append(f + im)
+            ge.append(f + ie)
+            if sc is None:
+                sp_i.append(f + isp)
+                j_i.append(j)
+            else:
+                sp_s.append(f + isp)
+                j_s.append(j)
+                scale.append(sc[0])
+                offset.append(sc[1])
+        i64 = np.int64
+        self._x_m, self._x_e = np.array(gm, dtype=i64), np.array(ge, dtype=i64)
+        self._x_sp = np.array(sp_i + sp_s, dtype=i64)
+        self._x_spi, self._x_ji = np.array(sp_i, dtype=i64), np.array(j_i, dtype=i64)
+        self._x_sps, self._x_js = np.array(sp_s, dtype=i64), np.array(j_s, dtype=i64)
+        self._x_scale, self._x_off = np.array(scale or [1.0]), np.array(offset or [0.0])
+        self._x_frames: list[list[TxFrame]] = []
+        self._x_rows: list[np.ndarray] = []
+        for with_state in (False, True):
+            frames = [[tx for tx in ex.frames if tx.pi == pi] + ([tx for tx in self._state_tx if tx.pi == pi]
+                                                                  if with_state else [])
+                      for pi in range(len(self.ports))]
+            self._x_frames.append(frames)
+            self._x_rows.append(np.array([self._tx_row[id(tx)] for fr in frames for tx in fr] or [0], dtype=i64))
+        self._x_n = [sum(len(fr) for fr in frames) for frames in self._x_frames]
+
+    def _write_exo(self, cmd: Command) -> list[list[TxFrame]]:
+        """``ExoRtDrives.encode`` and the state frame's values written into the tx table as
+        numpy index assignments (the same floats: ``(u - offset) / scale`` element by element);
+        the cycle's frames per port (``_build_exo_rows``)."""
+        ex = self._exo
+        vals = self._txt.vals
+        vals[self._x_m] = float(ex.modes[0] if cmd.reset else ex.modes[int(cmd.mode)])
+        vals[self._x_e] = 1.0 if (cmd.enable or cmd.reset) else 0.0
+        if not cmd.enable:
+            vals[self._x_sp] = 0.0
+        else:
+            u = cmd.u
+            if self._x_spi.size:
+                vals[self._x_spi] = u[self._x_ji]
+            if self._x_sps.size:
+                vals[self._x_sps] = (u[self._x_js] - self._x_off) / self._x_scale
+        due = bool(self._state_tx) and cmd.cycle % self.state_every == 0
+        if due:
+            mask = float(self._all_enabled if cmd.enable else 0)
+            for tx in self._state_tx:
+                v = tx.vals
+                v[self._i_state] = float(min(cmd.state, 5))
+                v[self._i_sfault] = float(cmd.fault)
+                v[self._i_jen] = mask
+        return self._x_frames[1 if due else 0]
 
     def _filenos(self) -> list[int] | None:
         fds = []
@@ -725,28 +794,36 @@ class CanHardware:
         nr = self._n_read
         for pi in range(len(self.ports)):
             row[pi, 0] = nr[pi]
-        ready = select.select(self._fds, (), (), 0.0)[0]
-        for fd in ready:
-            self._take_dg(self._fd_port[fd], k - 1, 1)
+        fds, port = self._fds, self._fd_port
+        for _ in range(_MAX_ROUNDS):  # a datagram from each ready port, until none is queued
+            ready = select.select(fds, (), (), 0.0)[0]
+            if not ready:
+                break
+            for fd in ready:
+                self._take_dg(port[fd], k - 1, 1)
         for pi in range(len(self.ports)):
             row[pi, 1] = nr[pi]
         return ok
 
-    def _send_rows(self, n: int) -> int | None:
+    def _send_rows(self, n: int, rows: np.ndarray | None = None) -> int | None:
         """Frames ``_tx_rows[:n]`` encoded and protected (one call, as ``_encode``) and, on the
         datagram path, built into one datagram a port and sent: the failed count. None where the
         frames were encoded but must be staged one by one (``_queue_fast``: a value the kernel
         refused, a datagram over ``max_payload``, frames already staged, no datagram path)."""
         t = self._txt
+        if rows is None:
+            rows = self._tx_rows_np
         if not self._tx_dg_ok:
-            self._encode(n)
+            self._tx_encode(rows[:n], t.tm, t.sig_i, t.sig_f, t.vals, t.buf, t.counters, t.keep, CRC_TABLE,
+                            t.status)
             return None
         ports = self.ports
         for p in ports:
             if p.bus.staged:
-                self._encode(n)
+                self._tx_encode(rows[:n], t.tm, t.sig_i, t.sig_f, t.vals, t.buf, t.counters, t.keep, CRC_TABLE,
+                                t.status)
                 return None
-        r = self._tx_dgk(self._tx_rows_np, n, t.tm, t.sig_i, t.sig_f, t.vals, t.buf, t.counters, t.keep,
+        r = self._tx_dgk(rows, n, t.tm, t.sig_i, t.sig_f, t.vals, t.buf, t.counters, t.keep,
                          CRC_TABLE, t.status, self._rport, self._heads, self._hlen, self._dg, self._dglen_np,
                          self._dgcnt_np, self._maxpay, self._wire_row, self._wire)
         if r != 0:
@@ -760,50 +837,46 @@ class CanHardware:
         return failed
 
     def _take_dg(self, pi: int, k: int, late: int) -> int:
-        """Every datagram queued on port ``pi`` read into the receive buffer and through
-        ``rx_datagram`` (one call each), with ``_take_datagrams``' accounting; returns the
-        slots completed (``_run``'s)."""
+        """The next datagram queued on port ``pi`` (the caller's ``select`` said there is one)
+        read into the receive buffer and through ``rx_datagram`` (one call), with
+        ``_take_datagrams``' accounting; returns the slots completed (``_run``'s)."""
         p = self.ports[pi]
         bus = p.bus
         if p._rxq or bus.held:  # frames a generic read left in Python first, in order
             self._n_read[pi] = self._take(p, pi, self._n_read[pi], k, late)
             return self._run(k, late)
-        bufs, res, t = self._rbufs, self._rres, self._rxt
+        bufs = self._rbufs
+        try:
+            n = bus.recv_into(bufs)
+        except can.CanOperationError as exc:
+            p._recv_failed(exc)
+            return 0
+        if n < 0:
+            return 0  # none after all, or not Cannelloni v2 DATA (counted bad by recv_into)
+        res, t = self._rres, self._rxt
         mi, ln, bpi = self._b_np
-        got = read = usable = 0
+        self._rx_dg(self._rbuf_np, n, self._acc_ids, self._acc_mi, self._ext_of, self._fd_ok[pi], pi,
+                    self._cap, mi, ln, bpi, self._b_data, self._rres_np, k, late, self.n_reads, t.mt,
+                    t.sig_i, t.sig_f, t.tgt_i, t.tgt_f, t.keep, t.wire, self._st, self._off, self._fblock,
+                    self._iblock, self._wire, CRC_TABLE)
         bst = bus.stats
-        while True:
-            try:
-                n = bus.recv_into(bufs)
-            except can.CanOperationError as exc:
-                p._recv_failed(exc)
-                break
-            if n < 0:
-                if n == -1:
-                    break
-                continue  # not Cannelloni v2 DATA: counted bad by recv_into
-            self._rx_dg(self._rbuf_np, n, self._acc_ids, self._acc_mi, self._ext_of, self._fd_ok[pi], pi,
-                        self._cap, mi, ln, bpi, self._b_data, self._rres_np, k, late, self.n_reads, t.mt,
-                        t.sig_i, t.sig_f, t.tgt_i, t.tgt_f, t.keep, t.wire, self._st, self._off, self._fblock,
-                        self._iblock, self._wire, CRC_TABLE)
-            read += res[10]
-            bst.frames_filtered += res[11]
-            bst.frames_bad += res[12]
-            got += res[14]
-            usable += res[15]
-            if res[13]:  # error frames: bus events, as CanPort makes them
-                for msg in decode_datagram(bytes(bufs[0][:n]), bus.last_timestamp()):
-                    if msg.is_error_frame:
-                        p._on_error_frame(msg)
+        read = res[10]
+        bst.frames_filtered += res[11]
+        bst.frames_bad += res[12]
+        if res[13]:  # error frames: bus events, as CanPort makes them
+            for msg in decode_datagram(bytes(bufs[0][:n]), bus.last_timestamp()):
+                if msg.is_error_frame:
+                    p._on_error_frame(msg)
         self._n_read[pi] += read
-        p.stats.received += read
-        p.stats.datagrams_received = bst.datagrams_received
-        p.stats.datagrams_lost = bst.datagrams_lost
+        st = p.stats
+        st.received += read
+        st.datagrams_received = bst.datagrams_received
+        st.datagrams_lost = bst.datagrams_lost
         if late:
-            self.late_frames += usable
+            self.late_frames += res[15]
         else:
-            self.meas.frames += usable
-        return got
+            self.meas.frames += res[15]
+        return res[14]
 
     def _sync_recorded(self) -> None:
         """SYNC k into the CAN log after the frames the cycle's start took in as late (its
@@ -864,10 +937,21 @@ class CanHardware:
                         got += self._on_frame(msg, k, 0) > 0
             else:
                 time.sleep(min(left * 1e-9, 100e-6))
-        ms.complete = got >= need
         row = self.read_pos[(self.n_reads - 1) % len(self.read_cycle)]
         for pi in range(np_):
             row[pi, 2] = nr[pi]
+        h = self.health
+        if fast:  # the numpy below in one call (cycle_kernels.rx_finish)
+            ms.complete = self._rx_finish(got, need, k, self.n_reads, self.frames_hist, self._seen,
+                                          self.slot_missing, ms.drive_status, self._fault_code, ms.drive_faulted,
+                                          self._fault_nonzero, ms.drive_fault, ms.panel, self._panel_prev,
+                                          self._edges_np, self._node_last, h.node_age, self._msg_last,
+                                          h.unprotected_age) == 1
+            e = self._edges
+            ms.enable_edge, ms.disable_edge, ms.reset_edge = e[0] == 1, e[1] == 1, e[2] == 1
+            self._bus_events()
+            return ms
+        ms.complete = got >= need
         self.frames_hist[min(got, len(self.frames_hist) - 1)] += 1
         if not ms.complete:
             self.slot_missing += self._seen != k
@@ -876,36 +960,41 @@ class CanHardware:
             ms.drive_faulted |= self._fault_nonzero & (ms.drive_fault != 0)
         self._panel_edges()
         self._bus_events()
-        h = self.health
         np.subtract(self.n_reads, self._node_last, out=h.node_age)
         if self._msg_last.size:
             np.subtract(self.n_reads, self._msg_last, out=h.unprotected_age)
         return ms
 
     def _collect_dg(self, deadline_ns: int, need: int) -> int:
-        """``collect``'s receive loop on the datagram path: one ``select`` per wake-up, and
-        only the ports it reports are read (each until it is empty, in port order, as the
-        generic loop reads every port). The loop's first look at the sockets is the wait
-        itself unless the cycle is already complete or late (then one look without waiting)."""
+        """``collect``'s receive loop on the datagram path: one ``select`` per wake-up, and a
+        datagram from each port it reports (in port order); the loop's first look at the
+        sockets is the wait itself. Once the cycle is complete or late, ``select`` without
+        waiting until nothing is queued, so that it takes in what the generic loop's last pass
+        over every port would. (Frames of two ports queued at once are taken a datagram from
+        each in turn rather than port by port: the same frames, in another order across ports
+        only, which no state depends on while a frame id and the values it stores are one
+        port's.)"""
         k = self.meas.cycle
         fds, port = self._fds, self._fd_port
         got = 0
-        first = True
+        rounds = 0
         while True:
             now = time.monotonic_ns()
             left = deadline_ns - now
             if left > 0 and got < need:
                 ready = select.select(fds, (), (), left * 1e-9)[0]
                 self.wait_ns += time.monotonic_ns() - now
-            elif first:
+                if not ready:
+                    continue  # the deadline: one more look below
+            else:  # complete or late: what is still queued, as the generic loop's last pass
+                rounds += 1
+                if rounds > _MAX_ROUNDS:
+                    return got
                 ready = select.select(fds, (), (), 0.0)[0]
-            else:
-                return got
-            first = False
+                if not ready:
+                    return got
             for fd in ready:
                 got += self._take_dg(port[fd], k, 0)
-            if got >= need:
-                return got
 
     def read_record(self) -> dict[str, Any]:
         """What the loop read (off the loop; ``--stats-json`` ``reads``): per port its name, the
@@ -1121,6 +1210,8 @@ class CanHardware:
         """Every frame of the cycle: the drives' commands (their profiles), then the controller's
         state frame when due (every ``state_every`` cycles), flushed one port at a time; returns
         how many sends failed. ``cmd.u`` is already gated."""
+        if self.fast and self._x_ok and self._tx_dg_ok:
+            return self._write_fast(cmd)
         out = self._out
         for frames in out:
             frames.clear()
@@ -1159,6 +1250,27 @@ class CanHardware:
         for pi, frames in enumerate(out):
             if frames:
                 failed += self._flush(pi, frames)
+        return failed
+
+    def _write_fast(self, cmd: Command) -> int:
+        """``write`` where every drive is ``exo_rt`` and the ports take datagrams: values by
+        ``_write_exo``, the fixed rows through ``tx_datagrams``; the per-frame staging of the
+        compiled path where the kernel did not build the datagrams."""
+        out = self._write_exo(cmd)
+        v = 1 if out is self._x_frames[1] else 0
+        rows = self._x_rows[v]
+        failed = self._send_rows(self._x_n[v], rows)
+        if failed is not None:
+            return failed
+        failed = 0
+        r = 0
+        for pi, frames in enumerate(out):
+            if frames:
+                for tx in frames:
+                    if not self._queue_fast(tx, int(rows[r])):
+                        failed += 1
+                    r += 1
+                failed += self.ports[pi].flush()
         return failed
 
     def _encode(self, n: int) -> None:
