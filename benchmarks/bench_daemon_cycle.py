@@ -12,7 +12,7 @@ on the daemon's own measurement (what benchmarks/bench_control_step.py times off
 test; no timing bound. Figures are p50 us per cycle.
 
     nice -n 19 .venv/bin/python benchmarks/bench_daemon_cycle.py [--cycles N] [--json PATH]
-        [--state-hz HZ] [--only fast|generic]
+        [--state-hz HZ] [--only fast|generic] [--idle-ms MS]
 """
 
 from __future__ import annotations
@@ -152,7 +152,8 @@ def build(state_hz: float) -> tuple[Any, Any, Callable[[int], Any]]:
     return d, nodes, lambda k: d.step(k, time.monotonic_ns())
 
 
-def run(cycles: int, state_hz: float = 250.0, only: str | None = None) -> dict[str, Any]:
+def run(cycles: int, state_hz: float = 250.0, only: str | None = None,
+        idle_ms: float = 0.0) -> dict[str, Any]:
     from exo_rt.loop.daemon import _OTHER, _PIPE, _RX, _TEL, _TX
     from exo_rt.loop.lifecycle import State
 
@@ -185,6 +186,8 @@ def run(cycles: int, state_hz: float = 250.0, only: str | None = None) -> dict[s
             generic.set(variant == "generic")
             ph, cpu = both[variant], cpus[variant]
             del d._answer_ns[:]
+            if idle_ms > 0:
+                time.sleep(idle_ms * 1e-3)  # the idle time between cycles at a lower rate
             c0 = time.thread_time_ns()
             t0 = time.monotonic_ns()
             r = step(k)
@@ -282,8 +285,11 @@ def main() -> None:
                     help="telemetry state rate (the bench's default 250; 0: telemetry off)")
     ap.add_argument("--only", choices=("fast", "generic"), default=None,
                     help="pass 1 with one variant only (for a sampling profile of it)")
+    ap.add_argument("--idle-ms", type=float, default=0.0,
+                    help="sleep between the cycles of pass 1 (the idle time of a lower loop rate: colder caches)")
     a = ap.parse_args()
-    res = run(a.cycles, a.state_hz, a.only)
+    res = run(a.cycles, a.state_hz, a.only, a.idle_ms)
+    res["idle_ms"] = a.idle_ms
     res["state_hz"] = a.state_hz
     text = json.dumps(res, indent=2)
     print(text)
