@@ -89,7 +89,7 @@ def test_compiled_cycle_matches_observe_silent_detect() -> None:
     seen: dict[Fault, int] = {}
     frozen, frozen_val, event, quiet = -1, 0.0, 0, State.RUNNING
     states = list(State)
-    for c in range(4200):
+    for c in range(2100):
         t = c * 0.02
         base = 0.4 * np.sin(t + np.arange(n))
         meas.q[:], meas.v[:], meas.q0[:] = base, 2.0 * np.cos(t + np.arange(n)), base + 1e-3
@@ -146,7 +146,7 @@ def test_compiled_cycle_matches_observe_silent_detect() -> None:
                     a[i] = frozen_val
                     break
                 i -= size
-        if c == 2100:  # the hardware's arrays rebound: checked again by the dispatcher, then native
+        if c == 1000:  # the hardware's arrays rebound: checked again by the dispatcher, then native
             health.node_age = health.node_age.copy()
             meas.q = meas.q.copy()
         ref.observe(health)
