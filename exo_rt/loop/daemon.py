@@ -31,6 +31,7 @@ import queue
 import signal
 import time
 from collections.abc import Callable
+from operator import is_
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -166,7 +167,13 @@ class Daemon:
         self._glue: Any = None
         from exo_rt.control.compiled import enabled, load_kernels
         if enabled():
+            from exo_rt.control.compiled import entry
+
             self._glue = load_kernels("exo_rt.loop.glue_kernel")
+            # their native entries for the arrays the dispatcher accepted (checked by identity)
+            self._fill_native, self._post_native = entry(self._glue.fill), entry(self._glue.post)
+        self._fill_checked: tuple[Any, ...] = (None,) * 13
+        self._post_checked: tuple[Any, ...] = (None,) * 6
         self.flags = CycleFlags()
         self._stop = False
         self._inject_failure = False  # set by the test-only hook (TEST_FAIL_ENV)
@@ -177,6 +184,8 @@ class Daemon:
         self._k_prev = -1
         self._adaptation = getattr(law, "adaptation", None)
         self._wire = np.zeros(len(cfg.buses))
+        self._nan_combos = np.full(4, np.nan)  # the telemetry layout's n_combos (_open_telemetry)
+        self._nan_p = np.full(self.robot.n_load_params, np.nan)
         # late/incomplete feedback (exo_rt.loop.feedback): built with the hardware's slots at open
         self.feedback = FeedbackPolicy(cfg.loop.feedback, self.dt, [])
         self._slot_cycle = np.zeros(0, dtype=np.int64)
@@ -311,8 +320,11 @@ class Daemon:
         all_fresh: bool | None = None  # every feedback slot of this cycle (None: let the policy look)
         if glue is not None:
             dm.t = k * self.dt
-            all_fresh = glue.fill(k, meas.q, meas.v, meas.f, meas.q0, meas.v0, meas.a0, dm.q, dm.v, dm.f,
-                                  dm.q0, dm.v0, dm.a0, self.q0_from_encoders, self._slot_cycle)
+            arrays = (meas.q, meas.v, meas.f, meas.q0, meas.v0, meas.a0, dm.q, dm.v, dm.f, dm.q0, dm.v0,
+                      dm.a0, self._slot_cycle)
+            fill = self._fill_native if all(map(is_, arrays, self._fill_checked)) else glue.fill
+            all_fresh = fill(k, *arrays[:12], self.q0_from_encoders, arrays[12])
+            self._fill_checked = arrays
         else:
             self._fill_measurement(k, meas)
         cmd = self.command
@@ -331,7 +343,10 @@ class Daemon:
             out = self.pipeline.step(dm, v.elapsed_periods, v.fresh)
             diag = out.control.diagnostics
             if glue is not None:
-                fl = glue.post(out.u_desired, out.u_applied, out.tau, self.u_desired, u, self.gate.u_max)
+                arrays = (out.u_desired, out.u_applied, out.tau, self.u_desired, u, self.gate.u_max)
+                post = self._post_native if all(map(is_, arrays, self._post_checked)) else glue.post
+                fl = post(*arrays)
+                self._post_checked = arrays
                 finite = fl & 1
                 gated = fl & 2 != 0  # finite and within every limit: the gate would change nothing
             else:
@@ -574,7 +589,8 @@ class Daemon:
         if ctrl.p_hat is not None:
             if tel.due("adapt"):
                 self._update_adapt()
-            tel.offer_adapt(k, t, st.p_hat, st.h_diag, st.eps)
+            # combos and p_true unknown here: NaN arrays (the record's one float write)
+            tel.offer_adapt(k, t, st.p_hat, st.h_diag, st.eps, self._nan_combos, self._nan_p)
         last = st.last
         tel.offer_timing(k, t, last.period, last.jitter, last.compute, last.overruns)
         b = st.bus
