@@ -111,3 +111,20 @@ def test_the_report_reads_the_command_ordering_from_the_emulator() -> None:
     assert command_ordering({"cmd_age_hist": [0, 0, 0, 0]})["offline_ordering_ratio"] is None
     assert command_ordering(None) == {"command_age_hist": None, "offline_ordering_ratio": None,
                                       "phase_lock": None}
+
+
+def test_the_compared_window_ends_with_the_walk(tmp_path) -> None:
+    """Truth rows on the monotonic clock, the walk's end on the wall clock: the running window
+    (cycles) is cut at the last cycle stepped before the walk ended, never lengthened."""
+    import numpy as np
+
+    from exo_rt.bench.report import walk_window
+
+    wall = 100.0 + 0.002 * np.arange(50)
+    sync = np.r_[[-1] * 10, np.arange(40)]
+    np.savez(tmp_path / "truth.npz", wall=wall, sync=sync, t=np.zeros(50))
+    now = (1_000_000.0, 100.0)  # time.time() 1e6 when time.monotonic() was 100
+    end = 1_000_000.0 + 0.002 * 30 + 1e-4  # the walk ended just after row 30 (cycle 20)
+    assert walk_window(tmp_path / "truth.npz", (5, None), end, now) == (5, 21)
+    assert walk_window(tmp_path / "truth.npz", (5, 12), end, now) == (5, 12)  # never lengthened
+    assert walk_window(tmp_path / "truth.npz", (5, None), None, now) == (5, None)  # no walk end known

@@ -37,7 +37,8 @@ drive's is (plant_emulator.phase: bounded slew, never waiting for a SYNC, so the
 the wall clock and ``timing.plant_wall_ratio`` is measured as before); ``emulator.cmd_age_hist``
 counts the steps by the age of the command they applied (index 0: the offline ordering;
 ``comparison.offline_ordering_ratio`` its share) and ``comparison.phase_lock`` the lock's
-figures. The comparison itself is unchanged: no delay is modelled in the offline run, so a
+figures. The compared stretch ends with the walk (``walk_window``): the bench's teardown after
+it is not part of the walk. The comparison itself is unchanged: no delay is modelled in the offline run, so a
 bench whose commands act late says so in its ratios. The free plant does not wait through a
 stall of the controller either (measured: the in-run baseline's exit at the daemon's FIFO
 priority stalled it 38-54 ms at the end of each walk, and that stretch alone put the right
@@ -181,6 +182,32 @@ def run_bus(daemon_config: Path) -> tuple[Any, set[int]]:
     cfg = load_config(daemon_config, budget_check=False)
     ids = {r.frame_id for r in cfg.bus.smap.refs.values() if r.role in DRIVE_COMMAND_ROLES}
     return cfg.robot, ids
+
+
+def walk_window(truth_path: Path, window: tuple[int, int | None], walk_end: float | None,
+                now: tuple[float, float] | None = None) -> tuple[int, int | None]:
+    """The running window cut at the end of the walk (``walk_end``: wall clock, s): the bench's
+    own teardown after it (stopping the baseline, then the daemon) is not walking, and a free
+    plant keeps moving through any pause it causes. ``now``: (time.time(), time.monotonic()) to
+    map the wall clock onto the truth's monotonic ``wall`` column (default: read now)."""
+    import time
+
+    from plant_emulator.truth import load_truth
+
+    if walk_end is None:
+        return window
+    truth = load_truth(truth_path)
+    if "wall" not in truth:
+        return window
+    real, mono = now if now is not None else (time.time(), time.monotonic())
+    end_mono = walk_end - (real - mono)
+    cyc = unwrap_cycles(truth["sync"])
+    rows = np.flatnonzero((truth["wall"] <= end_mono) & (cyc >= 0))
+    if rows.size == 0:
+        return window
+    last = int(cyc[rows].max()) + 1
+    k0, k1 = window
+    return (k0, last if k1 is None else min(k1, last))
 
 
 def metrics_from_files(truth_path: Path, mcap: Path, window: tuple[int, int | None],
@@ -521,7 +548,10 @@ def build(rec: Any, opts: Any, *, offline: bool = True, figures: bool = True) ->
     if window is None:
         errors.append("metrics: the controller never reached running")
     elif rec.truth is not None and rec.mcap is not None:
-        metrics = _guard(errors, "metrics", metrics_from_files, rec.truth, rec.mcap, window, rec.configs.law,
+        started = getattr(rec, "walk_started", None)
+        walk_end = None if started is None else started + float(rec.walk_seconds)
+        compared = _guard(errors, "walk end", walk_window, rec.truth, window, walk_end) or window
+        metrics = _guard(errors, "metrics", metrics_from_files, rec.truth, rec.mcap, compared, rec.configs.law,
                          robot)
     walked = round(float(rec.walk_seconds), 3)
     off = None
