@@ -172,6 +172,10 @@ class Daemon:
             self._glue = load_kernels("exo_rt.loop.glue_kernel")
             # their native entries for the arrays the dispatcher accepted (checked by identity)
             self._fill_native, self._post_native = entry(self._glue.fill), entry(self._glue.post)
+            # a kernel's first call costs more than the later ones: made here, not in a cycle
+            z = np.zeros(self.n)
+            self._glue.fill(0, *(z,) * 12, False, np.zeros(1, dtype=np.int64))
+            self._glue.post(z, z, z, np.zeros(self.n), np.zeros(self.n), z)
         self._fill_checked: tuple[Any, ...] = (None,) * 13
         self._post_checked: tuple[Any, ...] = (None,) * 6
         self.flags = CycleFlags()

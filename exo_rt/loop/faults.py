@@ -86,6 +86,8 @@ class FaultMonitor:
 
             self._build_kernel(load_kernels("exo_rt.loop.monitor_kernel"), joint_limits)
         self.resize(n_nodes)
+        if self._kernel is not None:
+            self._warm()
 
     def resize(self, n_nodes: int) -> None:
         """The node count is known once the hardware has built its tables (``open``)."""
@@ -159,6 +161,24 @@ class FaultMonitor:
 
         self._native = entry(K.cycle)
         self._hw_checked: tuple[Any, ...] = (None,) * 13  # as many as cycle() passes: none yet
+
+    def _warm(self) -> None:
+        """One call of the kernel on a quiet measurement, the monitor's state restored after it:
+        numba's first call of a kernel costs about 11 ms (measured on this machine, the stuck
+        kernel's alike), which must not fall into the loop's first cycle."""
+        n = self._kargs_limits[0].size
+        meas = Measurement(n, self._lo.size - 5 * n)
+        nn = self._sum.size
+        health = HardwareHealth(tuple(range(nn)), np.ones(nn, dtype=np.int64), np.zeros(nn, dtype=np.int64),
+                                np.zeros(nn, dtype=np.int64), np.zeros(nn, dtype=np.int64))
+        blocks = self._kargs_state
+        saved = [b.copy() for b in blocks]
+        state = (self._deferred, self.silent, self.stuck_channel)
+        self.cycle(meas, health, State.RUNNING)
+        for b, c in zip(blocks, saved):
+            np.copyto(b, c)
+        self._deferred, self.silent, self.stuck_channel = state
+        self._hw_checked = (None,) * len(self._hw_checked)
 
     # ---- per cycle ---------------------------------------------------------------------------
     def cycle(self, meas: Measurement, health: HardwareHealth, state: State) -> Fault:
