@@ -145,20 +145,11 @@ def _filenos(ports: Sequence[CanPort]) -> list[int] | None:
     return fds
 
 
-# Full (oldest-generation) collections are off while the loop runs: objects made after the
-# freeze (numba dispatch caches, the first steps' buffers) made each one a 2.5-2.9 ms stall, at
-# the same steps of every run (4776, 8094, 11413: every 3318 steps, measured in the truth's wall
-# column at 1 kHz and 500 Hz); the young generations still collect (short cycles are freed).
-FULL_GC_OFF = 1 << 30
-
-
-def _prepare(emu: "Emulator") -> tuple[Inbox, tuple[int, int, int]]:
+def _prepare(emu: "Emulator") -> Inbox:
     inbox = Inbox(emu.ports)
     gc.collect()
     gc.freeze()  # the model and plant are long-lived: later collections skip them (no ms pauses)
-    old = gc.get_threshold()
-    gc.set_threshold(old[0], old[1], FULL_GC_OFF)
-    return inbox, old
+    return inbox
 
 
 def phase_lock_for(emu: "Emulator") -> PhaseLock | None:
@@ -172,7 +163,7 @@ def phase_lock_for(emu: "Emulator") -> PhaseLock | None:
 
 def serve_free(emu: "Emulator", on_step: Callable[[], None] | None = None) -> None:
     """Free mode: a step at every deadline of the own clock; frames in between (module docstring)."""
-    inbox, gc_threshold = _prepare(emu)
+    inbox = _prepare(emu)
     cfg = emu.cfg
     tx = emu.tx
     st = emu.stats
@@ -232,7 +223,6 @@ def serve_free(emu: "Emulator", on_step: Callable[[], None] | None = None) -> No
                     next_stream = now + stream_dt
     finally:
         inbox.close()
-        gc.set_threshold(*gc_threshold)
         if lock is not None:
             st.phase_lock = lock.summary()
 
@@ -259,7 +249,7 @@ def serve(emu: "Emulator", on_step: Callable[[], None] | None = None) -> None:
     so a dead controller still means a moving robot whose drive watchdogs expire and whose nodes
     keep sending heartbeats; a SYNC switches back at once.
     """
-    inbox, gc_threshold = _prepare(emu)
+    inbox = _prepare(emu)
     cfg = emu.cfg
     dt = emu.dt
     tx = emu.tx
@@ -311,4 +301,3 @@ def serve(emu: "Emulator", on_step: Callable[[], None] | None = None) -> None:
                 on_step()
     finally:
         inbox.close()
-        gc.set_threshold(*gc_threshold)
