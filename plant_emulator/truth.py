@@ -23,7 +23,16 @@ from numpy.typing import NDArray
 
 __all__ = ["TruthRecorder", "load_truth"]
 
-CHUNK_ROWS = 16384
+# Chunks stay below numpy's 4 MiB threshold for madvise(MADV_HUGEPAGE): in a huge-page chunk the
+# row that enters a new 2 MiB page waits for the kernel to zero all of it, a 2-3 ms stall of the
+# emulator's step every 2 MiB of rows (every 3,318 steps for exo7). With 4 KiB pages the faults
+# are microseconds, spread over the rows (docs/benchmarks.md, "The emulator's truth recording").
+CHUNK_BYTES = 1 << 20
+
+
+def chunk_rows(width: int) -> int:
+    """Rows of one chunk of ``width`` float64 columns (``CHUNK_BYTES``)."""
+    return max(1, CHUNK_BYTES // (8 * max(1, width)))
 
 
 class TruthRecorder:
@@ -41,7 +50,8 @@ class TruthRecorder:
             self._slices[k] = slice(c, c + w)
             c += w
         self.width = c
-        self._chunks: list[NDArray[np.float64]] = [np.empty((CHUNK_ROWS, c))]
+        self._chunk_rows = chunk_rows(c)
+        self._chunks: list[NDArray[np.float64]] = [np.empty((self._chunk_rows, c))]
         self._row = 0  # row in the last chunk
         self.rows = 0
         self.dropped = 0
@@ -61,8 +71,8 @@ class TruthRecorder:
         if self.rows >= self.max_rows:
             self.dropped += 1
             return
-        if self._row == CHUNK_ROWS:
-            self._chunks.append(np.empty((CHUNK_ROWS, self.width)))
+        if self._row == self._chunk_rows:
+            self._chunks.append(np.empty((self._chunk_rows, self.width)))
             self._row = 0
         r = self._chunks[-1][self._row]
         r[0] = t
