@@ -36,6 +36,8 @@ def _run(argv: Sequence[str]) -> int:
     ap.add_argument("--truth", type=Path, help="write the true state here (.npz), overrides [truth] path")
     ap.add_argument("--max-steps", type=int, help="stop after N physics steps")
     ap.add_argument("--seed", type=int, help="override [emulator] seed")
+    ap.add_argument("--lock-memory", action="store_true",
+                    help="mlockall before READY: no page faults in the steps (a real-time bench)")
     a = ap.parse_args(argv)
     try:
         cfg = load_config(a.config)
@@ -66,6 +68,12 @@ def _run(argv: Sequence[str]) -> int:
         print(f"exo-plant: {cfg.source}: {e}", file=sys.stderr)
         return 2
     install_stop_signals(emu)
+    if a.lock_memory:
+        from exo_rt.loop.rt import lock_memory
+
+        problem = lock_memory()
+        if problem:
+            print(f"exo-plant: --lock-memory: {problem}", file=sys.stderr)
     server = None
     try:
         if cfg.control is not None:

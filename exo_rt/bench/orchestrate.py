@@ -258,7 +258,7 @@ class Bench:
         rec.mcap = o.out / "telemetry.mcap"
         rec.phase = "emulator"
         plant = self._spawn("plant", [PY, "-m", "plant_emulator.cli", "--config", str(rec.configs.plant),
-                                      "--truth", str(rec.truth)])
+                                      "--truth", str(rec.truth), "--lock-memory"])
         _wait_until(lambda: "READY" in plant.output(), plant, "READY", 120.0, self.stop)
         self._promote("plant", PLANT_PRIORITY)
         self.say("emulator ready")

@@ -32,7 +32,7 @@ import threading
 from collections.abc import Iterable, Mapping
 from typing import Any
 
-__all__ = ["RT_KEYS", "apply_realtime", "check_rt_table", "describe_realtime"]
+__all__ = ["RT_KEYS", "apply_realtime", "check_rt_table", "demote_other_threads", "describe_realtime", "lock_memory"]
 
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
 RT_KEYS = ("sched_fifo", "priority", "mlockall", "cpu_affinity", "gc_freeze")
@@ -122,6 +122,12 @@ def apply_realtime(settings: Mapping[str, Any]) -> list[str]:
         gc.collect()
         gc.freeze()
     return problems
+
+
+def lock_memory() -> str | None:
+    """mlockall(MCL_CURRENT | MCL_FUTURE) for a process outside the daemon (the bench's
+    emulator); None when applied, else the reason (module docstring: privileges)."""
+    return _mlockall()
 
 
 def demote_other_threads() -> list[int]:
