@@ -6,9 +6,12 @@ every test occur (positive and negative controls)."""
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 
 from exo_rt.control.compiled import load_kernels
+from exo_rt.loop.daemon import Daemon
 from exo_rt.loop.hardware import Measurement
 
 SPECIAL = (np.nan, np.inf, -np.inf, -0.0, 0.0)
@@ -22,18 +25,8 @@ class _Dm:
 
 
 def _reference_fill(dm: _Dm, hw: Measurement, enc: bool) -> None:
-    """Daemon._fill_measurement's statements."""
-    if enc:
-        np.copyto(dm.q0, dm.q)
-        np.copyto(dm.v0, dm.v)
-        dm.a0.fill(0.0)
-    else:
-        np.copyto(dm.q0, hw.q0)
-        np.copyto(dm.v0, hw.v0)
-        np.copyto(dm.a0, hw.a0)
-    np.copyto(dm.q, hw.q)
-    np.copyto(dm.v, hw.v)
-    np.copyto(dm.f, hw.f)
+    """Daemon._fill_measurement itself (the generic path) on a stand-in for the daemon."""
+    Daemon._fill_measurement(SimpleNamespace(meas=dm, dt=1e-3, q0_from_encoders=enc), 100, hw)  # type: ignore[arg-type]
 
 
 def test_fill_matches_the_copies_and_the_slot_check() -> None:

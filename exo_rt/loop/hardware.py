@@ -1235,18 +1235,7 @@ class CanHardware:
                     rows[n] = row_of[id(tx)]
                     n += 1
             failed = self._send_rows(n)
-            if failed is not None:
-                return failed
-            failed = 0
-            n = 0
-            for pi, frames in enumerate(out):
-                if frames:
-                    for tx in frames:
-                        if not self._queue_fast(tx, rows[n]):
-                            failed += 1
-                        n += 1
-                    failed += self.ports[pi].flush()
-            return failed
+            return self._stage_rows(out, rows) if failed is None else failed
         for pi, frames in enumerate(out):
             if frames:
                 failed += self._flush(pi, frames)
@@ -1260,8 +1249,12 @@ class CanHardware:
         v = 1 if out is self._x_frames[1] else 0
         rows = self._x_rows[v]
         failed = self._send_rows(self._x_n[v], rows)
-        if failed is not None:
-            return failed
+        return self._stage_rows(out, rows) if failed is None else failed
+
+    def _stage_rows(self, out: list[list[TxFrame]], rows: Any) -> int:
+        """The compiled path's per-frame staging where ``tx_datagrams`` did not build the
+        datagrams: each port's frames (``rows``: their table rows, in ``out``'s order) staged,
+        then one flush a port; the frames that failed."""
         failed = 0
         r = 0
         for pi, frames in enumerate(out):

@@ -68,25 +68,12 @@ def cycle_arrays(q, v, f, q0, v0, a0, panel, faulted, e2e_errors, node_age, node
     # the packed measurement [q, v, f, q0, v0, a0]
     n = q.shape[0]
     m = f.shape[0]
-    p = 0
-    for j in range(n):
-        buf[p] = q[j]
-        p += 1
-    for j in range(n):
-        buf[p] = v[j]
-        p += 1
-    for j in range(m):
-        buf[p] = f[j]
-        p += 1
-    for j in range(n):
-        buf[p] = q0[j]
-        p += 1
-    for j in range(n):
-        buf[p] = v0[j]
-        p += 1
-    for j in range(n):
-        buf[p] = a0[j]
-        p += 1
+    buf[0:n] = q
+    buf[n:2 * n] = v
+    buf[2 * n:2 * n + m] = f
+    buf[2 * n + m:3 * n + m] = q0
+    buf[3 * n + m:4 * n + m] = v0
+    buf[4 * n + m:5 * n + m] = a0
     # the stuck detector on complete cycles, a value at its range limit as NaN (saturated)
     stuck = -1
     if cfg[CF_STUCK_ON] != 0 and flags[FL_COMPLETE] != 0:
