@@ -192,14 +192,20 @@ def test_cycle_unwrap_and_running_window() -> None:
 def test_realtime_criteria_both_sides_and_the_busy_bound_scales_with_the_period() -> None:
     """Item 4's criteria: each fails just past its bound and holds just inside; the busy CPU
     bounds are 15 % / 40 % of the period (150 / 400 us at 1 kHz, 600 / 1600 us at 250 Hz)."""
+    # the baseline: 10 of 1000 periods late past the daemon's slack (the period less 600 us)
+    base = {"periods": 1000, "period_late_top_us": [3900.0] * 10 + [399.0] * 5}
+
     def timing(rate: float, **kw: float) -> dict:
         t = rp.realtime_timing({"realtime": {"running": {"executed": 990, "deadlines": 1000, "overruns": 10},
                                              "feedback": {"cycles": 990, "incomplete": 5},
-                                             "cpu": {"p50_us": 100.0, "p99_us": 300.0}}},
-                               None, {"overrun_ratio": 0.01}, "free", 0.995, rate)
+                                             "cpu": {"p50_us": 100.0, "p99_us": 300.0},
+                                             "active": {"p50_us": 600.0}}},
+                               None, base, "free", 0.995, rate)
         t.update(kw)
         return t
     assert rp.realtime_problems(timing(1000.0)) == []
+    t = timing(1000.0)
+    assert (t["baseline_late_threshold_us"], t["baseline_late_ratio"], t["overrun_vs_baseline"]) == (400.0, 0.01, 1.01)
     assert (timing(1000.0)["busy_limit_p50_us"], timing(250.0)["busy_limit_p99_us"]) == (150.0, 1600.0)
     for key, bad, good in (("plant_wall_ratio", 0.98, 0.99), ("executed_ratio", 0.96, 0.97),
                            ("incomplete_feedback_ratio", 0.011, 0.01), ("overrun_vs_baseline", 3.1, 3.0),
@@ -210,6 +216,27 @@ def test_realtime_criteria_both_sides_and_the_busy_bound_scales_with_the_period(
     assert rp.realtime_problems(timing(250.0, busy_p50_us=600.0, busy_p99_us=1600.0)) == []
     assert len(rp.realtime_problems(timing(250.0, busy_p50_us=601.0))) == 1
     assert rp.realtime_problems(timing(1000.0, busy_p99_us=None)) == ["real time: timing.busy_p99_us unknown"]
+
+
+def test_baseline_counts_a_stall_in_every_period_it_covers_and_against_the_daemons_slack() -> None:
+    """The probe baseline: each period's latest wake-up; the late ratio past a threshold, both
+    sides of it; 'late by more than a period' (the old reading) beside it."""
+    from exo_rt.bench.baseline import late_ratio_over, per_period_late, summary
+
+    late = np.full(80, 20_000)  # 10 periods of 8 probes, 20 us late each
+    late[17] = 3_500_000  # a 3.5 ms stall in period 2
+    late[40:49] = np.arange(9_000_000, 0, -1_000_000)  # a 9 ms one from period 5 into period 6
+    assert per_period_late(late, 8).tolist() == [20_000, 20_000, 3_500_000, 20_000, 20_000,
+                                                 9_000_000, 1_000_000, 20_000, 20_000, 20_000]
+    doc = summary(late, 4_000_000, 500_000)
+    assert (doc["periods"], doc["probes"], doc["late_max_us"]) == (10, 80, 9000.0)
+    assert doc["period_late_top_us"][:3] == [9000.0, 3500.0, 1000.0]
+    assert doc["late_over_period_ratio"] == 0.1  # only the 9 ms stall passes a whole period
+    assert late_ratio_over(doc, 3499.0) == 0.2 and late_ratio_over(doc, 3500.0) == 0.1
+    assert late_ratio_over(doc, 999.0) == 0.3 and late_ratio_over(doc, 9000.0) == 0.0
+    assert rp.baseline_late_ratio(doc, 600.0, 250.0) == (0.2, 3400.0)
+    assert rp.baseline_late_ratio(None, 600.0, 250.0) == (None, None)
+    assert rp.baseline_late_ratio(doc, None, 250.0) == (None, None)
 
 
 def test_compare_flags_a_link_outside_the_tolerance() -> None:

@@ -94,6 +94,21 @@ def demote(pid: int) -> None:
             pass
 
 
+def steal_ticks() -> list[int] | None:
+    """Per CPU, the steal time of /proc/stat (clock ticks): a VM's vCPU kept off its physical CPU
+    by the host. None where the kernel does not say."""
+    try:
+        lines = open("/proc/stat").read().splitlines()
+    except OSError:
+        return None
+    out = []
+    for line in lines:
+        f = line.split()
+        if f and f[0].startswith("cpu") and f[0] != "cpu" and len(f) > 8:
+            out.append(int(f[8]))
+    return out or None
+
+
 def cpu_seconds(pid: int) -> float | None:
     """User + system CPU time of a whole process (every thread), s; None if it is gone."""
     try:
@@ -171,6 +186,8 @@ class RunRecord:
     baseline_done: dict[str, Any] | None = None
     dashboard_url: str | None = None
     cpu_share: dict[str, float] = field(default_factory=dict)  # CPU over the walk, of one core
+    # per CPU, the time the hypervisor ran something else while this VM's vCPU wanted to run
+    steal_ms: list[float] | None = None
     cpus: dict[str, list[int]] = field(default_factory=dict)  # the CPUs each process was pinned to
     progress: list[dict[str, Any]] = field(default_factory=list)
     stats_json: Path | None = None
@@ -334,13 +351,14 @@ class Bench:
             self.say(f"SCHED_FIFO not permitted: {name} runs unprioritised (expect late frames)")
 
     def start_baseline(self) -> None:
-        """The in-run baseline (exo_rt.bench.baseline) at the daemon's period and priority."""
+        """The in-run baseline (exo_rt.bench.baseline) on the daemon's CPU, one priority above its
+        loop: it measures the machine there, not the daemon's cycles."""
         rec = self.record
         assert rec is not None
         period_us = 1e6 / rec.configs.rate_hz
         b = self._spawn("baseline", [PY, "-m", "exo_rt.bench.baseline", "--period-us", f"{period_us:g}"])
         _wait_until(lambda: "READY" in b.output(), b, "READY", 120.0, self.stop)
-        self._promote("baseline", rec.configs.daemon_priority)
+        self._promote("baseline", min(99, rec.configs.daemon_priority + 1))
 
     def arm(self) -> None:
         """Reset (clears the drives' watchdog fault latched before the controller ran), enable."""
@@ -388,6 +406,7 @@ class Bench:
         daemon, mon = self.children["daemon"], self.children["monitor"]
         self.start_baseline()
         cpu0 = {n: cpu_seconds(c.pid) for n, c in self.children.items() if c.poll() is None}
+        steal0 = steal_ticks()
         start = time.monotonic()
         rec.walk_started = time.time()
         next_tick = start + 1.0
@@ -407,6 +426,10 @@ class Bench:
                 next_tick += 1.0
             time.sleep(0.05)
         rec.walk_seconds = time.monotonic() - start
+        steal1 = steal_ticks()
+        if steal0 and steal1 and len(steal0) == len(steal1):
+            tick_ms = 1e3 / os.sysconf("SC_CLK_TCK")
+            rec.steal_ms = [round((b - a) * tick_ms, 1) for a, b in zip(steal0, steal1)]
         for n, c0 in cpu0.items():
             c1 = cpu_seconds(self.children[n].pid)
             if c0 is not None and c1 is not None:

@@ -17,8 +17,12 @@ compared, ``replay.mismatches`` 0; a bus layout replay cannot follow yet, a bus 
 is ``replay.unsupported`` and no problem of the run), and, in the default free-running mode,
 the real-time criteria hold (``REALTIME_CRITERIA``, figures under ``timing``): plant seconds over
 walked seconds >= 0.99, executed cycles over deadlines >= 0.97, cycles with incomplete feedback
-<= 1 %, the daemon's overrun ratio <= 3 x the late (overrun) ratio of a bare SCHED_FIFO sleep
-loop at the same period and priority run beside it during the walk (exo_rt.bench.baseline), and
+<= 1 %, the daemon's overrun ratio <= 3 x the late ratio of a bare SCHED_FIFO sleep loop run
+beside it on its CPU during the walk (exo_rt.bench.baseline; ``baseline_late_ratio``: the share of
+periods in which the sleep loop woke later than the period less the daemon's median wake-up-to-end
+time, ``baseline_late_threshold_us``, i.e. in which the machine alone would overrun a typical
+cycle; until session 5 it was the share late by more than a whole period, which missed the
+3.4-4.8 ms stalls of the VM that overran the daemon's cycles: docs/benchmarks.md), and
 the daemon's busy CPU per cycle (every phase but its waits) p50 <= 15 % and p99 <= 40 % of the
 period: 150 us and 400 us at the 1 kHz target, scaled with the period at a lower ``--rate-hz``
 (the CPU share of one core the loop leaves to the emulator, tap and monitor is what the bound
@@ -331,7 +335,8 @@ def realtime_timing(stats: dict[str, Any] | None, plant_done: dict[str, Any] | N
     busy = phases.get("busy") or {}
     cpu = rt.get("cpu") or {}
     executed = run.get("executed")
-    base_ratio = (baseline or {}).get("overrun_ratio")
+    active = rt.get("active") or {}
+    base_ratio, threshold = baseline_late_ratio(baseline, active.get("p50_us"), target_rate_hz)
     overrun_ratio = _ratio(run.get("overruns"), executed)
     if plant_wall is None:
         plant_wall = (plant_done or {}).get("plant_wall_ratio")
@@ -345,6 +350,8 @@ def realtime_timing(stats: dict[str, Any] | None, plant_done: dict[str, Any] | N
         "incomplete_feedback_ratio": _ratio(fb.get("incomplete"), fb.get("cycles")),
         "running_overrun_ratio": overrun_ratio,
         "baseline_late_ratio": base_ratio,
+        "baseline_late_threshold_us": threshold,
+        "daemon_active_us": active or None,
         "baseline": baseline,
         "overrun_vs_baseline": (None if overrun_ratio is None or base_ratio is None else
                                 (0.0 if overrun_ratio == 0 else
@@ -357,10 +364,26 @@ def realtime_timing(stats: dict[str, Any] | None, plant_done: dict[str, Any] | N
         "busy_limit_p99_us": round(BUSY_P99_SHARE * 1e6 / target_rate_hz, 3),
         "busy_wall_p50_us": busy.get("p50_us"), "busy_wall_p99_us": busy.get("p99_us"),
         "daemon_cycle": phases or None,
+        # running cycles busy (wall, waits excluded) over half a period: phases and CPU each
+        "daemon_slow_cycles": rt.get("slow_cycles"), "daemon_slow_total": rt.get("slow_total"),
         "emulator_step": (plant_done or {}).get("phases"),
         "feedback_policy": fb or None,
     }
     return out
+
+
+def baseline_late_ratio(baseline: dict[str, Any] | None, active_p50_us: float | None,
+                        rate_hz: float) -> tuple[float | None, float | None]:
+    """The share of the baseline's periods in which the machine held the daemon's CPU longer
+    than a period leaves free (the period less the daemon's median wake-up-to-end time), and
+    that threshold (us): a stall that long overruns a typical cycle whatever its code does, so
+    this is the overrun ratio the machine alone gives (exo_rt.bench.baseline)."""
+    if not baseline or active_p50_us is None or not rate_hz:
+        return None, None
+    threshold = round(max(0.0, 1e6 / rate_hz - active_p50_us), 1)
+    from exo_rt.bench.baseline import late_ratio_over
+
+    return late_ratio_over(baseline, threshold), threshold
 
 
 def realtime_problems(timing: dict[str, Any]) -> list[str]:
@@ -631,6 +654,7 @@ def build(rec: Any, opts: Any, *, offline: bool = True, figures: bool = True) ->
         "failures": rec.failures, "report_errors": errors,
         "exit_codes": rec.exit_codes,
         "cpu_share_during_walk": getattr(rec, "cpu_share", None),
+        "steal_ms_during_walk": getattr(rec, "steal_ms", None),
         "emulator": rec.plant_done, "can_tap": rec.canlog_done, "telemetry": {k: v for k, v in (rec.monitor_done or {}).items()
                                                   if k != "transitions_seen"},
         "progress": rec.progress,

@@ -62,6 +62,7 @@ DRIVE_RESET_HOLD_S = 0.05
 # The test-only hook: with this variable at "1", SIGUSR1 raises InjectedFailure inside the loop
 # (tests/test_failsafe_kill.py: the disable to every drive on an exception, seen on the bus).
 TEST_FAIL_ENV = "EXO_RT_TEST_FAIL_ON_SIGUSR1"
+SLOW_CYCLES_KEPT = 32  # slow running cycles kept with their phases (realtime.slow_cycles)
 BUS_STATS_EVERY = 16  # cycles between bus-count updates when no telemetry reads them each cycle
 # the cycle's phases (exo_rt.loop.phases): recorded for the cycles run in state RUNNING, one
 # row in this order (Daemon._account)
@@ -198,11 +199,20 @@ class Daemon:
         # the loop thread's CPU time per running cycle (the phases above are wall time: they
         # include waiting for a core or the GIL); one clock_gettime a cycle
         self.cpu = CyclePhases(("cpu",), cfg.loop.stats_window, wait_phases=())
+        # wake-up to the cycle's end (busy and the wait for feedback): what a period leaves free
+        # is the period less this (exo_rt.bench.report: the overrun criterion's baseline)
+        self.active = CyclePhases(("active",), cfg.loop.stats_window, wait_phases=())
         self._t_rx = self._t_wait = self._t_pipe = self._t_tx = 0  # the last step's, ns
         # the cycles run in state RUNNING: executed, deadlines passed meanwhile, overruns
         self.running = {"executed": 0, "deadlines": 0, "overruns": 0}
         self._k_run = -1
         self._c_prev = 0  # the loop thread's CPU time at the previous cycle's account (ns)
+        # the running cycles whose non-waiting wall time passed half a period, each with its
+        # phases and CPU time (CPU far below wall: the thread waited for the GIL or a core;
+        # CPU near wall: it computed, or the VM's steal was counted as its CPU); bounded
+        self.slow_cycles: list[dict[str, float]] = []
+        self.slow_total = 0
+        self._slow_ns = cfg.loop.period_ns // 2
 
     def _stuck_detector(self) -> Any:
         """The stuck-sensor detector over the channels this bus carries (None: detection off)."""
@@ -560,13 +570,27 @@ class Daemon:
             tel = t_e - t_p
             wait, rx, pipe, tx = self._t_wait, self._t_rx, self._t_pipe, self._t_tx
             # one row each (DAEMON_PHASES order: rx, pipeline, tx, telemetry, other, wait)
-            self.phases.put((rx, pipe, tx, tel, t_e - start - wait - rx - pipe - tx - tel, start - t_w + wait))
+            other = t_e - start - wait - rx - pipe - tx - tel
+            self.phases.put((rx, pipe, tx, tel, other, start - t_w + wait))
             self.cpu.put((c_now - self._c_prev,))
+            self.active.put((t_e - start,))
+            if t_e - start - wait > self._slow_ns:
+                self._note_slow(k, start, start - deadline, (rx, pipe, tx, tel, other), c_now - self._c_prev)
             run["executed"] += 1
             run["deadlines"] += k - self._k_run if self._k_run >= 0 else 1
             self._k_run = k
         self._c_prev = c_now
         return running
+
+    def _note_slow(self, k: int, start_ns: int, late_ns: int, phases: tuple[int, ...], cpu_ns: int) -> None:
+        """A slow running cycle into ``slow_cycles`` (the first SLOW_CYCLES_KEPT; counted after)."""
+        self.slow_total += 1
+        if len(self.slow_cycles) >= SLOW_CYCLES_KEPT:
+            return
+        row = {"cycle": k, "t_monotonic_s": start_ns / 1e9, "wake_late_us": late_ns / 1e3, "busy_us": sum(phases) / 1e3,
+               "cpu_us": cpu_ns / 1e3}
+        row.update({name: ns / 1e3 for name, ns in zip(DAEMON_PHASES, phases)})
+        self.slow_cycles.append(row)
 
     # ---- stats and telemetry (non-blocking) -------------------------------------------------------
     def update_bus_stats(self) -> None:
@@ -622,6 +646,8 @@ class Daemon:
         # the real-time figures of the cycles run in state RUNNING (exo_rt.bench.report)
         doc["realtime"] = {"running": dict(self.running), "phases": self.phases.summary(),
                            "cpu": self.cpu.summary().get("cpu"),
+                           "active": self.active.summary().get("active"),
+                           "slow_cycles": list(self.slow_cycles), "slow_total": self.slow_total,
                            "feedback": self.feedback.stats.as_dict(),
                            "feedback_settings": vars(self.cfg.loop.feedback)}
         return doc
