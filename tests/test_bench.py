@@ -239,6 +239,27 @@ def test_baseline_counts_a_stall_in_every_period_it_covers_and_against_the_daemo
     assert rp.baseline_late_ratio(doc, None, 250.0) == (None, None)
 
 
+def test_baseline_process_probes_a_quarter_period_and_refuses_a_bad_probe(tmp_path: Path) -> None:
+    """The real sleep loop (SCHED_OTHER here): about four probes a period over the time it ran,
+    every period's lateness kept; a probe longer than the period is refused by name."""
+    cmd = [sys.executable, "-m", "exo_rt.bench.baseline", "--period-us", "4000"]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+    try:
+        assert p.stdout is not None and p.stdout.readline().strip() == "READY"
+        time.sleep(1.0)
+        p.send_signal(signal.SIGTERM)
+        out, _ = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    doc = json.loads(next(line for line in out.splitlines() if line.startswith("DONE "))[5:])
+    assert doc["probe_us"] == 1000.0 and doc["period_us"] == 4000.0
+    assert 150 <= doc["periods"] <= 400 and 4 * doc["periods"] <= doc["probes"] < 4 * doc["periods"] + 4
+    assert 1 <= len(doc["period_late_top_us"]) <= 64 and doc["late_max_us"] >= doc["late_p99_us"] >= 0
+    bad = subprocess.run([*cmd, "--probe-us", "5000"], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "--probe-us must be in [50, --period-us 4000], got 5000" in bad.stderr
+
+
 def test_compare_flags_a_link_outside_the_tolerance() -> None:
     off = {"interface_moment_rms": [1.0, 2.0], "tracking_rms_deg": [0.1, 0.2]}
     ok = rp.compare({"interface_moment_rms": [1.05, 1.9], "tracking_rms_deg": [0.1, 0.21]}, off)

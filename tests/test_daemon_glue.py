@@ -89,3 +89,21 @@ def test_post_matches_the_copies_the_finite_check_and_the_gate() -> None:
         assert ud_a.tobytes() == ud_b.tobytes() and u_a.tobytes() == u_b.tobytes(), trial
         seen[(fl & 1, fl & 2)] += 1
     assert all(c > 50 for c in seen.values()), seen
+
+
+def test_slow_cycles_keep_their_phases_and_cpu_up_to_the_bound() -> None:
+    """Daemon._note_slow: the first SLOW_CYCLES_KEPT slow cycles with their phases (us), busy as
+    their sum and the thread's CPU beside it; every slow cycle counted after the bound too."""
+    from exo_rt.loop.daemon import SLOW_CYCLES_KEPT
+
+    d = SimpleNamespace(slow_cycles=[], slow_total=0)
+    n = SLOW_CYCLES_KEPT + 5
+    for k in range(n):
+        Daemon._note_slow(d, k, 10_000_000_000 + k, 1_000 * k, (2_000_000, 300_000, 100_000, 50_000, 25_000),  # type: ignore[arg-type]
+                          400_000)
+    assert d.slow_total == n and len(d.slow_cycles) == SLOW_CYCLES_KEPT
+    row = d.slow_cycles[3]
+    assert row == {"cycle": 3, "t_monotonic_s": 10.000000003, "wake_late_us": 3.0, "busy_us": 2475.0,
+                   "cpu_us": 400.0, "rx": 2000.0, "pipeline": 300.0, "tx": 100.0, "telemetry": 50.0,
+                   "other": 25.0}
+    assert d.slow_cycles[-1]["cycle"] == SLOW_CYCLES_KEPT - 1

@@ -15,7 +15,8 @@ and, per period, the share late by more than a period and a quarter period.
 
 The bench runs it one SCHED_FIFO priority above the daemon's loop, on the loop's CPU: it measures
 the machine, not the daemon (at an equal priority it would wait behind each cycle's work). Its
-cost is a wake-up each probe (about 5-10 us). Never busy-waits: it sleeps in the kernel.
+cost: about 25 us of that CPU a wake-up, 2.5 % of it at the default 1 ms probe of a 250 Hz bench
+(measured, docs/benchmarks.md). Never busy-waits: it sleeps in the kernel.
 """
 
 from __future__ import annotations
@@ -115,15 +116,16 @@ def _leave_fifo() -> None:
 
 
 def default_probe_us(period_us: float) -> float:
-    """An eighth of the period, at least 250 us (4,000 wake-ups a second at most)."""
-    return max(250.0, period_us / 8)
+    """A quarter of the period, at least 500 us (2,000 wake-ups a second at most: each costs the
+    daemon's CPU about 25 us, and preempts the daemon's cycle when it falls in one)."""
+    return min(period_us, max(500.0, period_us / 4))
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m exo_rt.bench.baseline")
     ap.add_argument("--period-us", type=float, default=1000.0, help="the daemon's period")
     ap.add_argument("--probe-us", type=float, default=None,
-                    help="the sleep loop's own period (default: an eighth of --period-us, >= 250)")
+                    help="the sleep loop's own period (default: a quarter of --period-us, >= 500)")
     a = ap.parse_args(argv)
     if not 50.0 <= a.period_us <= 1e6:
         print(f"baseline: --period-us must be in [50, 1e6], got {a.period_us}", file=sys.stderr)
