@@ -6,13 +6,27 @@ thread that sleeps in ``select`` (or a queue) until the next frame or the next d
 busy-waiting (it runs at SCHED_FIFO on two cores shared with the controller).
 
 Free mode's deadlines are absolute, ``t0 + k dt`` on the monotonic clock
-(``exo_rt.loop.scheduler.CycleClock``): a late step never shifts the ones after it. The wait for
-the next deadline is ``select``'s timeout, computed from the absolute deadline just before the
-call (the kernel's timer, like ``clock_nanosleep``; the frames that arrive meanwhile are handled
-without missing the deadline). A step that ends after the next deadline is an overrun; the
-deadlines already passed are skipped and the loop waits for the next one ahead: never a burst of
-catch-up steps, so after a stall of the emulator itself (descheduled, suspended) the physics has
-lost that wall time, which ``deadlines_skipped`` and ``plant_wall_ratio`` report.
+(``exo_rt.loop.scheduler.CycleClock``'s ``t0``/``k``/``deadline``): a late step never shifts the
+ones after it. The wait for the next deadline is ``select``'s timeout, computed from the absolute
+deadline just before the call (the kernel's timer, like ``clock_nanosleep``; the frames that
+arrive meanwhile are handled without missing the deadline).
+
+Missed deadlines are caught up, bounded (``CatchUp``, ``[emulator] max_catchup_periods``): a real
+leg never loses time, so when the emulator itself stalled (descheduled, the VM's steal time,
+suspended) or a step ran past the next deadline (an overrun), the physics runs one step per
+deadline it missed, back to back, with the same ``Emulator.step`` (the drives' held outputs,
+their watchdogs and the fault injector advance with the steps), until it is at the current
+deadline again. Frames keep their arrival order around each of those deadlines, as below: a
+command that arrived before a missed deadline acts in that deadline's step, and a SYNC received
+meanwhile is answered (late) with the state of the last step before its arrival. The catch-up
+steps send nothing of their own (a burst of stale periodic frames is worse than useless to a
+controller): only the step at the current deadline does, and it also sends the frames of a
+longer period whose turn fell in the catch-up (``Transmitter.send_due``'s ``since``). At most
+``max_catchup_periods`` deadlines are caught up per catch-up (default: the periods of 100 ms);
+the rest are skipped as before catch-up existed (the clock waits for the next deadline ahead,
+the physics loses that wall time) and counted in ``deadlines_skipped``; 0 skips them all.
+``deadlines_caught_up``, ``catchups`` and ``catchup_max_periods`` count what was caught up, and
+``plant_wall_ratio`` shows the result (1.0: the physics kept the wall clock's pace).
 
 Free mode's phase (``[emulator] sync_phase = "lock"``, the default): each new SYNC cycle's
 receive stamp feeds ``phase.PhaseLock``, whose bounded correction moves ``t0`` once a period (the
@@ -41,8 +55,9 @@ from .phase import PhaseLock
 
 if TYPE_CHECKING:
     from .runner import Emulator
+    from .stats import EmulatorStats
 
-__all__ = ["Inbox", "phase_lock_for", "serve", "serve_free"]
+__all__ = ["CatchUp", "Inbox", "phase_lock_for", "serve", "serve_free"]
 
 MAX_WAIT_S = 0.05  # wake at least this often: a stop request is seen within it
 
@@ -161,8 +176,65 @@ def phase_lock_for(emu: "Emulator") -> PhaseLock | None:
     return PhaseLock(period, round(cfg.sync_lead * period), max_slew_ns=max(1, round(cfg.sync_slew * period)))
 
 
+class CatchUp:
+    """Free mode's missed deadlines (module docstring): which are caught up, which skipped.
+
+    A deadline is missed when it passed before the previous step ended (the clock is behind);
+    up to ``limit`` of them are stepped per catch-up, back to back, the rest skipped. Pure
+    bookkeeping: the loop asks ``skip_now`` and ``silent`` at a deadline and tells ``stepped``,
+    ``after_step`` and ``skip`` what it did."""
+
+    def __init__(self, limit: int) -> None:
+        if limit < 0:
+            raise ValueError(f"CatchUp: limit must be >= 0 periods, got {limit}")
+        self.limit = limit
+        self.behind = False  # the deadline at hand passed before the previous step ended
+        self.run = 0  # deadlines caught up in the current catch-up
+        self.overruns = 0  # times the clock fell behind (a step ended after the next deadline)
+        self.caught_up = 0
+        self.skipped = 0
+        self.catchups = 0  # catch-ups that stepped at least one missed deadline
+        self.largest = 0  # the most deadlines one catch-up stepped
+
+    def skip_now(self) -> bool:
+        """The deadline at hand was missed and this catch-up has used its bound: skip it and
+        every later deadline already passed (the clock waits for the next one ahead)."""
+        return self.behind and self.run >= self.limit
+
+    def silent(self, later: int) -> bool:
+        """Physics only: ``later`` deadlines after the one at hand have passed too and the next
+        of them will be caught up (only the step at the current deadline sends frames)."""
+        return later > 0 and self.run + self.behind < self.limit
+
+    def stepped(self) -> None:
+        if self.behind:
+            self.caught_up += 1
+            self.run += 1
+
+    def after_step(self, next_passed: bool) -> None:
+        """After a step: whether the next deadline has passed already."""
+        if not next_passed:
+            self._end()
+        elif not self.behind:
+            self.overruns += 1
+            self.behind = True
+
+    def skip(self, n: int) -> None:
+        self.skipped += n
+        self._end()
+
+    def _end(self) -> None:
+        if self.run:
+            self.catchups += 1
+            if self.run > self.largest:
+                self.largest = self.run
+        self.run = 0
+        self.behind = False
+
+
 def serve_free(emu: "Emulator", on_step: Callable[[], None] | None = None) -> None:
-    """Free mode: a step at every deadline of the own clock; frames in between (module docstring)."""
+    """Free mode: a step at every deadline of the own clock, missed ones caught up (bounded);
+    frames in between (module docstring)."""
     inbox = _prepare(emu)
     cfg = emu.cfg
     tx = emu.tx
@@ -170,7 +242,13 @@ def serve_free(emu: "Emulator", on_step: Callable[[], None] | None = None) -> No
     stream = cfg.sensor_mode == "stream"
     stream_dt = 1.0 / cfg.stream_hz
     clk = CycleClock(max(1, round(emu.dt * 1e9)))
+    period = clk.period_ns
     lock = phase_lock_for(emu)
+    cu = CatchUp(emu.max_catchup_periods)
+    st.catchup_limit_periods = cu.limit
+    # a SYNC's receive stamp is usable this long after it (older: its handling time); a SYNC
+    # received during a stall is handled in the catch-up, up to the bound's periods later
+    stamp_ns = (cu.limit + 1) * period
     clk.start()
     next_stream = clk.t0 * 1e-9 + stream_dt
     max_steps = cfg.max_steps
@@ -186,18 +264,28 @@ def serve_free(emu: "Emulator", on_step: Callable[[], None] | None = None) -> No
                 # that came before it is answered with the state before it (arrival order)
                 early = inbox.arrived_before((clk.deadline - off_ns) * 1e-9)
                 if early is not None:
-                    _handle(emu, early, lock, clk, off_ns)
+                    _handle(emu, early, lock, clk, off_ns, stamp_ns)
+                    continue
+                later = (now_ns - clk.deadline) // period  # deadlines after this one passed too
+                if cu.skip_now():  # past the bound: skipped, the loop waits for the next deadline ahead
+                    clk.k += later + 1
+                    clk.deadline += (later + 1) * period
+                    cu.skip(later + 1)
+                    _count_catchup(st, cu)
                     continue
                 now = now_ns * 1e-9
-                emu.clock_step(now, (now_ns - clk.deadline) * 1e-9)
-                clk.advance()
+                emu.clock_step(now, (now_ns - clk.deadline) * 1e-9, send=not cu.silent(later))
+                cu.stepped()
+                clk.k += 1
+                clk.deadline += period
                 if lock is not None:
                     c = lock.correction()
                     if c:  # the phase moves, the period stays: t0 + k period on a shifted t0
                         clk.t0 += c
                         clk.deadline += c
                     off_ns = time.monotonic_ns() - time.time_ns()
-                st.clock_overruns, st.deadlines_skipped = clk.overruns, clk.skipped
+                cu.after_step(time.monotonic_ns() >= clk.deadline)
+                _count_catchup(st, cu)
                 if on_step is not None:
                     on_step()
                 continue
@@ -212,7 +300,7 @@ def serve_free(emu: "Emulator", on_step: Callable[[], None] | None = None) -> No
                 if time.monotonic_ns() >= clk.deadline and got[1].timestamp >= (clk.deadline - off_ns) * 1e-9:
                     inbox.push_back(got)  # it arrived after the deadline: the step comes first
                     continue
-                _handle(emu, got, lock, clk, off_ns)
+                _handle(emu, got, lock, clk, off_ns, stamp_ns)
             now = time.monotonic()
             if tx.next_delayed() is not None:
                 tx.release_delayed(now)
@@ -223,19 +311,27 @@ def serve_free(emu: "Emulator", on_step: Callable[[], None] | None = None) -> No
                     next_stream = now + stream_dt
     finally:
         inbox.close()
+        cu.after_step(False)  # a catch-up the stop cut short still counts
+        _count_catchup(st, cu)
         if lock is not None:
             st.phase_lock = lock.summary()
 
 
+def _count_catchup(st: "EmulatorStats", cu: CatchUp) -> None:
+    st.clock_overruns, st.deadlines_skipped = cu.overruns, cu.skipped
+    st.deadlines_caught_up, st.catchups = cu.caught_up, cu.catchups
+    st.catchup_max_periods = max(cu.largest, cu.run)
+
+
 def _handle(emu: "Emulator", got: tuple[int, can.Message], lock: PhaseLock | None, clk: CycleClock,
-            off_ns: int) -> None:
+            off_ns: int, stamp_ns: int) -> None:
     """One received frame; a new SYNC cycle's receive stamp feeds the phase discipline."""
     emu.on_frame(got[1], got[0])
     if emu.sync_arrival:
         if lock is not None:
             arrival = round(emu.sync_arrival * 1e9) + off_ns
             now = time.monotonic_ns()
-            if not 0 <= now - arrival < clk.period_ns:  # no usable stamp: the handling time
+            if not 0 <= now - arrival < stamp_ns:  # no usable stamp: the handling time
                 arrival = now
             lock.observe(arrival, clk.deadline)
         emu.sync_arrival = 0.0

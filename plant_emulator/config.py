@@ -25,6 +25,11 @@ Format (see configs/plant-*.toml)::
     sync_lead = 0.1             # "lock": the step's deadline this share of the period before the
                                 # expected SYNC arrival (0 <= x < 0.5)
     sync_slew = 0.01            # "lock": the most the clock moves per period, share of the period
+    max_catchup_periods = 25    # free mode: deadlines the clock missed (a stall of the emulator, a
+                                # step past the next deadline) are caught up, a physics-only step
+                                # each, at most this many per catch-up; the rest are skipped (the
+                                # physics loses that wall time); 0: skip them all; default: the
+                                # periods of 100 ms
     sensor_mode = "sync"        # "sync": sensor frames on each step; "stream": on their own timer
     stream_hz = 1000.0          # sensor frame rate in stream mode
     control = "/tmp/plant.sock" # optional run-time control socket (also --control)
@@ -88,7 +93,7 @@ __all__ = ["ConfigError", "EmulatorConfig", "ScenarioConfig", "TruthConfig", "lo
 
 _TOP = ("model", "emulator", "drives", "scenario", "truth", "bus", "fault")
 _EMU = ("signal_map", "dbc", "dt_ms", "seed", "clock", "free_run_after_periods", "sync_phase", "sync_lead",
-        "sync_slew", "sensor_mode", "stream_hz", "control", "max_steps")
+        "sync_slew", "max_catchup_periods", "sensor_mode", "stream_hz", "control", "max_steps")
 _SCN = ("name", "gait_speed", "cuff_k", "cuff_c", "load", "load_change_s", "load_after", "sensors", "start")
 START_MODES = ("power_on", "on_enable")
 CLOCK_MODES = ("free", "lockstep")
@@ -132,6 +137,7 @@ class EmulatorConfig:
     sync_phase: str = "lock"  # SYNC_PHASES (module docstring)
     sync_lead: float = 0.1
     sync_slew: float = 0.01
+    max_catchup_periods: int | None = None  # None: the periods of 100 ms (plant_emulator.runner)
     sensor_mode: str = "sync"
     stream_hz: float = 1000.0
     control: Path | None = None
@@ -311,6 +317,7 @@ def parse_config(d: Mapping[str, Any], source: str = "<dict>", base: Path | None
         seed=_int(emu, "seed", w, 0, 0), clock=clock,
         free_run_after_periods=_num(emu, "free_run_after_periods", w, 3.0, 1.0),
         sync_phase=sync_phase, sync_lead=sync_lead, sync_slew=sync_slew,
+        max_catchup_periods=None if "max_catchup_periods" not in emu else _int(emu, "max_catchup_periods", w, 0, 0),
         sensor_mode=mode, stream_hz=_num(emu, "stream_hz", w, 1000.0, 0.0, lo_open=True),
         control=None if control is None else _path(control, "control", w, Path.cwd()),
         max_steps=_int(emu, "max_steps", w, 0, 0),

@@ -23,9 +23,13 @@ Clock (``[emulator] clock``):
   the step, even when the thread got to it late. Commands are counted per step: fresh (latched
   since the previous step), missed (none since the previous step) and late (replaced by a newer
   one before any step used it); ``cmd_age_hist`` counts the steps by the age of the command
-  they applied (0: it answered the state of the step before, as offline; 1: a period older). A step that ends after the next deadline is an overrun; the
-  deadlines passed meanwhile are skipped, never caught up in a burst, so a stalled emulator's
-  physics loses that wall time (``deadlines_skipped``, ``plant_wall_ratio`` < 1).
+  they applied (0: it answered the state of the step before, as offline; 1: a period older).
+  The physics never loses wall time to a stall of the emulator (descheduled, the VM's steal
+  time) or to a step that ends after the next deadline: the deadlines missed meanwhile are
+  caught up, one ``step`` each, back to back, sending nothing but the last (the step at the
+  current deadline; ``clock.CatchUp``), at most ``[emulator] max_catchup_periods`` of them
+  (default: the periods of 100 ms; 0: none), the rest skipped (``deadlines_caught_up``,
+  ``deadlines_skipped``, ``plant_wall_ratio`` < 1 only for what was skipped).
 - ``lockstep`` (deterministic debugging; the physics waits for the controller, so this is a
   co-simulation, not real time): the controller sends SYNC k; on an E2E-valid SYNC (every SYNC
   bus's copy, ``sync``) the emulator ticks every drive (watchdog), steps the plant by exactly
@@ -84,7 +88,9 @@ from .stats import LATE_EDGES_US, EmulatorStats
 from .sync import SyncMerge, newer16
 from .truth import TruthRecorder
 
-__all__ = ["Emulator", "EmulatorStats", "build_emulator", "install_stop_signals"]
+__all__ = ["Emulator", "EmulatorStats", "build_emulator", "install_stop_signals", "DEFAULT_CATCHUP_S"]
+
+DEFAULT_CATCHUP_S = 0.1  # [emulator] max_catchup_periods when absent: the periods of this long
 
 
 class Emulator:
@@ -110,6 +116,10 @@ class Emulator:
         self.k = 0  # physics steps done
         self.mode = cfg.clock
         self.stats = EmulatorStats(mode=self.mode)
+        # free mode: missed deadlines caught up per catch-up (clock.CatchUp); default 100 ms of periods
+        self.max_catchup_periods = (cfg.max_catchup_periods if cfg.max_catchup_periods is not None
+                                    else math.ceil(DEFAULT_CATCHUP_S / self.dt - 1e-9))
+        self._sent_k = 0  # the step whose frames went out last (catch-up steps send none)
         self.stop_requested = False
         self.free_running = False
         self._absent_after = cfg.free_run_after_periods * self.dt  # no SYNC for this long: no controller
@@ -300,8 +310,9 @@ class Emulator:
         return now - self._last_sync_t < self._absent_after
 
     # ---- step -----------------------------------------------------------------------------
-    def clock_step(self, now: float, late_s: float) -> None:
-        """Free mode: the step of one own-clock deadline (``late_s`` after it)."""
+    def clock_step(self, now: float, late_s: float, send: bool = True) -> None:
+        """Free mode: the step of one own-clock deadline (``late_s`` after it); ``send`` False:
+        a catch-up step, physics only (``clock.serve_free``)."""
         present = self.controller_present(now)
         self.free_running = not present
         st = self.stats
@@ -312,16 +323,19 @@ class Emulator:
         while b < len(LATE_EDGES_US) and late_us >= LATE_EDGES_US[b]:
             b += 1
         st.step_late_hist[b] += 1
-        self.step(self.sync.last_cycle if present else None, by_sync=False, sync_nodes=not present, now=now)
+        self.step(self.sync.last_cycle if present else None, by_sync=False, sync_nodes=not present, now=now,
+                  send=send)
 
     def step(self, cycle: int | None, by_sync: bool | None = None, sync_nodes: bool = True,
-             now: float | None = None) -> None:
+             now: float | None = None, send: bool = True) -> None:
         """One physics period with the held drive outputs, then this step's frames: the nodes on
         their own rate always, the SYNC-answering nodes too when ``sync_nodes`` (lockstep, or no
         controller on the bus).
 
         ``cycle``: the SYNC cycle this step belongs to (None: no controller); ``by_sync``: a SYNC
-        triggered it (default: ``cycle is not None``); ``now``: its wall-clock start (monotonic)."""
+        triggered it (default: ``cycle is not None``); ``now``: its wall-clock start (monotonic);
+        ``send`` False: no frames (a free-mode catch-up step: the next step that sends also sends
+        what fell due meanwhile)."""
         if by_sync is None:
             by_sync = cycle is not None
         if now is None:
@@ -361,7 +375,9 @@ class Emulator:
             fresh[j] = False
         self._late = 0
         self._refresh_sources()
-        self.tx.send_due(self.k, periodic_only=not sync_nodes)
+        if send:
+            self.tx.send_due(self.k, periodic_only=not sync_nodes, since=self._sent_k)
+            self._sent_k = self.k
         if self._wall_first != self._wall_first:  # NaN: the first step
             self._wall_first = now
             if not self.held and self._wall_release != self._wall_release:

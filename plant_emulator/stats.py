@@ -44,10 +44,16 @@ class EmulatorStats:
     frames_delayed: int = 0
     error_frames_sent: int = 0
     garbage_sent: int = 0
-    # the own clock (absolute deadlines): a step that ends after the next deadline is an overrun;
-    # the deadlines it ran past are skipped, not caught up (the physics loses that wall time)
+    # the own clock (absolute deadlines, plant_emulator.clock): the clock falls behind (an
+    # overrun) when a step ends after the next deadline; the deadlines it missed are caught up,
+    # a step each back to back, up to catchup_limit_periods per catch-up, and the rest skipped
+    # (the physics loses that wall time)
     clock_overruns: int = 0
+    deadlines_caught_up: int = 0
     deadlines_skipped: int = 0
+    catchups: int = 0  # catch-ups that stepped at least one missed deadline
+    catchup_max_periods: int = 0  # the most missed deadlines one catch-up stepped
+    catchup_limit_periods: int = 0  # [emulator] max_catchup_periods as it applied (0: skip them all)
     step_late_max_us: float = 0.0  # step start - its deadline
     step_late_hist: list[int] = field(default_factory=lambda: [0] * (len(LATE_EDGES_US) + 1))
     # free mode: the SYNC phase discipline of the own clock (plant_emulator.phase; None: off)

@@ -1,7 +1,7 @@
 """The emulator's clock modes in-process over python-can ``virtual`` buses: free mode (the
 physics on the wall clock, SYNC answered with the newest sample, commands latched for the next
-step and counted fresh / missed / late, overruns skipped without a catch-up burst) beside
-lockstep (a step per SYNC)."""
+step and counted fresh / missed / late) beside lockstep (a step per SYNC). Missed deadlines
+(caught up, bounded, or skipped): tests/test_emulator_catchup.py."""
 
 from __future__ import annotations
 
@@ -167,30 +167,6 @@ def test_free_mode_runs_on_the_wall_clock_and_every_sync_gets_its_answer(tmp_pat
         assert np.any(np.all(tr["u_applied"] == 5.0, axis=1))
         assert sum(st.step_late_hist) == st.steps
         assert st.plant_wall_ratio is not None and 0.0 < st.plant_wall_ratio <= 1.0 + 1e-9
-    finally:
-        _close(emu, peer)
-
-
-def test_a_stalled_emulator_skips_the_deadlines_it_missed_without_a_catch_up_burst(tmp_path: Path) -> None:
-    """A 200 ms stall inside the loop (a step that did not return): the passed deadlines are
-    counted skipped, and the steps after the stall keep the period: in the 10 ms after the stall
-    at most one step per period, where a catch-up would have run ~200 steps back to back."""
-    emu, peer = _build(tmp_path, "free", max_steps=400)
-    stalled: list[float] = []
-
-    def on_step() -> None:
-        if emu.k == 100 and not stalled:
-            time.sleep(0.2)
-            stalled.append(time.monotonic())
-
-    try:
-        emu.run(on_step)
-        st = emu.stats
-        assert st.clock_overruns >= 1 and 190 <= st.deadlines_skipped <= st.wall_s / emu.dt + 1
-        wall = emu.truth.arrays()["wall"]
-        after = np.sum((wall >= stalled[0]) & (wall < stalled[0] + 0.010))
-        assert 1 <= after <= 12, after
-        assert emu.k == 400 and st.steps == 400
     finally:
         _close(emu, peer)
 

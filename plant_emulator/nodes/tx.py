@@ -114,14 +114,17 @@ class Transmitter:
             nt.clear()
 
     # ---- what is due ----------------------------------------------------------------------
-    def send_due(self, k: int, periodic_only: bool = False) -> None:
+    def send_due(self, k: int, periodic_only: bool = False, since: int | None = None) -> None:
         """Step ``k``'s frames: every frame whose period divides ``k`` (stream mode: no sensor
-        frames; ``periodic_only``: only the nodes on their own rate, the others answer SYNC)."""
+        frames; ``periodic_only``: only the nodes on their own rate, the others answer SYNC).
+        ``since``: the step whose frames went out last (default ``k - 1``): a frame whose period
+        divides any step after it is due (free mode's catch-up steps send nothing themselves)."""
         stream = self._stream
+        last = k - 1 if since is None else since
         for nt in self._periodic if periodic_only else self.nodes:
             sensor = nt.spec.kind != "drive"
             for i, fr in enumerate(nt.spec.frames):
-                if k % fr.every:
+                if k // fr.every == last // fr.every:
                     continue
                 if stream and sensor:
                     continue  # stream mode: sent by the stream timer
