@@ -16,12 +16,14 @@ leg never loses time, so when the emulator itself stalled (descheduled, the VM's
 suspended) or a step ran past the next deadline (an overrun), the physics runs one step per
 deadline it missed, back to back, with the same ``Emulator.step`` (the drives' held outputs,
 their watchdogs and the fault injector advance with the steps), until it is at the current
-deadline again. Frames keep their arrival order around each of those deadlines, as below: a
-command that arrived before a missed deadline acts in that deadline's step, and a SYNC received
-meanwhile is answered (late) with the state of the last step before its arrival. The catch-up
-steps send nothing of their own (a burst of stale periodic frames is worse than useless to a
-controller): only the step at the current deadline does, and it also sends the frames of a
-longer period whose turn fell in the catch-up (``Transmitter.send_due``'s ``since``). At most
+deadline again. Commands keep their arrival order around each of those deadlines, as below: a
+command that arrived before a missed deadline acts in that deadline's step. Nothing stale goes
+out (a burst of old feedback is worse than useless to a controller, which would take it for the
+current cycle's): the catch-up steps send no frames of their own, only the step at the current
+deadline does, with the frames of a longer period whose turn fell in the catch-up
+(``Transmitter.send_due``'s ``since``); and the SYNCs received while the clock was behind are
+answered after that step, in their order, with its (the newest) sample, as a drive answering
+them then would (their receive stamps still feed the phase lock). At most
 ``max_catchup_periods`` deadlines are caught up per catch-up (default: the periods of 100 ms);
 the rest are skipped as before catch-up existed (the clock waits for the next deadline ahead,
 the physics loses that wall time) and counted in ``deadlines_skipped``; 0 skips them all.
@@ -247,8 +249,9 @@ def serve_free(emu: "Emulator", on_step: Callable[[], None] | None = None) -> No
     cu = CatchUp(emu.max_catchup_periods)
     st.catchup_limit_periods = cu.limit
     # a SYNC's receive stamp is usable this long after it (older: its handling time); a SYNC
-    # received during a stall is handled in the catch-up, up to the bound's periods later
-    stamp_ns = (cu.limit + 1) * period
+    # received during a stall is handled after the catch-up, up to the bound's periods later
+    stamp_ns = (cu.limit + 2) * period
+    deferred: list[tuple[int, can.Message]] = []  # SYNCs received during a catch-up, in arrival order
     clk.start()
     next_stream = clk.t0 * 1e-9 + stream_dt
     max_steps = cfg.max_steps
@@ -264,7 +267,10 @@ def serve_free(emu: "Emulator", on_step: Callable[[], None] | None = None) -> No
                 # that came before it is answered with the state before it (arrival order)
                 early = inbox.arrived_before((clk.deadline - off_ns) * 1e-9)
                 if early is not None:
-                    _handle(emu, early, lock, clk, off_ns, stamp_ns)
+                    if cu.limit and (cu.behind or now_ns - clk.deadline >= period) and _is_sync(emu, early[1]):
+                        deferred.append(early)  # a catch-up is on: answered after it, with its newest state
+                    else:
+                        _handle(emu, early, lock, clk, off_ns, stamp_ns)
                     continue
                 later = (now_ns - clk.deadline) // period  # deadlines after this one passed too
                 if cu.skip_now():  # past the bound: skipped, the loop waits for the next deadline ahead
@@ -272,9 +278,12 @@ def serve_free(emu: "Emulator", on_step: Callable[[], None] | None = None) -> No
                     clk.deadline += (later + 1) * period
                     cu.skip(later + 1)
                     _count_catchup(st, cu)
+                    while deferred:
+                        _handle(emu, deferred.pop(0), lock, clk, off_ns, stamp_ns)
                     continue
                 now = now_ns * 1e-9
-                emu.clock_step(now, (now_ns - clk.deadline) * 1e-9, send=not cu.silent(later))
+                send = not cu.silent(later)
+                emu.clock_step(now, (now_ns - clk.deadline) * 1e-9, send=send)
                 cu.stepped()
                 clk.k += 1
                 clk.deadline += period
@@ -286,6 +295,8 @@ def serve_free(emu: "Emulator", on_step: Callable[[], None] | None = None) -> No
                     off_ns = time.monotonic_ns() - time.time_ns()
                 cu.after_step(time.monotonic_ns() >= clk.deadline)
                 _count_catchup(st, cu)
+                while send and deferred:
+                    _handle(emu, deferred.pop(0), lock, clk, off_ns, stamp_ns)
                 if on_step is not None:
                     on_step()
                 continue
@@ -321,6 +332,10 @@ def _count_catchup(st: "EmulatorStats", cu: CatchUp) -> None:
     st.clock_overruns, st.deadlines_skipped = cu.overruns, cu.skipped
     st.deadlines_caught_up, st.catchups = cu.caught_up, cu.catchups
     st.catchup_max_periods = max(cu.largest, cu.run)
+
+
+def _is_sync(emu: "Emulator", msg: can.Message) -> bool:
+    return msg.arbitration_id == emu.sync.frame_id and not msg.is_extended_id
 
 
 def _handle(emu: "Emulator", got: tuple[int, can.Message], lock: PhaseLock | None, clk: CycleClock,
