@@ -44,6 +44,13 @@ stall of the controller either (measured: the in-run baseline's exit at the daem
 priority stalled it 38-54 ms at the end of each walk, and that stretch alone put the right
 knee and ankle 60-200 % off; exo_rt.bench.baseline now leaves SCHED_FIFO first).
 
+The ``emulator`` section is the emulator's DONE record (plant_emulator.stats): beside its step
+lateness it counts the deadlines its free clock missed (a stall of the emulator, a step past the
+next deadline) and caught up, ``deadlines_caught_up`` (``catchups``, the largest
+``catchup_max_periods``, the bound ``catchup_limit_periods``), and those it skipped beyond the
+bound, ``deadlines_skipped``: only the skipped ones cost physics time, so only they lower
+``timing.plant_wall_ratio`` (measured on the truth's step times).
+
 A frame is lost when it was sent and its receiver never got it: ``bus.frames_lost`` = commands
 the emulator did not count (DriveCmd frames in the CAN log minus the emulator's receive counters)
 + feedback the daemon never got (E2E counter gaps in its per-node receive accounting) + SYNCs the
