@@ -17,7 +17,9 @@ suspended) or a step ran past the next deadline (an overrun), the physics runs o
 deadline it missed, back to back, with the same ``Emulator.step`` (the drives' held outputs,
 their watchdogs and the fault injector advance with the steps), until it is at the current
 deadline again. Commands keep their arrival order around each of those deadlines, as below: a
-command that arrived before a missed deadline acts in that deadline's step. Nothing stale goes
+command that arrived before a missed deadline acts in that deadline's step (ports with a file
+descriptor, as every bench and hardware bus has; a ``virtual`` port's frames wait for the end of
+the catch-up, as its receive order cannot be compared with a deadline). Nothing stale goes
 out (a burst of old feedback is worse than useless to a controller, which would take it for the
 current cycle's): the catch-up steps send no frames of their own, only the step at the current
 deadline does, with the frames of a longer period whose turn fell in the catch-up
@@ -26,7 +28,7 @@ answered after that step, in their order, with its (the newest) sample, as a dri
 them then would (their receive stamps still feed the phase lock). At most
 ``max_catchup_periods`` deadlines are caught up per catch-up (default: the periods of 100 ms);
 the rest are skipped as before catch-up existed (the clock waits for the next deadline ahead,
-the physics loses that wall time) and counted in ``deadlines_skipped``; 0 skips them all.
+the physics loses that wall time) and counted in ``deadlines_skipped``; 0 skips them all, as before (SYNCs answered as before too).
 ``deadlines_caught_up``, ``catchups`` and ``catchup_max_periods`` count what was caught up, and
 ``plant_wall_ratio`` shows the result (1.0: the physics kept the wall clock's pace).
 

@@ -5,10 +5,13 @@ max_catchup_periods`` the rest is skipped (0: all of them, the behaviour before 
 
 In process over a python-can ``virtual`` bus, no controller on it (so every step that sends
 sends every node's frames); the stall is the ``on_step`` hook sleeping once, as a descheduled
-emulator would."""
+emulator would. The last test: a controller on the bench's transport (exo_mcast, in a private
+namespace) keeps its cycle through the stall (tests/catchup_peer.py)."""
 
 from __future__ import annotations
 
+import json
+import sys
 import time
 import uuid
 from pathlib import Path
@@ -26,6 +29,7 @@ STALL_S = 0.030  # 7.5 periods: the deadlines of k = 96 .. 102 pass during it
 STEPS = 140
 FEEDBACK = 11  # FD layout: 7 DriveFb + CuffL/CuffR + MotionL/MotionR per step
 DIAG = 7  # DriveDiag: one per drive every 100th step
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _cfg(tmp: Path, **emu: object) -> dict:
@@ -165,3 +169,46 @@ def test_max_catchup_periods_defaults_to_100_ms_of_periods(tmp_path: Path) -> No
         finally:
             for p in e.ports:
                 p.shutdown()
+
+
+@pytest.mark.netns
+def test_a_stalls_commands_act_in_their_steps_and_its_syncs_get_the_newest_sample(netns_session, tmp_path: Path) -> None:
+    """A controller keeps its cycle (SYNC, then commands whose setpoint is the cycle number) through
+    a 30 ms stall of the emulator (tests/catchup_peer.py, in a private namespace). On exo_mcast
+    (descriptor ports, the bench's) the caught-up steps apply the commands in their arrival order:
+    a new setpoint in step after step; on ``virtual`` (positive control: no receive stamps to order
+    by, its frames wait for the end of the catch-up) they all hold the one from before the stall.
+    The SYNCs sent during the stall are answered after the catch-up, on exo_mcast all with one
+    sample, the newest, where the answers before the stall change from cycle to cycle (the robot
+    moves)."""
+    out = tmp_path / "catchup.json"
+    child = netns_session.spawn([sys.executable, str(ROOT / "tests" / "catchup_peer.py"), str(out)],
+                                name="catchup", cwd=str(ROOT))
+    assert child.wait(timeout=90) == 0, child.errors()
+    res = json.loads(out.read_text())
+    for iface, r in res.items():
+        st = r["stats"]
+        assert st["deadlines_skipped"] == 0 and st["deadlines_caught_up"] >= 6, (iface, st)
+        assert st["cmds_ok"] > 0 and st["cmds_bad_e2e"] == 0, (iface, st)
+        s0, s1 = r["stall"]
+        wall = np.array(r["wall"])
+        first = last = int(np.searchsorted(wall, s1))  # the late step after the stall, then the caught-up ones
+        while last + 1 < len(wall) and wall[last + 1] - wall[last] < DT / 2:  # back to back
+            last += 1
+        assert last - first >= 6, (iface, np.diff(wall[first - 2:first + 10]))
+        rows = slice(first, last + 1)
+        u = np.array(r["u_knee_l"])[rows]
+        assert np.all(np.diff(u) >= 0), (iface, u)
+        if iface == "exo_mcast":
+            assert len(set(u.tolist())) >= 4, (iface, u)
+        else:  # (the last back-to-back row may be the step after, once the queue was read)
+            assert set(u[:-1].tolist()) == {r["u_knee_l"][first - 1]}, (iface, u)
+        stalled = sum(s0 <= t <= s1 for t in r["syncs"])
+        assert stalled >= 6, (iface, stalled)
+        after = [a for a in r["answers"] if a[0] > s1][:stalled]
+        assert len(after) == stalled and all(t > wall[rows][-1] for t, _ in after), (iface, after)
+        # exo_mcast: answered at once after the catch-up's last step; virtual: its queue is read
+        # between deadlines, so the next step may come in the middle of the backlog
+        assert len({p for _, p in after}) <= (1 if iface == "exo_mcast" else 2), (iface, after)
+        before = [p for t, p in r["answers"] if t < s0][-10:]
+        assert len(set(before)) >= 5, (iface, before)
