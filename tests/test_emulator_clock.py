@@ -129,8 +129,9 @@ def test_free_mode_answers_sync_without_stepping_and_latches_commands_for_the_ne
 def test_free_mode_runs_on_the_wall_clock_and_every_sync_gets_its_answer(tmp_path: Path) -> None:
     """A controller thread walks 300 cycles (SYNC, the feedback, commands) while the emulator
     steps on its own clock: every SYNC is answered with the whole feedback, no SYNC makes a step,
-    the drives take the commands."""
-    emu, peer = _build(tmp_path, "free", free_run_after_periods=1000)
+    the drives take the commands. (Catch-up off: a step late by a period under load would add
+    physics-only steps that send nothing; tests/test_emulator_catchup.py covers them.)"""
+    emu, peer = _build(tmp_path, "free", free_run_after_periods=1000, max_catchup_periods=0)
     th = threading.Thread(target=emu.run, daemon=True)
     th.start()
     answered = 0
