@@ -6,7 +6,9 @@ SIGSTOP, a few ms, SIGCONT (docs/benchmarks.md, "The free emulator catches up mi
 
 Waits for the bench's "controller enabled (running)" line in its log, ``--after`` seconds more,
 then stops the emulator of that run only (the process whose command line names DIR/plant.toml)
-for ``--stall-ms`` and lets it go on; prints what it did as one JSON line. Nothing else is touched.
+for ``--stall-ms`` and lets it go on; prints what it did as one JSON line. ``--with-daemon``
+stops that run's daemon (DIR/daemon.toml) with it, as a stall of the whole VM would. Nothing else
+is touched.
 """
 
 from __future__ import annotations
@@ -22,9 +24,9 @@ from pathlib import Path
 RUNNING = "controller enabled (running)"
 
 
-def emulator_pid(plant_toml: Path) -> int | None:
-    """The pid of the ``plant_emulator.cli`` process started with ``--config plant_toml``."""
-    want = str(plant_toml)
+def process_pid(module: str, config: Path) -> int | None:
+    """The pid of the ``python -m module`` process started with ``--config config``."""
+    want = str(config)
     for d in Path("/proc").iterdir():
         if not d.name.isdigit():
             continue
@@ -33,7 +35,7 @@ def emulator_pid(plant_toml: Path) -> int | None:
         except OSError:
             continue
         argv = [a.decode(errors="replace") for a in args]
-        if "plant_emulator.cli" in argv and want in argv:
+        if module in argv and want in argv:
             return int(d.name)
     return None
 
@@ -44,6 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, required=True, help="the bench's --out folder")
     ap.add_argument("--after", type=float, default=8.0, help="seconds after the enable (default 8)")
     ap.add_argument("--stall-ms", type=float, default=18.0, help="how long the emulator stays stopped")
+    ap.add_argument("--with-daemon", action="store_true", help="stop the run's daemon too (a VM stall)")
     ap.add_argument("--timeout", type=float, default=180.0)
     a = ap.parse_args(argv)
     end = time.monotonic() + a.timeout
@@ -55,18 +58,23 @@ def main(argv: list[str] | None = None) -> int:
         print(f"stall_emulator: no {RUNNING!r} in {a.bench_log} within {a.timeout} s", file=sys.stderr)
         return 2
     time.sleep(a.after)
-    pid = emulator_pid(a.out.resolve() / "plant.toml")
-    if pid is None:
-        print(f"stall_emulator: no emulator of {a.out} running", file=sys.stderr)
+    out = a.out.resolve()
+    pids = [process_pid("plant_emulator.cli", out / "plant.toml")]
+    if a.with_daemon:
+        pids.append(process_pid("exo_rt.cli", out / "daemon.toml"))
+    if None in pids:
+        print(f"stall_emulator: the processes of {a.out} are not all running ({pids})", file=sys.stderr)
         return 2
     t0 = time.monotonic()
-    os.kill(pid, signal.SIGSTOP)
+    for pid in pids:
+        os.kill(pid, signal.SIGSTOP)
     try:
         time.sleep(a.stall_ms * 1e-3)
     finally:
-        os.kill(pid, signal.SIGCONT)
+        for pid in reversed(pids):
+            os.kill(pid, signal.SIGCONT)
     stopped = time.monotonic() - t0
-    print(json.dumps({"pid": pid, "after_enable_s": a.after, "stopped_ms": round(stopped * 1e3, 3)}), flush=True)
+    print(json.dumps({"pids": pids, "after_enable_s": a.after, "stopped_ms": round(stopped * 1e3, 3)}), flush=True)
     return 0
 
 
