@@ -31,7 +31,9 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results" / "bench_repeat"
 KEYS = ("mode", "plant_wall_ratio", "executed_ratio", "incomplete_feedback_ratio", "running_overrun_ratio",
-        "baseline_late_ratio", "overrun_vs_baseline", "busy_p50_us", "busy_p99_us", "rate_hz")
+        "baseline_late_ratio", "baseline_late_threshold_us", "overrun_vs_baseline", "busy_p50_us",
+        "busy_p99_us", "rate_hz", "daemon_slow_total")
+EMULATOR_KEYS = ("deadlines_caught_up", "deadlines_skipped", "catchup_max_periods", "step_late_max_us")
 
 
 def _clone(tmp: Path) -> Path:
@@ -49,6 +51,8 @@ def _row(i: int, rep: dict[str, Any] | None, rc: int, load0: tuple, load1: tuple
             "max_rel_diff": {k: ((rep or {}).get("comparison") or {}).get(f"{k}_max_rel_diff")
                              for k in ("interface_moment_rms", "tracking_rms_deg")},
             "frames_lost": ((rep or {}).get("bus") or {}).get("frames_lost"),
+            "emulator": {k: ((rep or {}).get("emulator") or {}).get(k) for k in EMULATOR_KEYS},
+            "steal_ms_during_walk": (rep or {}).get("steal_ms_during_walk"),
             "loadavg_before": load0, "loadavg_after": load1, "wall_s": round(wall, 1)}
 
 
