@@ -77,6 +77,8 @@ from typing import Any
 
 import numpy as np
 
+from exo_rt.bench.baseline import late_ratio_over
+
 # (key under timing, bound, "min" | "max"): the real-time part of success (free mode)
 REALTIME_CRITERIA = (("plant_wall_ratio", 0.99, "min"), ("executed_ratio", 0.97, "min"),
                      ("incomplete_feedback_ratio", 0.01, "max"),
@@ -388,8 +390,6 @@ def baseline_late_ratio(baseline: dict[str, Any] | None, active_p50_us: float | 
     if not baseline or active_p50_us is None or not rate_hz:
         return None, None
     threshold = round(max(0.0, 1e6 / rate_hz - active_p50_us), 1)
-    from exo_rt.bench.baseline import late_ratio_over
-
     return late_ratio_over(baseline, threshold), threshold
 
 

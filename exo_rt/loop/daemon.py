@@ -572,10 +572,11 @@ class Daemon:
             # one row each (DAEMON_PHASES order: rx, pipeline, tx, telemetry, other, wait)
             other = t_e - start - wait - rx - pipe - tx - tel
             self.phases.put((rx, pipe, tx, tel, other, start - t_w + wait))
-            self.cpu.put((c_now - self._c_prev,))
-            self.active.put((t_e - start,))
-            if t_e - start - wait > self._slow_ns:
-                self._note_slow(k, start, start - deadline, (rx, pipe, tx, tel, other), c_now - self._c_prev)
+            cpu, active = c_now - self._c_prev, t_e - start
+            self.cpu.put((cpu,))
+            self.active.put((active,))
+            if active - wait > self._slow_ns:
+                self._note_slow(k, start, start - deadline, (rx, pipe, tx, tel, other), cpu)
             run["executed"] += 1
             run["deadlines"] += k - self._k_run if self._k_run >= 0 else 1
             self._k_run = k

@@ -642,15 +642,20 @@ class CanHardware:
                 vals[self._x_spi] = u[self._x_ji]
             if self._x_sps.size:
                 vals[self._x_sps] = (u[self._x_js] - self._x_off) / self._x_scale
-        due = bool(self._state_tx) and cmd.cycle % self.state_every == 0
-        if due:
-            mask = float(self._all_enabled if cmd.enable else 0)
-            for tx in self._state_tx:
-                v = tx.vals
-                v[self._i_state] = float(min(cmd.state, 5))
-                v[self._i_sfault] = float(cmd.fault)
-                v[self._i_jen] = mask
-        return self._x_frames[1 if due else 0]
+        return self._x_frames[1 if self._fill_state(cmd) else 0]
+
+    def _fill_state(self, cmd: Command) -> bool:
+        """The controller's state frames' values, when due (every ``state_every`` cycles): True
+        if they are (both write paths then send them)."""
+        if not self._state_tx or cmd.cycle % self.state_every:
+            return False
+        mask = float(self._all_enabled if cmd.enable else 0)
+        for tx in self._state_tx:
+            v = tx.vals
+            v[self._i_state] = float(min(cmd.state, 5))
+            v[self._i_sfault] = float(cmd.fault)
+            v[self._i_jen] = mask
+        return True
 
     def _filenos(self) -> list[int] | None:
         fds = []
@@ -1218,13 +1223,8 @@ class CanHardware:
         self._exo.encode(cmd.u, int(cmd.mode), cmd.enable, cmd.reset, out)
         if self._odrive is not None:
             self._odrive.encode(cmd.u, cmd.enable, cmd.reset, self.meas.drive_status, out)
-        if self._state_tx and cmd.cycle % self.state_every == 0:
-            mask = float(self._all_enabled if cmd.enable else 0)
+        if self._fill_state(cmd):
             for tx in self._state_tx:
-                v = tx.vals
-                v[self._i_state] = float(min(cmd.state, 5))
-                v[self._i_sfault] = float(cmd.fault)
-                v[self._i_jen] = mask
                 out[tx.pi].append(tx)
         failed = 0
         if self.fast:
